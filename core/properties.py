@@ -100,9 +100,7 @@ class Geometry:
         names = {f.name for f in fields(cls)}
         unknown = set(data) - names - {"hole_width"}
         if unknown:
-            raise ConfigError(
-                "geometry", f"keys among {sorted(names)}", sorted(unknown)
-            )
+            raise ConfigError("geometry", f"keys among {sorted(names)}", sorted(unknown))
         return cls(**{k: float(v) for k, v in data.items() if k in names})
 
 

@@ -17,16 +17,21 @@ def _imported_roots(path: Path) -> set[str]:
             roots.update(a.name.split(".")[0] for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             roots.add(node.module.split(".")[0])
-        elif isinstance(node, ast.Call) and getattr(node.func, "id", None) == "__import__":
-            if node.args and isinstance(node.args[0], ast.Constant):
-                roots.add(str(node.args[0].value).split(".")[0])
+        elif (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "id", None) == "__import__"
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+        ):
+            roots.add(str(node.args[0].value).split(".")[0])
     return roots
 
 
 def test_core_imports_no_transport() -> None:
     files = sorted(CORE.rglob("*.py"))
     assert files, "core/ has no Python files"
-    bad = {str(f.relative_to(CORE)): r & FORBIDDEN for f in files if (r := _imported_roots(f)) & FORBIDDEN}
+    found = {str(f.relative_to(CORE)): _imported_roots(f) & FORBIDDEN for f in files}
+    bad = {name: roots for name, roots in found.items() if roots}
     assert not bad, f"core/ must import none of {sorted(FORBIDDEN)}; found {bad}"
 
 
