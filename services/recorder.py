@@ -9,10 +9,13 @@ and ends the current chunk at least every ``flush_s`` so SIGKILL loses at most t
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import fnmatch
 import json
+import queue
 import re
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -20,8 +23,11 @@ from pathlib import Path
 from typing import IO
 
 from mcap.writer import CompressionType, IndexType, Writer
+from propid.core.errors import ConfigError
 
 from propid import __version__
+
+from .config import CommonConfig, register_section
 
 #: Topic (relative to ``propid/<rig>/``) glob → schema name in ``schemas/``.
 TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
@@ -282,4 +288,232 @@ def topic_filter(include: Iterable[str], exclude: Iterable[str]) -> Callable[[st
     return keep
 
 
-_ = time  # the service below uses wall and monotonic clocks
+# ---------------------------------------------------------------------------- the service
+
+
+@dataclass
+class Config:
+    """``[recorder]``: what to record and how to cut files.
+
+    ``out`` is the folder of ``<rig>-<UTC stamp>-<index>.mcap`` files; ``include`` /
+    ``exclude`` are globs on the topic relative to ``propid/<rig>/`` (``fnmatch``: ``*``
+    spans ``/``); a file is closed and the next begun at ``max_file_mb`` MiB or
+    ``max_file_s`` seconds of log time; the current chunk is ended every ``flush_s``
+    (what a SIGKILL can lose) or at ``chunk_kib`` KiB uncompressed.  ``queue_size`` bounds
+    the callback → writer queue (overflow is counted as drops); ``task_file`` (a path) and
+    the effective config go into each file's metadata.
+    """
+
+    common: CommonConfig = field(default_factory=CommonConfig)
+    out: str = "archive"
+    include: list[str] = field(default_factory=lambda: ["**"])
+    exclude: list[str] = field(default_factory=list)
+    max_file_mb: float = 512.0
+    max_file_s: float = 3600.0
+    chunk_kib: int = 1024
+    flush_s: float = 0.5
+    queue_size: int = 100_000
+    health_period_s: float = 1.0
+    task_file: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.out, str) or not self.out:
+            raise ConfigError("recorder.out", "a folder path", self.out)
+        for key in ("include", "exclude"):
+            v = getattr(self, key)
+            if not isinstance(v, list | tuple) or not all(isinstance(p, str) and p for p in v):
+                raise ConfigError(f"recorder.{key}", "a list of glob patterns", v)
+        if not self.include:
+            raise ConfigError("recorder.include", "at least one glob pattern", self.include)
+        for key in ("max_file_mb", "max_file_s", "flush_s", "health_period_s"):
+            v = getattr(self, key)
+            if not isinstance(v, int | float) or not 0 < v < float("inf"):
+                raise ConfigError(f"recorder.{key}", "a positive finite number", v)
+        if self.flush_s > 1.0:
+            raise ConfigError("recorder.flush_s", "at most 1.0 (s), the crash-loss bound", v)
+        for key in ("chunk_kib", "queue_size"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise ConfigError(f"recorder.{key}", "a positive integer", v)
+        if self.task_file and not Path(self.task_file).is_file():
+            raise ConfigError("recorder.task_file", "an existing task TOML file", self.task_file)
+
+
+register_section("recorder", Config)
+
+_STOP = object()
+
+
+class Recorder:
+    """Subscribes ``propid/<rig>/**`` on ``session`` and archives through an ArchiveWriter.
+
+    ``start()`` declares the subscriber and starts the writer thread; ``stop()`` undeclares
+    the subscriber, drains the queue and finishes the file (what SIGTERM does).  Clocks are
+    injectable: ``clock_ns`` stamps log times (UTC epoch ns), ``monotonic`` paces flushes.
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        session: object,
+        *,
+        clock_ns: Callable[[], int] = time.time_ns,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config
+        self.session = session
+        self.prefix = f"propid/{config.common.rig}/"
+        self._keep = topic_filter(config.include, config.exclude)
+        self._clock_ns = clock_ns
+        self._monotonic = monotonic
+        self._queue: queue.Queue = queue.Queue(maxsize=config.queue_size)
+        self.received = 0
+        self.filtered = 0
+        self.drops = 0
+        self.write_errors = 0
+        self.last_error = ""
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._subscriber: object | None = None
+        self.writer = ArchiveWriter(
+            config.out,
+            config.common.rig,
+            start_ns=clock_ns(),
+            max_bytes=int(config.max_file_mb * 2**20),
+            max_duration_ns=int(config.max_file_s * 1e9),
+            chunk_size=config.chunk_kib * 1024,
+            metadata=self._metadata(),
+        )
+
+    def _metadata(self) -> dict[str, str]:
+        meta = {"config": json.dumps(_plain(self.config), sort_keys=True)}
+        meta["task_file"] = self.config.task_file
+        meta["task_file_text"] = (
+            Path(self.config.task_file).read_text() if self.config.task_file else ""
+        )
+        return meta
+
+    # ---- Zenoh side: the callback only enqueues ----------------------------------------
+
+    def on_sample(self, sample: object) -> None:
+        """Zenoh subscriber callback: filter, copy the payload, enqueue; never blocks."""
+        key = str(sample.key_expr)  # type: ignore[attr-defined]
+        log_ns = self._clock_ns()
+        self.received += 1
+        if not self._keep(key[len(self.prefix) :] if key.startswith(self.prefix) else key):
+            self.filtered += 1
+            return
+        ts = getattr(sample, "timestamp", None)
+        pub_ns = _timestamp_ns(ts) if ts is not None else None
+        try:
+            data = sample.payload.to_bytes()  # type: ignore[attr-defined]
+            self._queue.put_nowait((key, data, log_ns, pub_ns))
+        except queue.Full:
+            with self._lock:
+                self.drops += 1
+
+    def enqueue(self, key: str, data: bytes, log_ns: int | None = None) -> bool:
+        """Transport-free entry (tests, benches): as the callback, False when dropped."""
+        try:
+            self._queue.put_nowait(
+                (key, data, self._clock_ns() if log_ns is None else log_ns, None)
+            )
+        except queue.Full:
+            with self._lock:
+                self.drops += 1
+            return False
+        return True
+
+    # ---- writer thread ------------------------------------------------------------------
+
+    def start(self, subscribe: bool = True) -> None:
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._thread.start()
+        if subscribe:
+            self._subscriber = self.session.declare_subscriber(  # type: ignore[attr-defined]
+                self.prefix + "**", self.on_sample
+            )
+
+    def stop(self) -> None:
+        """Stop receiving, write what is queued, finish the file (idempotent)."""
+        if self._subscriber is not None:
+            self._subscriber.undeclare()  # type: ignore[attr-defined]
+            self._subscriber = None
+        if self._thread is not None:
+            self._queue.put(_STOP)
+            self._thread.join()
+            self._thread = None
+        self.writer.close()
+
+    def _run(self) -> None:
+        flush_s = self.config.flush_s
+        next_flush = self._monotonic() + flush_s
+        dirty = False
+        while True:
+            try:
+                item = self._queue.get(timeout=max(0.0, next_flush - self._monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                self._queue.task_done()
+                break
+            if item is not None:
+                self._write(item)
+                self._queue.task_done()
+                dirty = True
+            now = self._monotonic()
+            if now >= next_flush:
+                if dirty:
+                    self._flush()
+                    dirty = False
+                next_flush = now + flush_s
+
+    def _write(self, item: tuple[str, bytes, int, int | None]) -> None:
+        try:
+            self.writer.write(item[0], item[1], item[2], item[3])
+        except Exception as exc:  # noqa: BLE001 - disk full, permissions: count, go on
+            self.write_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+
+    def _flush(self) -> None:
+        try:
+            self.writer.flush()
+        except Exception as exc:  # noqa: BLE001
+            self.write_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+
+    def wait_idle(self) -> None:
+        """Block until every message enqueued so far is written (tests, benches)."""
+        if self._thread is not None:
+            self._queue.join()
+
+    def health(self) -> dict[str, object]:
+        """Counts for the health message: received, written, drops, seq gaps, errors."""
+        w = self.writer.stats()
+        return {
+            "received": self.received,
+            "filtered": self.filtered,
+            "written": w["messages"],
+            "drops": self.drops,
+            "queued": self._queue.qsize(),
+            "seq_gaps": w["seq_gaps"],
+            "seq_gaps_by_key": w["seq_gaps_by_key"],
+            "seq_resets": w["seq_resets"],
+            "write_errors": self.write_errors,
+            "last_error": self.last_error,
+            "files": w["files"],
+            "current_file": w["current_file"],
+            "bytes_written": self.writer.bytes_written,
+        }
+
+
+def _timestamp_ns(ts: object) -> int | None:
+    """A Zenoh Timestamp as UTC epoch ns (None when not convertible)."""
+    try:
+        return int(ts.get_time().timestamp() * 1e9)  # type: ignore[attr-defined]
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def _plain(obj: object) -> object:
+    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
