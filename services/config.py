@@ -1,0 +1,473 @@
+"""Service configuration: one TOML file, defaults in code, env and command-line overrides.
+
+Precedence (lowest first): dataclass defaults < TOML file < environment variables
+``PROPID_<SECTION>_<KEY>`` < ``--set section.key=value`` < dedicated flags (``--rig`` ...).
+
+Every section is a dataclass with defaults, checked in ``__post_init__`` (ConfigError naming
+the key and the expected form). A service's config dataclass may declare a field ``common:
+CommonConfig``; the loader fills it from the ``[common]`` section, so ``main(config, session)``
+reaches the rig name as ``config.common.rig``.
+
+Example file (see deploy/propid.toml)::
+
+    [common]
+    rig = "rig1"
+    mode = "client"
+    connect = ["tcp/router.lab:7447"]
+
+    [controller]
+    speed = 1.0
+    trials = 1
+
+Override values are parsed as TOML values when they parse (``2.5``, ``true``,
+``["tcp/a:1", "tcp/b:2"]``) and otherwise taken as bare strings; a list of strings also
+accepts a comma-separated form (``tcp/a:1,tcp/b:2``).
+
+Other modules add their sections with :func:`register_section` (at import) or by listing a
+lazy ``"module:Class"`` reference in ``SECTIONS``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import os
+import re
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin
+
+import tomllib
+from propid.core.errors import ConfigError
+
+T = TypeVar("T")
+
+#: The loopback port of the embedded default (peer mode, scouting off). Distinct from
+#: zenohd's 7447 so a local router or other Zenoh applications never join by accident.
+DEFAULT_PORT = 7457
+
+#: Environment variable naming the config file when ``--config`` is not given.
+CONFIG_ENV = "PROPID_CONFIG"
+
+_RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def _check_endpoints(key: str, endpoints: list[str]) -> None:
+    for ep in endpoints:
+        if not isinstance(ep, str) or "/" not in ep or ep.startswith("/"):
+            raise ConfigError(key, "a list of Zenoh locators like 'tcp/host:port'", endpoints)
+
+
+@dataclass
+class CommonConfig:
+    """The ``[common]`` section every process reads.
+
+    ``mode`` "peer" with empty ``connect`` and ``listen`` is the embedded default: listen on
+    ``tcp/127.0.0.1:<port>`` (and an ephemeral loopback port) and connect to
+    ``tcp/127.0.0.1:<port>``, so processes on one machine find each other without a router
+    (services/session.py explains why this survives any process restarting). "client" connects
+    to the routers in ``connect`` (``tcp/127.0.0.1:<port>`` when empty).
+    ``zenoh_config`` optionally names a Zenoh JSON5 file used as the base configuration.
+    """
+
+    rig: str = "rig1"
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    port: int = DEFAULT_PORT
+    multicast_scouting: bool = False
+    zenoh_config: str = ""
+    log_level: str = "INFO"
+
+    def __post_init__(self) -> None:
+        if not _RIG_RE.match(self.rig):
+            raise ConfigError("common.rig", "letters, digits, '_' or '-' (a key chunk)", self.rig)
+        if self.mode not in ("peer", "client"):
+            raise ConfigError("common.mode", "'peer' or 'client'", self.mode)
+        _check_endpoints("common.connect", self.connect)
+        _check_endpoints("common.listen", self.listen)
+        if not 1 <= self.port <= 65535:
+            raise ConfigError("common.port", "a TCP port 1..65535", self.port)
+        self.log_level = str(self.log_level).upper()
+        if self.log_level not in _LOG_LEVELS:
+            raise ConfigError("common.log_level", f"one of {_LOG_LEVELS}", self.log_level)
+        if self.zenoh_config and not Path(self.zenoh_config).is_file():
+            raise ConfigError(
+                "common.zenoh_config", "an existing Zenoh JSON5 file", self.zenoh_config
+            )
+
+
+@dataclass
+class ControllerConfig:
+    """``[controller]``: the simulated controller (services/controller.py).
+
+    ``speed`` is the simulated-time rate relative to wall time (2.0 = twice real time) or
+    "max" (as fast as subscribers take the data: reliable + BLOCK publishers). ``trials`` runs
+    that many trials one after another (0 = forever), ``pause_s`` of wall time apart; trial k
+    uses seed ``seed + k``. ``block`` is the number of 10 kHz steps per raw block.
+    """
+
+    common: CommonConfig = field(default_factory=CommonConfig)
+    seed: int = 0
+    randomise: bool = False
+    speed: float | Literal["max"] = 1.0
+    block: int = 100
+    trials: int = 1
+    pause_s: float = 1.0
+    truth: bool = True
+    max_trial_s: float = 600.0
+    health_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.speed != "max" and not (
+            isinstance(self.speed, (int, float)) and math.isfinite(self.speed) and self.speed > 0
+        ):
+            raise ConfigError("controller.speed", "a positive number or 'max'", self.speed)
+        if not 1 <= self.block <= 100_000:
+            raise ConfigError(
+                "controller.block", "an integer 1..100000 (steps per block)", self.block
+            )
+        if self.trials < 0:
+            raise ConfigError("controller.trials", "an integer >= 0 (0 = forever)", self.trials)
+        for name in ("pause_s", "max_trial_s", "health_period_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"controller.{name}", "a finite number >= 0 (seconds)", v)
+        if self.health_period_s <= 0:
+            raise ConfigError("controller.health_period_s", "a positive number (s)", 0)
+
+
+#: Section name → dataclass, or a lazy "module:attr" reference resolved when the section is
+#: loaded or validated. Sections reserved here but not yet implemented map to None: their
+#: tables are accepted unvalidated until their dataclass is registered.
+SECTIONS: dict[str, type | str | None] = {
+    "common": CommonConfig,
+    "controller": ControllerConfig,
+    "decimator": None,
+    "segmenter": None,
+    "recorder": None,
+    "replay": None,
+    "identify": None,
+    "query": None,
+    "status": None,
+    "up": None,
+    "demo": None,
+}
+
+
+def register_section(name: str, cls: type) -> type:
+    """Register (or replace) the dataclass of section ``name``; returns ``cls``."""
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"section {name!r}: {cls!r} is not a dataclass")
+    SECTIONS[name] = cls
+    return cls
+
+
+def section_class(name: str) -> type | None:
+    """The dataclass of a section (resolving lazy references), None if reserved only."""
+    if name not in SECTIONS:
+        raise ConfigError(name, f"a section among {sorted(SECTIONS)}", name)
+    ref = SECTIONS[name]
+    if isinstance(ref, str):
+        module, _, attr = ref.partition(":")
+        try:
+            ref = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError):
+            return None
+        SECTIONS[name] = ref
+    return ref
+
+
+# ---------------------------------------------------------------------------- raw sources
+
+
+def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse a TOML config file; ConfigError (key 'config') when unreadable or invalid."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError("config", "an existing TOML file", str(p)) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("config", f"valid TOML ({e})", str(p)) from None
+    for name, table in data.items():
+        if not isinstance(table, dict):
+            raise ConfigError(name, "a [section] table", table)
+    return data
+
+
+def _parse_text(text: str) -> Any:
+    """A TOML value if ``text`` parses as one, else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _put(tree: dict[str, Any], dotted: list[str], value: Any) -> None:
+    node = tree
+    for part in dotted[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(".".join(dotted), "a key inside a table", value)
+    node[dotted[-1]] = value
+
+
+def parse_sets(items: Iterable[str]) -> dict[str, Any]:
+    """``["section.key=value", ...]`` → nested dict (values parsed as TOML when possible)."""
+    tree: dict[str, Any] = {}
+    for item in items:
+        path, sep, text = item.partition("=")
+        dotted = path.strip().split(".")
+        if not sep or len(dotted) < 2 or not all(dotted):
+            raise ConfigError(item, "--set section.key=value", item)
+        _put(tree, dotted, _parse_text(text.strip()))
+    return tree
+
+
+def _fields_of(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init}
+
+
+def _env_key(section_cls: type, rest: list[str]) -> list[str] | None:
+    """Map upper-case env tokens to a field path of ``section_cls`` (nested dataclasses)."""
+    fields_ = _fields_of(section_cls)
+    for i in range(len(rest), 0, -1):
+        name = "_".join(rest[:i]).lower()
+        if name not in fields_:
+            continue
+        if i == len(rest):
+            return [name]
+        sub = fields_[name]
+        if dataclasses.is_dataclass(sub):
+            tail = _env_key(sub, rest[i:])
+            if tail is not None:
+                return [name, *tail]
+    return None
+
+
+def parse_env(env: Mapping[str, str]) -> dict[str, Any]:
+    """``PROPID_<SECTION>_<KEY>=value`` → nested dict. Variables whose section is not a
+    known section are ignored (e.g. PROPID_CONFIG); an unknown key in a known, implemented
+    section raises ConfigError."""
+    tree: dict[str, Any] = {}
+    names = sorted(SECTIONS, key=len, reverse=True)
+    for var, text in env.items():
+        if not var.startswith("PROPID_") or var == CONFIG_ENV:
+            continue
+        tokens = var[len("PROPID_") :].split("_")
+        for name in names:
+            n = len(name.split("_"))
+            if [t.lower() for t in tokens[:n]] != name.split("_") or len(tokens) <= n:
+                continue
+            cls = section_class(name)
+            if cls is None:
+                path = ["_".join(tokens[n:]).lower()]
+            else:
+                path = _env_key(cls, tokens[n:])
+                if path is None:
+                    raise ConfigError(var, f"a key of [{name}]: {sorted(_fields_of(cls))}", text)
+            _put(tree, [name, *path], _parse_text(text))
+            break
+    return tree
+
+
+def merge(*trees: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep-merge nested dicts, later ones winning."""
+    out: dict[str, Any] = {}
+    for tree in trees:
+        for k, v in tree.items():
+            if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+                out[k] = merge(out[k], v)
+            elif isinstance(v, Mapping):
+                out[k] = merge(v)
+            else:
+                out[k] = v
+    return out
+
+
+# ---------------------------------------------------------------------------- typing
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return " or ".join(repr(a) for a in get_args(tp))
+    if origin in (list, tuple):
+        args = get_args(tp)
+        return f"a list of {_type_name(args[0])}" if args else "a list"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if tp is type(None):
+        return "none"
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(key: str, tp: Any, value: Any) -> Any:
+    """Check (and gently convert) ``value`` against the annotation ``tp``."""
+    origin = get_origin(tp)
+    bad = ConfigError(key, _type_name(tp), value)
+    if origin in (typing.Union, types.UnionType):
+        args = get_args(tp)
+        if type(None) in args and (value is None or value in ("", "none", "None")):
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(key, a, value)
+            except ConfigError:
+                pass
+        raise bad
+    if origin is Literal:
+        if value in get_args(tp):
+            return value
+        raise bad
+    if origin in (list, tuple):
+        (inner, *_) = get_args(tp) or (Any,)
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        items = [_coerce(key, inner, v) for v in value]
+        return tuple(items) if origin is tuple else items
+    if tp is Any:
+        return value
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1"):
+            return True
+        if isinstance(value, str) and value.lower() in ("false", "no", "off", "0"):
+            return False
+        raise bad
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise bad
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not math.isfinite(value):
+                raise ConfigError(key, "a finite number", value)
+            return float(value)
+        raise bad
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise bad
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(key, f"a table of {tp.__name__} keys", value)
+        return build(tp, value, prefix=key)
+    if isinstance(tp, type) and isinstance(value, tp):
+        return value
+    raise bad
+
+
+def build(cls: type[T], table: Mapping[str, Any], prefix: str = "") -> T:
+    """Construct dataclass ``cls`` from a (possibly partial) table, type-checking every key;
+    unknown keys and wrong types raise ConfigError naming ``prefix.key``."""
+    fields_ = _fields_of(cls)
+    kwargs: dict[str, Any] = {}
+    for k, v in table.items():
+        full = f"{prefix}.{k}" if prefix else k
+        if k not in fields_:
+            raise ConfigError(full, f"a key among {sorted(fields_)}", v)
+        kwargs[k] = _coerce(full, fields_[k], v)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise ConfigError(prefix or cls.__name__, f"valid values ({e})", dict(table)) from None
+
+
+def validate(tree: Mapping[str, Any]) -> None:
+    """Check every section of a merged tree: unknown sections, unknown keys, wrong types."""
+    for name, table in tree.items():
+        if name not in SECTIONS:
+            raise ConfigError(name, f"a section among {sorted(SECTIONS)}", "[" + name + "]")
+        if not isinstance(table, Mapping):
+            raise ConfigError(name, "a [section] table", table)
+        cls = section_class(name)
+        if cls is not None:
+            build(cls, _without_common(cls, table), prefix=name)
+
+
+def _without_common(cls: type, table: Mapping[str, Any]) -> Mapping[str, Any]:
+    return {k: v for k, v in table.items() if not (k == "common" and "common" in _fields_of(cls))}
+
+
+# ---------------------------------------------------------------------------- entry point
+
+
+def load_tree(
+    path: str | os.PathLike[str] | None = None,
+    *,
+    env: Mapping[str, str] | None = None,
+    sets: Iterable[str] = (),
+    overrides: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The merged, validated raw tree (file < env < --set < overrides)."""
+    env = os.environ if env is None else env
+    if path is None and env.get(CONFIG_ENV):
+        path = env[CONFIG_ENV]
+    file_tree = read_toml(path) if path is not None else {}
+    tree = merge(file_tree, parse_env(env), parse_sets(sets), overrides or {})
+    validate(tree)
+    return tree
+
+
+def load(
+    cls: type[T],
+    section: str,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    env: Mapping[str, str] | None = None,
+    sets: Iterable[str] = (),
+    overrides: Mapping[str, Any] | None = None,
+) -> T:
+    """Load the config of one service: section ``section`` as dataclass ``cls``, with its
+    ``common`` field (if it has one) filled from ``[common]``.
+
+    ``overrides`` is a nested dict applied last (the CLI's dedicated flags), e.g.
+    ``{"common": {"rig": "rig2"}}``. The whole file is validated, not only this section.
+    """
+    tree = load_tree(path, env=env, sets=sets, overrides=overrides)
+    table = dict(tree.get(section, {}))
+    if "common" in _fields_of(cls):
+        table["common"] = build(CommonConfig, tree.get("common", {}), prefix="common")
+    return build(cls, table, prefix=section)
+
+
+def load_common(
+    path: str | os.PathLike[str] | None = None,
+    *,
+    env: Mapping[str, str] | None = None,
+    sets: Iterable[str] = (),
+    overrides: Mapping[str, Any] | None = None,
+) -> CommonConfig:
+    """Only the ``[common]`` section (e.g. for ``propid query`` or ``status``)."""
+    return load(CommonConfig, "common", path, env=env, sets=sets, overrides=overrides)
+
+
+def as_dict(config: Any) -> dict[str, Any]:
+    """A dataclass config as plain data (for metadata records, ``--print-config``)."""
+    return dataclasses.asdict(config)

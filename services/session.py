@@ -1,0 +1,147 @@
+"""Zenoh session setup, key names and publisher helpers.
+
+Embedded default (``mode = "peer"``, no ``connect``/``listen`` given): every process
+
+* tries to listen on the well-known loopback endpoint ``tcp/127.0.0.1:<port>`` (default
+  ``DEFAULT_PORT`` = 7457; failure to bind is tolerated: someone else holds it),
+* also listens on an ephemeral loopback port ``tcp/127.0.0.1:0`` of its own,
+* connects to ``tcp/127.0.0.1:<port>``, retrying forever in the background (every 0.1 s
+  doubling up to 1 s),
+* has multicast scouting off; gossip scouting (on by default) tells each peer the other
+  peers' own endpoints, so they connect directly: a full mesh, no router.
+
+Whichever process binds the well-known port first is only the rendezvous point. When it
+dies, the others keep their direct links, and the next process to start (or the same one
+restarted) binds the port and the rest reconnect to it within ~1 s, so a restart of any one
+process recovers. A process started while nobody holds the port binds it itself.
+
+Lab network: ``mode = "client"`` with ``connect = ["tcp/router:7447", ...]`` (zenohd routers,
+deploy/), or ``mode = "peer"`` with explicit ``connect``/``listen`` endpoints; then exactly
+those are used. ``common.zenoh_config`` names a JSON5 Zenoh config used as the base.
+
+Opening never blocks on the network beyond ~0.5 s: the peer connector keeps retrying.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import zenoh
+
+from .config import CommonConfig
+
+#: Key suffixes under ``propid/<rig>/`` (DESIGN.md).
+RAW = "teleop/raw"
+SAMPLE = "teleop/sample"
+TRUTH = "sim/truth"
+STATE = "ident/state"
+ESTIMATES = "ident/estimates"
+EVENTS = "ident/events"
+TASK = "ident/task"
+HEALTH = "health"  # health/<process>
+ALIVE = "alive"  # alive/<process> (liveliness tokens)
+
+_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
+def key(rig: str, suffix: str) -> str:
+    """``propid/<rig>/<suffix>``, e.g. ``key("rig1", RAW)`` → ``propid/rig1/teleop/raw``."""
+    return f"propid/{rig}/{suffix.strip('/')}"
+
+
+def prefix(rig: str) -> str:
+    """``propid/<rig>``: the rig's key prefix (``prefix(rig) + "/**"`` matches all of it)."""
+    return f"propid/{rig}"
+
+
+def suffix_of(rig: str, key_expr: str | zenoh.KeyExpr) -> str:
+    """Inverse of :func:`key`: the suffix of ``key_expr`` under the rig (or the whole key)."""
+    k = str(key_expr)
+    p = prefix(rig) + "/"
+    return k[len(p) :] if k.startswith(p) else k
+
+
+def loopback_endpoint(port: int) -> str:
+    """The well-known loopback locator of the embedded default."""
+    return f"tcp/127.0.0.1:{port}"
+
+
+def zenoh_settings(common: CommonConfig) -> dict[str, Any]:
+    """The Zenoh config entries (path → value) propid sets for ``common``.
+
+    Exposed for tests and ``propid status --verbose``; :func:`zenoh_config` applies them.
+    """
+    s: dict[str, Any] = {
+        "mode": common.mode,
+        "scouting/multicast/enabled": common.multicast_scouting,
+    }
+    well_known = loopback_endpoint(common.port)
+    if common.mode == "peer":
+        embedded = not common.connect and not common.listen
+        listen = [well_known, "tcp/127.0.0.1:0"] if embedded else list(common.listen)
+        connect = [well_known] if embedded else list(common.connect)
+        s["listen/endpoints"] = listen
+        s["listen/exit_on_failure"] = not embedded
+        s["listen/timeout_ms"] = 0
+    else:
+        connect = list(common.connect) or [well_known]
+        if common.listen:
+            s["listen/endpoints"] = list(common.listen)
+    s["connect/endpoints"] = connect
+    if common.mode == "peer":
+        # retry forever in the background; never fail the open on a missing peer
+        s["connect/timeout_ms"] = -1
+        s["connect/exit_on_failure"] = False
+        s["connect/retry"] = dict(_RETRY)
+    else:
+        # a client needs its router: wait up to 10 s at open, then fail with a clear error
+        s["connect/timeout_ms"] = 10_000
+        s["connect/exit_on_failure"] = True
+    return s
+
+
+def zenoh_config(common: CommonConfig) -> zenoh.Config:
+    """A ``zenoh.Config`` for ``common`` (based on ``common.zenoh_config`` if given)."""
+    conf = zenoh.Config.from_file(common.zenoh_config) if common.zenoh_config else zenoh.Config()
+    settings = zenoh_settings(common)
+    if common.zenoh_config:
+        # the file decides everything the user did not set explicitly
+        explicit = {"mode"}
+        if common.connect or common.mode == "client":
+            explicit |= {k for k in settings if k.startswith("connect/")}
+        if common.listen:
+            explicit |= {k for k in settings if k.startswith("listen/")}
+        settings = {k: v for k, v in settings.items() if k in explicit}
+    for path, value in settings.items():
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def open_session(common: CommonConfig) -> zenoh.Session:
+    """Open a session for ``common``; use it as a context manager (``with open_session(c) as
+    s:``) or close it explicitly: an unclosed session can hang interpreter exit."""
+    return zenoh.open(zenoh_config(common))
+
+
+def declare_publisher(
+    session: zenoh.Session,
+    key_expr: str,
+    *,
+    lossless: bool = True,
+    express: bool = False,
+    priority: zenoh.Priority | None = None,
+) -> zenoh.Publisher:
+    """A JSON publisher. ``lossless`` (default): reliable transport with congestion control
+    BLOCK (a slow receiver slows the publisher; after ~5 s the transport is closed) for data
+    that must not be lost. ``lossless=False``: best effort with DROP (health and the like)."""
+    return session.declare_publisher(
+        key_expr,
+        encoding=zenoh.Encoding.APPLICATION_JSON,
+        congestion_control=(
+            zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+        ),
+        reliability=zenoh.Reliability.RELIABLE if lossless else zenoh.Reliability.BEST_EFFORT,
+        express=express,
+        priority=priority,
+    )
