@@ -1,0 +1,262 @@
+"""Combined estimates over all accepted samples, with covariance (paper §III-A steps 5–6).
+
+:class:`LSAccumulator` is recursive least squares in square-root form: each accepted row
+[φ | τ, ∂τ/∂q] is rotated into an upper-triangular R with Givens rotations (O(p²) per row,
+plain floats), so the solution is *exactly* the batch least-squares solution over all rows
+(no forgetting, no prior — the constant-state Kalman filter's limit without its prior), and
+it stays sound on ill-conditioned rows where normal equations would square the condition.
+
+Substitution (step 6): a subtask's rows use the earlier properties q frozen at entry; the
+extra right-hand sides ∂τ/∂q give ∂θ̂/∂q = R⁻¹ Qᵀ ∂τ/∂q, so the estimate can be moved to the
+latest q (exact when τ is linear in q) and the earlier estimates' uncertainty propagates into
+later properties (delta method). :func:`combine` builds all properties this way.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from .properties import Contact
+from .regressors import DERIVED, MODELS
+from .task import TaskDecomposition
+
+
+class LSAccumulator:
+    """Exact recursive least squares τ = φ·θ over every row added (Givens QR update)."""
+
+    __slots__ = ("p", "m", "q0", "r", "z", "rss", "n")
+
+    def __init__(self, p: int, q0: Sequence[float] = ()) -> None:
+        self.p = p
+        self.m = len(q0)
+        self.q0 = tuple(float(v) for v in q0)
+        self.r = [[0.0] * p for _ in range(p)]
+        self.z = [[0.0] * (1 + self.m) for _ in range(p)]
+        self.rss = 0.0
+        self.n = 0
+
+    def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
+        """Rotate one row into the factor; its left-over right-hand side adds to SS_res."""
+        row = list(phi)
+        rhs = [tau, *dtau]
+        r, z, k1 = self.r, self.z, 1 + self.m
+        for i in range(self.p):
+            xi = row[i]
+            if xi == 0.0:
+                continue
+            ri = r[i]
+            rii = ri[i]
+            h = math.hypot(rii, xi)
+            c, s = rii / h, xi / h
+            ri[i] = h
+            for j in range(i + 1, self.p):
+                a, b = ri[j], row[j]
+                ri[j] = c * a + s * b
+                row[j] = c * b - s * a
+            zi = z[i]
+            for k in range(k1):
+                a, b = zi[k], rhs[k]
+                zi[k] = c * a + s * b
+                rhs[k] = c * b - s * a
+        self.rss += rhs[0] * rhs[0]
+        self.n += 1
+
+    def _z_at(self, q: Sequence[float] | None) -> list[float]:
+        """Qᵀτ moved to the properties q (τ linear in q: exact)."""
+        if q is None or self.m == 0:
+            return [zi[0] for zi in self.z]
+        dq = [float(a) - b for a, b in zip(q, self.q0, strict=True)]
+        return [zi[0] + sum(zi[k + 1] * dq[k] for k in range(self.m)) for zi in self.z]
+
+    def solve(self, q: Sequence[float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(θ̂, Cov θ̂ = s²(RᵀR)⁻¹ with s² = SS_res/(n−p), ∂θ̂/∂q); raises ValueError if
+        rank-deficient or n ≤ p."""
+        r = np.array(self.r)
+        d = np.abs(np.diag(r))
+        if self.n <= self.p or not np.all(d > 1e-12 * max(float(d.max()), 1e-300)):
+            raise ValueError("rank-deficient or too few rows")
+        z = np.array(self._z_at(q))
+        theta = _back(r, z)
+        rinv = _back(r, np.eye(self.p))
+        s2 = self.rss / (self.n - self.p)
+        cov = s2 * (rinv @ rinv.T)
+        dq = np.zeros((self.p, 0))
+        if self.m:
+            dq = _back(r, np.array([zi[1:] for zi in self.z]))
+        return theta, cov, dq
+
+    def merged(self, others: Sequence[LSAccumulator], q: Sequence[float]) -> LSAccumulator:
+        """One accumulator over self's and others' rows, all moved to properties q (exact
+        stacked least squares when τ is linear in q)."""
+        out = LSAccumulator(self.p, q)
+        for acc in (self, *others):
+            z = acc._z_at(q)
+            for i in range(acc.p):
+                out.add(acc.r[i], z[i], acc.z[i][1:])
+            out.n += acc.n - acc.p
+            out.rss += acc.rss
+        return out
+
+
+def _back(r: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve R x = b for upper-triangular R (b a vector or a matrix)."""
+    from scipy.linalg import solve_triangular
+
+    return solve_triangular(r, b, lower=False)
+
+
+@dataclass(frozen=True)
+class PropertyEstimate:
+    """One property's combined estimate (SI), its std and where it came from."""
+
+    value: float
+    std: float
+    n: int
+    subtask: str
+    attempts: int
+
+
+@dataclass
+class Estimates:
+    """Every identified property; ``to_dict()`` → ``{KEY: {"value", "std", ...}}`` (SI)."""
+
+    properties: dict[str, PropertyEstimate] = field(default_factory=dict)
+    dropped_attempts: int = 0
+
+    def values(self) -> dict[str, float]:
+        return {k: v.value for k, v in self.properties.items()}
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {
+            k: {
+                "value": e.value,
+                "std": e.std,
+                "n": e.n,
+                "subtask": e.subtask,
+                "attempts": e.attempts,
+            }
+            for k, e in self.properties.items()
+        }
+
+
+def _jac(f: Any, x: np.ndarray, *args: Any) -> np.ndarray:
+    """Central-difference Jacobian of a tuple-valued f(x, *args), shape (len f, len x)."""
+    f0 = np.asarray(f(tuple(x), *args), dtype=float)
+    jac = np.zeros((f0.size, x.size))
+    for i in range(x.size):
+        h = 1e-6 * max(abs(float(x[i])), 1e-3)
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        jac[:, i] = (np.asarray(f(tuple(xp), *args)) - np.asarray(f(tuple(xm), *args))) / (2 * h)
+    return jac
+
+
+def pool(
+    attempts: Sequence[LSAccumulator], q: Sequence[float], consistency_prob: float
+) -> tuple[LSAccumulator | None, int, int]:
+    """Pool the attempts' accumulators that agree with the latest solvable one.
+
+    Working back from the latest attempt, an earlier attempt is merged when its estimate is
+    consistent (Mahalanobis d² ≤ χ²_p quantile at 1 − consistency_prob), else dropped.
+    Returns (pooled, n_used, n_dropped).
+    """
+    usable = []
+    for acc in attempts:
+        try:
+            acc.solve(q)
+        except ValueError:
+            continue
+        usable.append(acc)
+    if not usable:
+        return None, 0, 0
+    pooled = usable[-1]
+    used, dropped = 1, 0
+    for acc in reversed(usable[:-1]):
+        t1, c1, _ = pooled.solve(q)
+        t2, c2, _ = acc.solve(q)
+        d = t1 - t2
+        try:
+            d2 = float(d @ np.linalg.solve(c1 + c2, d))
+        except np.linalg.LinAlgError:
+            d2 = math.inf if np.any(d != 0) else 0.0
+        if d2 <= chi2.ppf(1.0 - consistency_prob, pooled.p) or not np.any(d):
+            pooled = pooled.merged([acc], q)
+            used += 1
+        else:
+            dropped += 1
+    return pooled, used, dropped
+
+
+def combine(
+    task: TaskDecomposition,
+    accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
+    consistency_prob: float = 1e-3,
+) -> Estimates:
+    """All properties from the subtasks' accumulators, in task order, with substitution and
+    first-order propagation of the earlier estimates' uncertainty (MODEL.md, step 6)."""
+    val: dict[str, float] = {}
+    sens: dict[str, dict[tuple[int, Contact], np.ndarray]] = {}
+    cov_src: dict[tuple[int, Contact], np.ndarray] = {}
+    out = Estimates()
+    for spec in task.subtasks:
+        for c in spec.fitted:
+            model = MODELS[c]
+            accs = accumulators.get((spec.index, c), ())
+            if not accs or any(k not in val for k in model.needs):
+                continue
+            q = tuple(val[k] for k in model.needs)
+            pooled, used, dropped = pool(accs, q, consistency_prob)
+            out.dropped_attempts += dropped
+            if pooled is None:
+                continue
+            theta, cov, dth_dq = pooled.solve(q)
+            src = (spec.index, c)
+            cov_src[src] = cov
+            assert model.to_props is not None
+            props = model.to_props(tuple(theta), q)
+            fp = model.to_props
+            jt = _jac(fp, theta, q)
+            qa = np.array(q, dtype=float)
+            jq = _jac(lambda qq, t, f=fp: f(t, qq), qa, tuple(theta)) if q else None
+            for i, key in enumerate(model.estimates):
+                s = {src: jt[i].copy()}
+                if q:
+                    # d prop = (Jθ ∂θ̂/∂q + Jq) dq, dq = Σ_src S_q[src] ε_src
+                    g = jt[i] @ dth_dq + jq[i]
+                    for j, k in enumerate(model.needs):
+                        for sk, row in sens[k].items():
+                            s[sk] = s.get(sk, 0.0) + g[j] * row
+                val[key] = float(props[i])
+                sens[key] = s
+                out.properties[key] = PropertyEstimate(
+                    float(props[i]), 0.0, pooled.n, spec.name, used
+                )
+        for key in spec.estimates:
+            if key not in DERIVED or key in val:
+                continue
+            inputs, fn = DERIVED[key]
+            if any(k not in val for k in inputs):
+                continue
+            x = np.array([val[k] for k in inputs])
+            jx = _jac(lambda t, f=fn: (f(*t),), x)[0]
+            s: dict[tuple[int, Contact], np.ndarray] = {}
+            for j, k in enumerate(inputs):
+                for sk, row in sens[k].items():
+                    s[sk] = s.get(sk, 0.0) + jx[j] * row
+            val[key] = float(fn(*x))
+            sens[key] = s
+            base = out.properties[inputs[0]]
+            out.properties[key] = PropertyEstimate(val[key], 0.0, base.n, spec.name, base.attempts)
+    for key, e in out.properties.items():
+        var = sum(float(row @ cov_src[sk] @ row) for sk, row in sens[key].items())
+        out.properties[key] = PropertyEstimate(
+            e.value, math.sqrt(max(var, 0.0)), e.n, e.subtask, e.attempts
+        )
+    return out
