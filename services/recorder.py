@@ -372,7 +372,10 @@ class Recorder:
         self.drops = 0
         self.write_errors = 0
         self.last_error = ""
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # writer state (writer thread vs health())
+        self._count_lock = threading.Lock()  # callback counters
+        self._flushed = threading.Condition()
+        self.flushed_messages = 0  # messages written when the last chunk was ended
         self._thread: threading.Thread | None = None
         self._subscriber: object | None = None
         self.writer = ArchiveWriter(
@@ -399,30 +402,31 @@ class Recorder:
         """Zenoh subscriber callback: filter, copy the payload, enqueue; never blocks."""
         key = str(sample.key_expr)  # type: ignore[attr-defined]
         log_ns = self._clock_ns()
-        self.received += 1
-        if not self._keep(key[len(self.prefix) :] if key.startswith(self.prefix) else key):
-            self.filtered += 1
+        rel = key[len(self.prefix) :] if key.startswith(self.prefix) else key
+        if not self._keep(rel):
+            with self._count_lock:
+                self.received += 1
+                self.filtered += 1
             return
         ts = getattr(sample, "timestamp", None)
         pub_ns = _timestamp_ns(ts) if ts is not None else None
-        try:
-            data = sample.payload.to_bytes()  # type: ignore[attr-defined]
-            self._queue.put_nowait((key, data, log_ns, pub_ns))
-        except queue.Full:
-            with self._lock:
-                self.drops += 1
+        data = sample.payload.to_bytes()  # type: ignore[attr-defined]
+        self._put(key, data, log_ns, pub_ns)
 
     def enqueue(self, key: str, data: bytes, log_ns: int | None = None) -> bool:
-        """Transport-free entry (tests, benches): as the callback, False when dropped."""
+        """Transport-free entry (tests, benches): as the callback; False when dropped."""
+        return self._put(key, data, self._clock_ns() if log_ns is None else log_ns, None)
+
+    def _put(self, key: str, data: bytes, log_ns: int, pub_ns: int | None) -> bool:
         try:
-            self._queue.put_nowait(
-                (key, data, self._clock_ns() if log_ns is None else log_ns, None)
-            )
+            self._queue.put_nowait((key, data, log_ns, pub_ns))
+            ok = True
         except queue.Full:
-            with self._lock:
-                self.drops += 1
-            return False
-        return True
+            ok = False
+        with self._count_lock:  # never held for more than a few instructions
+            self.received += 1
+            self.drops += not ok
+        return ok
 
     # ---- writer thread ------------------------------------------------------------------
 
@@ -470,17 +474,28 @@ class Recorder:
 
     def _write(self, item: tuple[str, bytes, int, int | None]) -> None:
         try:
-            self.writer.write(item[0], item[1], item[2], item[3])
+            with self._lock:
+                self.writer.write(item[0], item[1], item[2], item[3])
         except Exception as exc:  # noqa: BLE001 - disk full, permissions: count, go on
             self.write_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
 
     def _flush(self) -> None:
         try:
-            self.writer.flush()
+            with self._lock:
+                self.writer.flush()
         except Exception as exc:  # noqa: BLE001
             self.write_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
+            return
+        with self._flushed:
+            self.flushed_messages = self.writer.messages
+            self._flushed.notify_all()
+
+    def wait_flushed(self, messages: int, timeout: float) -> bool:
+        """Block until at least ``messages`` messages are on disk in ended chunks (tests)."""
+        with self._flushed:
+            return self._flushed.wait_for(lambda: self.flushed_messages >= messages, timeout)
 
     def wait_idle(self) -> None:
         """Block until every message enqueued so far is written (tests, benches)."""
@@ -489,7 +504,9 @@ class Recorder:
 
     def health(self) -> dict[str, object]:
         """Counts for the health message: received, written, drops, seq gaps, errors."""
-        w = self.writer.stats()
+        with self._lock:
+            w = self.writer.stats()
+            nbytes = self.writer.bytes_written
         return {
             "received": self.received,
             "filtered": self.filtered,
@@ -503,7 +520,7 @@ class Recorder:
             "last_error": self.last_error,
             "files": w["files"],
             "current_file": w["current_file"],
-            "bytes_written": self.writer.bytes_written,
+            "bytes_written": nbytes,
         }
 
 

@@ -173,7 +173,7 @@ class _Publishers:
 
     def _wait_match(self, pub: Any) -> None:
         deadline = time.monotonic() + self.wait_match_s
-        while not pub.matching_status and time.monotonic() < deadline:
+        while not pub.matching_status.matching and time.monotonic() < deadline:
             if self.stop.wait(0.005):
                 return
 
