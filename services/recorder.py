@@ -60,18 +60,13 @@ def schema_name_for(topic: str) -> str:
 
 
 def _load_schema_bytes(name: str) -> bytes | None:
-    """The JSON Schema text of ``name`` from ``propid.schemas``, None when unavailable."""
+    """The exact text of ``schemas/<name>.schema.json``, None when there is none."""
+    from propid.schemas import schema_text
+
     try:
-        from propid.schemas import load_schema
-    except ImportError:
+        return schema_text(name).encode("utf-8")
+    except (KeyError, OSError):
         return None
-    try:
-        schema = load_schema(name)
-    except Exception:  # noqa: BLE001 - a missing schema file: record without schema
-        return None
-    if isinstance(schema, bytes | str):
-        return schema.encode() if isinstance(schema, str) else schema
-    return json.dumps(schema, separators=(",", ":")).encode()
 
 
 def utc_stamp(ns: int) -> str:

@@ -291,7 +291,7 @@ def samples_from_archive(
             if source == "sample":
                 yield codec.decode_sample(m.data)
             else:
-                yield from decimator.update(codec.decode_raw(m.data))
+                yield from decimator.update(codec.decode_raw_block(m.data))
         except (MessageError, ValueError, TypeError, KeyError) as exc:
             if errors is not None:
                 errors.append(f"{m.topic} at {m.log_time_ns}: {exc}")
@@ -306,7 +306,7 @@ def truth_from_archive(paths: Iterable[Path | str], *, rig: str | None = None) -
         if not _topic_matches(m.topic, _session.TRUTH, rig):
             continue
         try:
-            return codec.decode_truth(m.data).geometry
+            return codec.decode_truth_block(m.data).geometry
         except (MessageError, ValueError, TypeError, KeyError):
             continue
     return None
