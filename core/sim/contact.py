@@ -245,9 +245,12 @@ def _hole_corner(
     pl = xt + hw
     pr = hw - xt
     pb = yt + ln
-    if pl <= pr and pl <= pb:
+    # Corner-on-corner tie-break: the bottom face wins only when clearly nearer (2×), so a
+    # peg corner passing over a hole corner slides in along its side instead of jamming on
+    # a penalty artefact.
+    if pl <= pr and pl <= 2.0 * pb:
         nu, nv, edge, pen = -cp, -sp, 1, pl  # outward normal of the left side
-    elif pr <= pb:
+    elif pr <= 2.0 * pb:
         nu, nv, edge, pen = cp, sp, 2, pr
     else:
         nu, nv, edge, pen = sp, -cp, 3, pb

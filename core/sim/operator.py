@@ -282,6 +282,10 @@ class SimOperator:
             if not p["straight"]:
                 ramp = min(1.0, tau / 0.3)
                 psi += ramp * self.rock_amp * math.sin(2.0 * math.pi * self.rock_freq * tau)
+            if cu > 0.0:  # past the edge: tip in, tilting more, the left side onto H_l
+                a = min(1.0, cu / 0.003)
+                psi += 0.5 * a * max(0.0, self.insert_psi - psi)
+                return self._on_corner(psi, min(cu / math.sin(psi), 0.005), press)
             return self._c_left_target(cu, -press, psi)
         if ph == "retract":
             s1 = smoothstep(tau / 0.4)
@@ -298,8 +302,7 @@ class SimOperator:
             psi = p["psi"] + (self.insert_psi - p["psi"]) * s
             psi += 2.0 * _DEG * math.sin(math.pi * s) * math.sin(2.0 * math.pi * 0.8 * tau)
             dd = p["d"] + (wall_depth(g, self.insert_psi) + 0.0015 - p["d"]) * s
-            tu, tv = tip_for(0.0, 0.0, psi, -hw, dd - g.peg_length)
-            return tu - press * math.cos(psi), tv - press * math.sin(psi), psi
+            return self._on_corner(psi, dd, press)
         if ph == "insert_two":
             s = smoothstep(tau / d["insert_two"])
             psi = p["psi"] + (self.seat_psi - 0.5 * _DEG - p["psi"]) * s
@@ -316,6 +319,12 @@ class SimOperator:
             s = smoothstep(tau / d["lift"])
             return p["tu"] - 0.5 * press * s, p["tv"] + (0.035 + press) * s, p["psi"]
         return self.frame.to_table(self._last[0], self._last[1]) + (self._last[2],)
+
+    def _on_corner(self, psi: float, dd: float, press: float) -> tuple[float, float, float]:
+        """Left side on H_l at dd from the bottom, pressed into the corner and down."""
+        g = self.geometry
+        tu, tv = tip_for(0.0, 0.0, psi, -0.5 * g.peg_width, dd - g.peg_length)
+        return tu - 0.5 * press * math.cos(psi), tv - press * (0.5 * math.sin(psi) + 0.7), psi
 
     def _seated(self, psi: float, press: float) -> tuple[float, float, float]:
         g = self.geometry
