@@ -11,7 +11,6 @@ BLOCK, so nothing is dropped).  ``samples_from_archive`` is the offline path of
 from __future__ import annotations
 
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -26,7 +25,7 @@ from propid.core.sample import Sample
 from . import session as _session
 from .archive import ArchivedMessage, archive_files, iter_messages
 from .config import CommonConfig, register_section
-from .recorder import relative_topic, topic_filter
+from .recorder import install_stop_signals, relative_topic, topic_filter
 
 
 @dataclass
@@ -223,7 +222,7 @@ def main(config: Config, session: Any) -> int:
     from .archive import ArchiveError
 
     stop = threading.Event()
-    restore = _install_signals(stop)
+    restore = install_stop_signals(stop)
     try:
         stats = run(config, session, stop)
     except ArchiveError as exc:
@@ -233,21 +232,6 @@ def main(config: Config, session: Any) -> int:
         restore()
     print(json.dumps({"replay": stats.as_dict()}))
     return 0
-
-
-def _install_signals(stop: threading.Event) -> Callable[[], None]:
-    """SIGTERM and SIGINT set ``stop`` (main thread only); returns the restorer."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-    for s in old:
-        signal.signal(s, lambda *_: stop.set())
-
-    def restore() -> None:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-    return restore
 
 
 # ---------------------------------------------------------------------------- offline

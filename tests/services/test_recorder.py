@@ -250,3 +250,67 @@ def test_zero_loss_at_ten_times_nominal_rates(
         got[m.topic.split("/", 2)[2]].append(m.data)
     assert {t: len(v) for t, v in got.items()} == {t: 10 * r for t, r in NOMINAL.items()}
     assert got == sent
+
+
+# ---------------------------------------------------------------------------- the process
+
+_RECORDER = r"""
+import sys
+from propid.services.config import CommonConfig
+from propid.services.recorder import Config, main
+from propid.services.session import open_session
+
+rig, ep, out = sys.argv[1:4]
+common = CommonConfig(rig=rig, listen=[ep])
+with open_session(common) as s:
+    code = main(Config(common=common, out=out, flush_s=0.2, health_period_s=0.05), s)
+sys.exit(code)
+"""
+
+
+def _flushed(collector) -> int:
+    return max((h["counts"]["flushed"] for h in collector.json()), default=-1)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_recorder_process_sigterm_finishes_sigkill_keeps_flushed(
+    sig: int,
+    tmp_path: Path,
+    common_config: CommonConfig,
+    zenoh_session_factory,
+    collect,
+    wait_until,
+) -> None:
+    from propid.core.messages import decode_health
+
+    rig, ep = common_config.rig, f"tcp/127.0.0.1:{common_config.port}"
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", _RECORDER, rig, ep, str(out)])
+    try:
+        s = zenoh_session_factory(CommonConfig(rig=rig, connect=[ep]))
+        health = collect(s, key(rig, "health/recorder"))
+        health.wait(1, timeout=30)  # up and subscribed
+        pub = declare_publisher(s, key(rig, "teleop/sample"))
+        wait_until(lambda: pub.matching_status.matching, timeout=10)
+        for i in range(500):
+            pub.put(b'{"stamp_ns": %d, "seq": %d}' % (i, i))
+        wait_until(lambda: _flushed(health) >= 500, timeout=30, message="never flushed")
+        for i in range(500, 600):  # possibly still in the open chunk when killed
+            pub.put(b'{"stamp_ns": %d, "seq": %d}' % (i, i))
+        if sig == signal.SIGTERM:
+            wait_until(lambda: _flushed(health) >= 600, timeout=30)
+        proc.send_signal(sig)
+        code = proc.wait(20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert all(decode_health(p).process == "recorder" for p in health.payloads())
+    (path,) = out.glob("*.mcap")
+    msgs = list(iter_messages([out]))
+    seqs = [json.loads(m.data)["seq"] for m in msgs if m.topic.endswith("teleop/sample")]
+    assert any(m.topic.endswith("health/recorder") for m in msgs)  # it records itself too
+    if sig == signal.SIGTERM:
+        assert code == 0 and is_finished(path) and seqs == list(range(600))
+    else:
+        assert not is_finished(path) and seqs == list(range(len(seqs))) and len(seqs) >= 500
