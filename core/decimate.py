@@ -25,7 +25,9 @@ delay-corrected stamp). Filter state is carried across blocks of any size, so st
 equals one-shot filtering of the concatenated stream. Gaps (by stamps; ``seq`` gaps are
 counted too) up to ``max_fill_ms`` are bridged by holding the last values; longer gaps,
 misaligned stamps and period changes reset the filter; stale or duplicate blocks and bad
-blocks (missing columns, wrong lengths, non-finite values) are counted and skipped.
+blocks (missing columns, wrong lengths, non-finite values) are counted and skipped, unless
+``resync_blocks`` stale blocks in a row continue one another (the source restarted its
+clock): then the stream restarts on them.
 ``update`` never raises on bad input.
 """
 
@@ -71,13 +73,16 @@ class DecimatorConfig:
     """``mode``: "filter" or "subsample"; ``input_period_ns``/``output_period_ns``: the
     raw (10 kHz) and sample (50 Hz) periods (the filter is designed for 200:1 only);
     ``max_fill_ms``: longest gap bridged by holding the last values (longer → reset);
-    ``switch_window_ms``: how far back a switch press counts (20 ms)."""
+    ``switch_window_ms``: how far back a switch press counts (20 ms); ``resync_blocks``:
+    this many consecutive stale blocks that continue one another mean the source restarted
+    its clock (a restarted controller): the filter restarts on them (fewer are skipped)."""
 
     mode: str = "filter"
     input_period_ns: int = CONTROL_PERIOD_NS
     output_period_ns: int = OUTPUT_PERIOD_NS
     max_fill_ms: float = 50.0
     switch_window_ms: float = 20.0
+    resync_blocks: int = 3
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -94,6 +99,8 @@ class DecimatorConfig:
                 "200 × input_period_ns in filter mode (10 kHz → 50 Hz)",
                 self.output_period_ns,
             )
+        if not (isinstance(self.resync_blocks, int) and self.resync_blocks >= 1):
+            raise ConfigError("decimator.resync_blocks", "an integer >= 1", self.resync_blocks)
         for name in ("max_fill_ms", "switch_window_ms"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -205,6 +212,7 @@ class Decimator:
                 "filled_steps",
                 "resets",
                 "out_of_order",
+                "restarts",
             ),
             0,
         )
@@ -212,6 +220,8 @@ class Decimator:
         self.errors: dict[str, int] = {}
         self.last_error = ""
         self._last_seq: int | None = None
+        self._rival_next: int | None = None
+        self._rival_run = 0
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -292,10 +302,16 @@ class Decimator:
         if self._started:
             delta = stamp - self._next_stamp
             if delta < 0:
-                self.counts["out_of_order"] += 1
-                self.errors["stale"] = self.errors.get("stale", 0) + 1
-                self.last_error = f"stale block: stamp_ns {stamp} < expected {self._next_stamp}"
-                return []
+                if not self._rival(stamp, len(sw)):
+                    self.counts["out_of_order"] += 1
+                    self.errors["stale"] = self.errors.get("stale", 0) + 1
+                    self.last_error = f"stale block: stamp_ns {stamp} < expected {self._next_stamp}"
+                    return []
+                self.counts["restarts"] += 1
+                self.reset()
+        self._rival_next, self._rival_run = None, 0
+        if self._started:
+            delta = stamp - self._next_stamp
             if delta % period or delta // period > self._max_fill:
                 self.counts["resets"] += 1
                 self.reset()
@@ -310,6 +326,14 @@ class Decimator:
         self.counts["steps"] += len(sw)
         out += self._process(values, sw)
         return out
+
+    def _rival(self, stamp: int, n: int) -> bool:
+        """Track stale blocks that continue one another: a source that restarted its clock
+        (e.g. a restarted controller). True once ``resync_blocks`` of them in a row came."""
+        run = self._rival_run + 1 if self._rival_next == stamp else 1
+        self._rival_next = stamp + n * self.config.input_period_ns
+        self._rival_run = run
+        return run >= self.config.resync_blocks
 
     def _count_seq(self, seq: int) -> None:
         last = self._last_seq

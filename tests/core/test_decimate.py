@@ -283,3 +283,20 @@ def test_subsample_allows_other_ratios() -> None:
     dec = Decimator(DecimatorConfig(mode="subsample", output_period_ns=10_000_000))
     out = _run(dec, _blocks(_signal(1_000)))
     assert np.all(np.diff([s.stamp_ns for s in out]) == 10_000_000)
+
+
+def test_source_restarting_its_clock_resyncs_but_single_stale_blocks_do_not() -> None:
+    first = _blocks(_signal(3_000), t0=50 * OUT)
+    again = _blocks(_signal(3_000), t0=0)  # e.g. a restarted controller
+    dec = Decimator()
+    _run(dec, first)
+    assert dec.update(again[0]) == [] and dec.update(again[1]) == []
+    out = _run(dec, again[2:])
+    assert dec.counts["restarts"] == 1 and dec.counts["out_of_order"] == 2
+    assert out == _run(Decimator(), again[2:])
+    # isolated stale blocks (not continuing one another) never restart the stream
+    dec = Decimator()
+    _run(dec, first)
+    for b in (again[0], again[5], again[1], again[9]):
+        assert dec.update(b) == []
+    assert dec.counts["restarts"] == 0 and dec.counts["out_of_order"] == 4
