@@ -30,7 +30,7 @@ class ArmConfig:
     inertia: float = 1.5e-4
     damping: float = 0.5
     angular_damping: float = 1.0e-3
-    stiffness: float = 3500.0  # arm compliance, PHANToM-class 3.5 N/mm
+    stiffness: float = 5000.0  # arm compliance: PHANToM-class, a few N/mm
     angular_stiffness: float = 20.0
     position_resolution: float = 3.0e-5  # 0.03 mm encoder counts
     angle_resolution: float = math.radians(0.05)
