@@ -385,16 +385,34 @@ class Recorder:
 
     def _metadata(self) -> dict[str, str]:
         meta = {"config": json.dumps(_plain(self.config), sort_keys=True)}
-        meta["task_file"] = self.config.task_file
-        meta["task_file_text"] = (
-            Path(self.config.task_file).read_text() if self.config.task_file else ""
-        )
+        if self.config.task_file:
+            meta["task_file"] = self.config.task_file
+            meta["task_file_text"] = Path(self.config.task_file).read_text()
+        else:  # the packaged default, which the segmenter uses unless told otherwise
+            from importlib import resources
+
+            meta["task_file"] = "propid.core:tasks/peg_in_hole.toml"
+            try:
+                res = resources.files("propid.core").joinpath("tasks/peg_in_hole.toml")
+                meta["task_file_text"] = res.read_text()
+            except OSError:
+                meta["task_file_text"] = ""
         return meta
 
     # ---- Zenoh side: the callback only enqueues ----------------------------------------
 
     def on_sample(self, sample: object) -> None:
-        """Zenoh subscriber callback: filter, copy the payload, enqueue; never blocks."""
+        """Zenoh subscriber callback: filter, copy the payload, enqueue; never blocks and
+        never raises into Zenoh (a sample it cannot read counts as a drop)."""
+        try:
+            self._on_sample(sample)
+        except Exception as exc:  # noqa: BLE001
+            with self._count_lock:
+                self.received += 1
+                self.drops += 1
+            self.last_error = f"callback: {type(exc).__name__}: {exc}"
+
+    def _on_sample(self, sample: object) -> None:
         key = str(sample.key_expr)  # type: ignore[attr-defined]
         log_ns = self._clock_ns()
         rel = key[len(self.prefix) :] if key.startswith(self.prefix) else key

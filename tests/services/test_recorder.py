@@ -166,6 +166,7 @@ def test_recorder_writes_and_flushes_without_stopping(tmp_path: Path) -> None:
     assert (h["received"], h["written"], h["drops"], h["seq_gaps"]) == (100, 100, 0, 0)
     meta = read_metadata([path])[0].data
     assert json.loads(meta["config"])["flush_s"] == 0.05 and meta["rig"] == "r"
+    assert "[" in meta["task_file_text"] and meta["task_file"].endswith("peg_in_hole.toml")
 
 
 def test_full_queue_counts_drops(tmp_path: Path) -> None:
