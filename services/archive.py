@@ -313,6 +313,23 @@ def iter_messages(
                 yield m
 
 
+def count_messages(paths: Iterable[Path | str]) -> int | None:
+    """Messages in the archive from the files' summaries (cheap), None when a file has no
+    readable summary (unfinished): the total for a progress bar."""
+    total = 0
+    for path in archive_files(paths):
+        if not is_finished(path):
+            return None
+        try:
+            summary = _seeking_summary(path)
+        except Exception:  # noqa: BLE001
+            return None
+        if summary is None or summary.statistics is None:
+            return None
+        total += summary.statistics.message_count
+    return total
+
+
 def read_metadata(paths: Iterable[Path | str]) -> list[ArchivedMetadata]:
     """Metadata records of every file of the archive, in file order."""
     out: list[ArchivedMetadata] = []

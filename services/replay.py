@@ -251,6 +251,7 @@ def samples_from_archive(
     rig: str | None = None,
     decimator: Any | None = None,
     errors: list[str] | None = None,
+    progress: Callable[[int], Any] | None = None,
 ) -> Iterator[Sample]:
     """The archive's 50 Hz samples in log-time order.
 
@@ -258,6 +259,8 @@ def samples_from_archive(
     ``source="raw"`` re-decimates the recorded ``teleop/raw`` blocks through ``decimator``
     (default ``propid.core.decimate.Decimator()``).  ``rig`` restricts to one rig's keys.
     Undecodable messages are skipped; their reasons are appended to ``errors`` if given.
+    ``progress(n)`` is called with the number of archive messages read so far (every 1000
+    and at the end; ``archive.count_messages(paths)`` is the total, when known).
     """
     from propid.core import messages as codec
 
@@ -268,7 +271,10 @@ def samples_from_archive(
         from propid.core.decimate import Decimator
 
         decimator = Decimator()
-    for m in iter_messages(paths):
+    n = 0
+    for n, m in enumerate(iter_messages(paths), 1):
+        if progress is not None and n % 1000 == 0:
+            progress(n)
         if not _topic_matches(m.topic, suffix, rig):
             continue
         try:
@@ -279,6 +285,8 @@ def samples_from_archive(
         except (MessageError, ValueError, TypeError, KeyError) as exc:
             if errors is not None:
                 errors.append(f"{m.topic} at {m.log_time_ns}: {exc}")
+    if progress is not None:
+        progress(n)
 
 
 def truth_from_archive(paths: Iterable[Path | str], *, rig: str | None = None) -> Geometry | None:

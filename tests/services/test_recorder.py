@@ -10,8 +10,10 @@ import sys
 import threading
 from pathlib import Path
 
+import jsonschema
 import pytest
 from propid.core.errors import ConfigError
+from propid.schemas import load_schema
 from propid.services.archive import Salvage, is_finished, iter_messages, read_metadata
 from propid.services.config import CommonConfig
 from propid.services.recorder import (
@@ -307,6 +309,9 @@ def test_recorder_process_sigterm_finishes_sigkill_keeps_flushed(
             proc.kill()
             proc.wait(10)
     assert all(decode_health(p).process == "recorder" for p in health.payloads())
+    validator = jsonschema.Draft202012Validator(load_schema("health"))
+    for h in health.json():
+        validator.validate(h)
     (path,) = out.glob("*.mcap")
     msgs = list(iter_messages([out]))
     seqs = [json.loads(m.data)["seq"] for m in msgs if m.topic.endswith("teleop/sample")]

@@ -14,7 +14,7 @@ from propid.core.errors import ConfigError
 from propid.core.properties import Geometry
 from propid.core.raw import RAW_FIELDS, RawBlock, TruthBlock
 from propid.core.sample import Sample
-from propid.services.archive import ArchivedMessage
+from propid.services.archive import ArchivedMessage, count_messages
 from propid.services.config import CommonConfig
 from propid.services.recorder import ArchiveWriter, topic_filter
 from propid.services.replay import (
@@ -153,8 +153,12 @@ def test_samples_from_recorded_samples_and_from_raw_blocks(tmp_path: Path) -> No
         w.write("propid/a/sim/truth", codec.encode_truth_block(truth), T0 + k * 10 * MS)
     w.close()
     errors: list[str] = []
-    got = list(samples_from_archive([tmp_path], "sample", rig="a", errors=errors))
+    ticks: list[int] = []
+    got = list(
+        samples_from_archive([tmp_path], "sample", rig="a", errors=errors, progress=ticks.append)
+    )
     assert got == samples
+    assert ticks == [count_messages([tmp_path])] == [50 + 2 + 2 * 60]
     assert len(errors) == 1 and "NaN" in errors[0]
     assert len(list(samples_from_archive([tmp_path], "sample"))) == 51  # every rig
     ref = Decimator()
