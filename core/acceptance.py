@@ -17,8 +17,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
+from functools import cache, lru_cache
+from typing import Any
 
 from scipy.stats import beta as beta_dist
 from scipy.stats import chi2
@@ -43,15 +46,17 @@ class SegmenterConfig:
     beta_sigma: float = 0.0008
     force_threshold: float = -0.2
     force_cutoff_hz: float = 5.0
-    max_cond: float = 1.0e4
+    max_cond: float = 1.0e5
     min_spread: float = 0.0005
     spread_lever: float = 0.05
-    residual_tol: float = 0.001
+    residual_tol: float = 0.0005
     test_mode: TestMode = TestMode.R2
     noise_std: float = 5.0e-5
     chi2_reject_prob: float = 1.0e-3
     liftoff_samples: int = 10
     min_accepted: int = 30
+    commit_lag: int | None = None
+    boundary_guard: int | None = None
     consistency_prob: float = 1.0e-3
     sample_period_s: float = 0.02
 
@@ -93,6 +98,14 @@ class SegmenterConfig:
                 raise bad(key, "a probability in (0, 1)")
         if not isinstance(self.liftoff_samples, int) or self.liftoff_samples < 1:
             raise bad("liftoff_samples", "an integer ≥ 1 (samples)")
+        if self.commit_lag is not None and (
+            not isinstance(self.commit_lag, int) or self.commit_lag < 0
+        ):
+            raise bad("commit_lag", "None (= 2 × window) or an integer ≥ 0 (samples)")
+        if self.boundary_guard is not None and (
+            not isinstance(self.boundary_guard, int) or self.boundary_guard < 0
+        ):
+            raise bad("boundary_guard", "None (= window // 2) or an integer ≥ 0 (samples)")
         if not isinstance(self.min_accepted, int) or self.min_accepted < 1:
             raise bad("min_accepted", "an integer ≥ 1 (samples)")
 
@@ -122,6 +135,7 @@ class Thresholds:
     min_spread2: float
 
 
+@lru_cache(maxsize=256)
 def thresholds(config: SegmenterConfig, n_params: int, has_intercept: bool) -> Thresholds:
     """Limits for a window of ``config.window`` samples and ``n_params`` unknowns."""
     n = config.window
@@ -148,10 +162,9 @@ def thresholds(config: SegmenterConfig, n_params: int, has_intercept: bool) -> T
     )
 
 
-def accept_fit(r2: float, ss_res: float, cond: float, th: Thresholds) -> bool:
-    """p ≥ 2 unknowns: R² (or χ²) and excitation (nan R², e.g. SS_tot = 0, is a reject)."""
-    if not (cond <= th.max_cond):
-        return False
+def accept_fit(r2: float, ss_res: float, th: Thresholds) -> bool:
+    """p ≥ 2 unknowns: R² ≥ α_R (or χ²); a nan R² (SS_tot = 0) is a reject. The excitation
+    check (:class:`ExcitationWindow`) comes on top."""
     if th.mode is TestMode.CHI2:
         return ss_res <= th.ss_max
     return r2 >= th.r2_min
@@ -195,3 +208,117 @@ class ForceGate:
             self.value = fy
             self._primed = True
         return self.value < self._thr
+
+
+def _gram_index(p: int) -> dict[tuple[int, int], int]:
+    idx, k = {}, 0
+    for i in range(p):
+        for j in range(i, p):
+            idx[i, j] = idx[j, i] = k
+            k += 1
+    return idx
+
+
+@cache
+def _push_kernel(p: int) -> Callable[..., list[float]]:
+    """g' = g + φφᵀ − oldᵒˡᵈᵀ (upper triangle), straight-line code for this p."""
+    idx = _gram_index(p)
+    terms = [
+        f"g[{idx[i, j]}] + a[{i}] * a[{j}] - b[{i}] * b[{j}]" for i in range(p) for j in range(i, p)
+    ]
+    src = "def push(g, a, b):\n    return [" + ", ".join(terms) + "]\n"
+    scope: dict[str, Any] = {}
+    exec(compile(src, f"<excitation push {p}>", "exec"), scope)  # noqa: S102 - generated
+    return scope["push"]
+
+
+@cache
+def _bound_kernel(p: int) -> Callable[[list[float]], float]:
+    """Straight-line bound(): C = scaled G, Gershgorin λ_max, Cholesky, ‖L⁻¹‖_F²."""
+    idx = _gram_index(p)
+    lines = []
+    for i in range(p):
+        lines.append(f"d{i} = g[{idx[i, i]}]")
+        lines.append(f"if not d{i} > 0.0:\n        return _INF")
+        lines.append(f"s{i} = 1.0 / _sqrt(d{i})")
+    for i in range(p):
+        for j in range(i + 1, p):
+            lines.append(f"c{i}_{j} = g[{idx[i, j]}] * s{i} * s{j}")
+
+    def cc(i: int, j: int) -> str:
+        return "1.0" if i == j else (f"c{i}_{j}" if i < j else f"c{j}_{i}")
+
+    rows = [" + ".join(f"abs({cc(i, j)})" if i != j else "1.0" for j in range(p)) for i in range(p)]
+    lines.append(f"lmax = max({', '.join(rows)})" if p > 1 else "lmax = 1.0")
+    for i in range(p):  # Cholesky: l_i_j, j ≤ i
+        for j in range(i):
+            acc = " - ".join([cc(i, j)] + [f"l{i}_{m} * l{j}_{m}" for m in range(j)])
+            lines.append(f"l{i}_{j} = ({acc}) / l{j}_{j}")
+        acc = " - ".join(["1.0"] + [f"l{i}_{m} * l{i}_{m}" for m in range(i)])
+        lines.append(f"v = {acc}")
+        lines.append("if not v > 1e-15:\n        return _INF")
+        lines.append(f"l{i}_{i} = _sqrt(v)")
+    terms = []
+    for j in range(p):  # column j of L⁻¹ by forward substitution
+        for i in range(j, p):
+            rhs = "1.0" if i == j else "0.0"
+            acc = " - ".join([rhs] + [f"l{i}_{m} * x{m}_{j}" for m in range(j, i)])
+            lines.append(f"x{i}_{j} = ({acc}) / l{i}_{i}")
+            terms.append(f"x{i}_{j} * x{i}_{j}")
+    lines.append(f"return _sqrt(lmax * ({' + '.join(terms)}))")
+    src = "def bound(g):\n" + "".join(f"    {ln}\n" for ln in lines)
+    scope: dict[str, Any] = {"_sqrt": math.sqrt, "_INF": math.inf}
+    exec(compile(src, f"<excitation bound {p}>", "exec"), scope)  # noqa: S102 - generated
+    return scope["bound"]
+
+
+class ExcitationWindow:
+    """Sliding Gram matrix G = ΦᵀΦ of the window (plain floats, recomputed from the ring
+    every ``refresh`` samples to bound rounding drift); ``bound()`` is a cheap upper bound on
+    the 2-norm condition number of the column-scaled Φ, so a window passing
+    ``bound() ≤ max_cond`` is never ill-conditioned.
+
+    With C = D⁻¹ᐟ² G D⁻¹ᐟ² (unit diagonal) = L Lᵀ: λ_max ≤ max_i Σ_j |C_ij| (Gershgorin) and
+    1/λ_min ≤ trace(C⁻¹) = ‖L⁻¹‖_F², so cond² ≤ Gershgorin · ‖L⁻¹‖_F² (≤ p² cond², in
+    practice within a few per cent). Straight-line code generated once per p."""
+
+    __slots__ = ("p", "g", "rows", "head", "count", "refresh", "_push", "_bound", "_zero")
+
+    def __init__(self, p: int, window: int) -> None:
+        self.p = p
+        self.g = [0.0] * (p * (p + 1) // 2)
+        self.rows: list[tuple[float, ...]] = []
+        self.head = 0
+        self.count = 0
+        self.refresh = 4 * window
+        self._push = _push_kernel(p)
+        self._bound = _bound_kernel(p)
+        self._zero = (0.0,) * p
+
+    def push(self, phi: tuple[float, ...], window: int) -> None:
+        rows = self.rows
+        if len(rows) < window:
+            rows.append(phi)
+            old = self._zero
+        else:
+            h = self.head
+            old = rows[h]
+            rows[h] = phi
+            self.head = h + 1 if h + 1 < window else 0
+            self.count += 1
+            if self.count >= self.refresh:
+                self.count = 0
+                self._recompute()
+                return
+        self.g = self._push(self.g, phi, old)
+
+    def _recompute(self) -> None:
+        g = [0.0] * len(self.g)
+        push, zero = self._push, self._zero
+        for r in self.rows:
+            g = push(g, r, zero)
+        self.g = g
+
+    def bound(self) -> float:
+        """Upper bound on cond(column-scaled Φ); inf when (numerically) singular."""
+        return self._bound(self.g)

@@ -81,15 +81,29 @@ class LSAccumulator:
         d = np.abs(np.diag(r))
         if self.n <= self.p or not np.all(d > 1e-12 * max(float(d.max()), 1e-300)):
             raise ValueError("rank-deficient or too few rows")
-        z = np.array(self._z_at(q))
-        theta = _back(r, z)
         rinv = _back(r, np.eye(self.p))
+        theta = rinv @ np.array(self._z_at(q))
         s2 = self.rss / (self.n - self.p)
         cov = s2 * (rinv @ rinv.T)
-        dq = np.zeros((self.p, 0))
-        if self.m:
-            dq = _back(r, np.array([zi[1:] for zi in self.z]))
+        dq = rinv @ np.array([zi[1:] for zi in self.z]) if self.m else np.zeros((self.p, 0))
         return theta, cov, dq
+
+    def theta(self, q: Sequence[float] | None = None) -> tuple[float, ...] | None:
+        """θ̂ only (plain floats, back substitution); None if rank-deficient or n ≤ p."""
+        p = self.p
+        if self.n <= p:
+            return None
+        r = self.r
+        big = max(abs(r[i][i]) for i in range(p))
+        z = self._z_at(q)
+        x = [0.0] * p
+        for i in range(p - 1, -1, -1):
+            rii = r[i][i]
+            if not abs(rii) > 1e-12 * big:
+                return None
+            ri = r[i]
+            x[i] = (z[i] - sum(ri[j] * x[j] for j in range(i + 1, p))) / rii
+        return tuple(x)
 
     def merged(self, others: Sequence[LSAccumulator], q: Sequence[float]) -> LSAccumulator:
         """One accumulator over self's and others' rows, all moved to properties q (exact
@@ -105,10 +119,21 @@ class LSAccumulator:
 
 
 def _back(r: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve R x = b for upper-triangular R (b a vector or a matrix)."""
-    from scipy.linalg import solve_triangular
+    """Solve R x = b for upper-triangular R (b a vector or a matrix), back substitution."""
+    x = np.array(b, dtype=float)
+    for i in range(r.shape[0] - 1, -1, -1):
+        x[i] = (x[i] - r[i, i + 1 :] @ x[i + 1 :]) / r[i, i]
+    return x
 
-    return solve_triangular(r, b, lower=False)
+
+_CHI2: dict[tuple[float, int], float] = {}
+
+
+def _chi2_limit(prob: float, dof: int) -> float:
+    key = (prob, dof)
+    if key not in _CHI2:
+        _CHI2[key] = float(chi2.ppf(1.0 - prob, dof))
+    return _CHI2[key]
 
 
 @dataclass(frozen=True)
@@ -170,28 +195,64 @@ def pool(
     usable = []
     for acc in attempts:
         try:
-            acc.solve(q)
+            usable.append((acc, acc.solve(q)))
         except ValueError:
             continue
-        usable.append(acc)
     if not usable:
         return None, 0, 0
-    pooled = usable[-1]
+    pooled, (t1, c1, _) = usable[-1]
+    if len(usable) == 1:
+        return pooled, 1, 0
     used, dropped = 1, 0
-    for acc in reversed(usable[:-1]):
-        t1, c1, _ = pooled.solve(q)
-        t2, c2, _ = acc.solve(q)
+    limit = _chi2_limit(consistency_prob, pooled.p)
+    for acc, (t2, c2, _) in reversed(usable[:-1]):
         d = t1 - t2
         try:
             d2 = float(d @ np.linalg.solve(c1 + c2, d))
         except np.linalg.LinAlgError:
             d2 = math.inf if np.any(d != 0) else 0.0
-        if d2 <= chi2.ppf(1.0 - consistency_prob, pooled.p) or not np.any(d):
+        if d2 <= limit or not np.any(d):
             pooled = pooled.merged([acc], q)
+            t1, c1, _ = pooled.solve(q)
             used += 1
         else:
             dropped += 1
     return pooled, used, dropped
+
+
+def combined_values(
+    task: TaskDecomposition,
+    accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
+) -> dict[str, float]:
+    """Property values only (no uncertainty), fast: each (subtask, contact) uses the latest
+    attempt that can be solved, pooled with the one before it (the segmenter keeps at most
+    a compacted history and the current attempt). For substitution during segmentation."""
+    val: dict[str, float] = {}
+    for spec in task.subtasks:
+        for c in spec.fitted:
+            model = MODELS[c]
+            accs = accumulators.get((spec.index, c), ())
+            if not accs or any(k not in val for k in model.needs):
+                continue
+            q = tuple(val[k] for k in model.needs)
+            theta = None
+            if len(accs) >= 2 and accs[-1].n > accs[-1].p:
+                theta = accs[-1].merged(accs[-2:-1], q).theta(q)
+            if theta is None:
+                for acc in reversed(accs):
+                    theta = acc.theta(q)
+                    if theta is not None:
+                        break
+            if theta is None:
+                continue
+            assert model.to_props is not None
+            val.update(zip(model.estimates, model.to_props(theta, q), strict=True))
+        for key in spec.estimates:
+            if key in DERIVED and key not in val:
+                inputs, fn = DERIVED[key]
+                if all(k in val for k in inputs):
+                    val[key] = float(fn(*(val[k] for k in inputs)))
+    return val
 
 
 def combine(

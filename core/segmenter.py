@@ -1,0 +1,755 @@
+"""The stepped segmenter: paper §III-A steps 1–6 over a 50 Hz sample stream.
+
+``Segmenter(task, config).update(sample) -> SegmenterState``. Per sample:
+
+1. Bad input (a missing field, a non-numeric or non-finite field, a stamp not later than the
+   last good one) is skipped and counted with its reason; ``update`` never raises on data.
+2. The vertical force estimate is low-pass filtered; windows are tested only when the gate
+   (filtered fy < ``force_threshold``) has been on for a whole window.
+3. Only two hypotheses are tested: the current subtask's (its accepted windows feed the
+   current estimate) and the next subtask's (its first accepted window is the transition,
+   taken only when that window does not overlap the last accepted current window — where
+   both explain the data the current one is kept — unless the next subtask merely adds
+   contacts to the current one, as 2-contact insertion does to 1-contact insertion).
+   Once the current subtask has ``min_accepted`` committed samples its windows must also
+   fit its own estimate so far (a residual "consistency" test, rebuilt as the count
+   doubles): a smooth motion under another constraint can fit the model's regression
+   with other parameters (R² ≈ 1), but not the parameters already identified.
+   The next one is built once the current subtask has ``min_accepted`` accepted samples,
+   with the current estimates substituted (step 6), and rebuilt when that count doubles.
+4. Accepted samples (the union of accepted windows) are committed ``commit_lag`` samples
+   later (default 2 windows) to an exact recursive least squares estimator per (subtask,
+   contact, attempt). Around a subtask boundary a guard band of ``boundary_guard`` samples
+   (default half a window) on each side is left out of both subtasks' estimates: windows
+   straddling a contact change can pass a test with a few samples of the other state. :meth:`Segmenter.estimates` combines the estimators with uncertainty
+   (core/estimator.py).
+
+Subtasks without contacts: the first (carry) ends when the force gate turns on (paper §IV-C)
+and the next contact subtask begins there; a contact-free subtask after the last contact
+subtask (release) begins when the gate has been off for ``liftoff_samples``. A new contact
+after release starts a new cycle at the first contact subtask.
+
+Retries: if the gate goes off for ``liftoff_samples`` in any contact subtask that is not
+followed by a contact-free one (the operator lifted the peg out), the attempt ends: events
+``exit`` (reason ``lift_off``) and ``retry``, the segmenter returns to the first subtask
+(carry) and the attempt number increments; it never waits in a later subtask. Each attempt
+keeps its own accumulators; estimates pool the attempts that are statistically consistent
+with the latest one (Mahalanobis test, ``consistency_prob``) and drop the others, so two
+attempts are never averaged blindly. Subtasks not reached again keep their earlier estimates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from .acceptance import (
+    ExcitationWindow,
+    ForceGate,
+    SegmenterConfig,
+    TestMode,
+    accept_fit,
+    accept_residual,
+    accept_single,
+)
+from .acceptance import thresholds as make_thresholds
+from .estimator import Estimates, LSAccumulator, combine, combined_values, pool
+from .properties import Contact
+from .regressors import MODELS, ContactModel
+from .task import SubtaskSpec, TaskDecomposition, load_task
+from .window_ls import WindowedLS, WindowFit
+
+__all__ = [
+    "Event",
+    "Segmenter",
+    "SegmenterConfig",
+    "SegmenterState",
+    "TestMode",
+]
+
+
+def _num(v: float) -> float | None:
+    """JSON-safe float: NaN/inf → None."""
+    return v if math.isfinite(v) else None
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Subtask entry/exit (and ``retry``/``cycle``): ``stamp_ns`` is the estimated boundary
+    (first sample of the accepted window, or the gate change), ``detected_ns`` the sample
+    at which it was decided."""
+
+    kind: str  # "enter" | "exit" | "retry" | "cycle"
+    subtask: int
+    name: str
+    stamp_ns: int
+    detected_ns: int
+    attempt: int
+    reason: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "subtask": self.subtask,
+            "name": self.name,
+            "stamp_ns": self.stamp_ns,
+            "detected_ns": self.detected_ns,
+            "attempt": self.attempt,
+            "reason": self.reason,
+        }
+
+
+#: One tested contact in a state: (role, subtask, contact, kind, fit, residual Σr², cond,
+#: accepted, model, substituted q).
+_TestRow = tuple[Any, ...]
+
+
+def _test_dict(row: _TestRow) -> dict[str, Any]:
+    role, idx, contact, kind, fit, ss, cond, ok, model, q = row
+    out: dict[str, Any] = {"role": role, "subtask": idx, "contact": contact, "kind": kind}
+    if fit is None:
+        out.update(r2=None, sigma=None, ss_res=_num(ss), cond=None, theta=[])
+        out["window_estimate"] = {}
+    else:
+        west: dict[str, float | None] = {}
+        if all(math.isfinite(t) for t in fit.theta) and model.to_props is not None:
+            vals = model.to_props(fit.theta, q)
+            west = {k: _num(v) for k, v in zip(model.estimates, vals, strict=True)}
+        out.update(
+            r2=_num(fit.r2),
+            sigma=_num(fit.sigma),
+            ss_res=_num(fit.ss_res),
+            cond=_num(cond),
+            theta=[_num(t) for t in fit.theta],
+            window_estimate=west,
+        )
+    out["accepted"] = ok
+    return out
+
+
+@dataclass(slots=True)
+class SegmenterState:
+    """The segmenter's output for one sample (``to_dict()`` is JSON-ready, SI units)."""
+
+    stamp_ns: int
+    subtask: int
+    name: str
+    attempt: int
+    in_contact: bool
+    force: float
+    accepted: bool
+    tests: tuple[_TestRow, ...]
+    events: list[Event]
+    estimates_changed: bool
+    bad_counts: dict[str, int]
+    bad_total: int
+    last_bad_reason: str | None
+    skipped: bool = False
+    skip_reason: str | None = None
+    seq: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        hyps = [_test_dict(t) for t in self.tests]
+        return {
+            "stamp_ns": self.stamp_ns,
+            "seq": self.seq,
+            "subtask": self.subtask,
+            "name": self.name,
+            "attempt": self.attempt,
+            "in_contact": self.in_contact,
+            "force_filtered": _num(self.force),
+            "accepted": self.accepted,
+            "hypotheses": hyps,
+            "events": [e.to_dict() for e in self.events],
+            "estimates_changed": self.estimates_changed,
+            "bad_input": {
+                "total": self.bad_total,
+                "by_reason": dict(self.bad_counts),
+                "last_reason": self.last_bad_reason,
+            },
+            "skipped": self.skipped,
+            "skip_reason": self.skip_reason,
+        }
+
+
+@dataclass
+class Interval:
+    """A subtask's run: [start_ns, end_ns] (end None while current)."""
+
+    subtask: int
+    name: str
+    start_ns: int
+    end_ns: int | None
+    attempt: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "subtask": self.subtask,
+            "name": self.name,
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "attempt": self.attempt,
+        }
+
+
+class _ContactTest:
+    """The window test of one contact (fit, single unknown or residual; acceptance.py)."""
+
+    __slots__ = (
+        "model",
+        "contact",
+        "kind",
+        "q",
+        "thr",
+        "row",
+        "res",
+        "wls",
+        "exc",
+        "ring",
+        "ss",
+        "head",
+        "n",
+        "window",
+        "fit",
+        "cond",
+        "ok",
+        "spread",
+    )
+
+    def __init__(
+        self,
+        contact: Contact,
+        fitted: bool,
+        known: dict[str, float],
+        config: SegmenterConfig,
+        spread: Any,
+    ) -> None:
+        m: ContactModel = MODELS[contact]
+        self.model = m
+        self.contact = contact.value
+        self.window = config.window
+        self.fit: WindowFit | None = None
+        self.cond = math.nan
+        self.ok = False
+        self.exc: ExcitationWindow | None = None
+        self.wls: WindowedLS | None = None
+        self.spread = spread
+        self.ss = math.nan
+        self.res = None
+        if fitted:
+            self.kind = m.kind
+            self.q = tuple(known[k] for k in m.needs)
+            self.row = m.row
+            self.wls = WindowedLS(m.n_params, config.window)
+            if m.n_params >= 2:
+                self.exc = ExcitationWindow(m.n_params, config.window)
+            self.thr = make_thresholds(config, m.n_params, m.has_intercept)
+        else:
+            self.kind = "residual"
+            self.q = tuple(known[k] for k in m.residual_needs)
+            self.res = m.residual
+            self.ring = [0.0] * config.window
+            self.ss = 0.0
+            self.head = 0
+            self.n = 0
+            self.thr = make_thresholds(config, 0, False)
+
+    def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
+        """Feed one sample; True when this contact's window passes (False while filling)."""
+        if self.res is not None:
+            r2 = self.res(x, y, c, s, th, self.q)
+            w = self.window
+            h = self.head
+            if self.n < w:
+                self.n += 1
+                self.ss += r2
+            else:
+                self.ss += r2 - self.ring[h]
+            self.ring[h] = r2
+            self.head = h = h + 1 if h + 1 < w else 0
+            if h == 0:  # once per window: re-sum, no drift
+                self.ss = math.fsum(self.ring)
+            self.ok = ok = self.n == w and accept_residual(self.ss, self.thr)
+            return ok
+        phi, tau = self.row(x, y, c, s, th, self.q)
+        exc = self.exc
+        if exc is not None:
+            exc.push(phi, self.window)
+        fit = self.wls.update(phi, tau)  # type: ignore[union-attr]
+        self.fit = fit
+        self.cond = math.nan
+        if fit is None:
+            self.ok = False
+            return False
+        if exc is None:
+            self.cond = 1.0
+            ok = accept_single(fit.sigma, fit.ss_res, self.spread(), self.thr)
+        else:
+            ok = accept_fit(fit.r2, fit.ss_res, self.thr)
+            if ok:  # the excitation bound only when the fit passes (it costs a 4×4 det)
+                self.cond = cond = exc.bound()
+                ok = cond <= self.thr.max_cond
+        self.ok = ok
+        return ok
+
+    def snapshot(self, role: str, idx: int) -> _TestRow:
+        """Cheap per-sample record (a tuple); numbers are derived in ``to_dict``."""
+        return (role, idx, self.contact, self.kind, self.fit, self.ss, self.cond, self.ok,
+                self.model, self.q)  # fmt: skip
+
+
+class _Hypothesis:
+    """All contact tests of one subtask, fed the same samples."""
+
+    __slots__ = ("spec", "tests", "known", "accepted", "ready_n")
+
+    def __init__(
+        self,
+        spec: SubtaskSpec,
+        known: dict[str, float],
+        config: SegmenterConfig,
+        spread: Any,
+        consistency: dict[str, float] | None = None,
+    ) -> None:
+        self.spec = spec
+        self.known = dict(known)
+        self.tests = [
+            _ContactTest(c, c in spec.fitted, known, config, spread) for c in spec.contacts
+        ]
+        if consistency is not None:  # fitted contacts also checked against their estimate
+            for c in spec.fitted:
+                if set(MODELS[c].residual_needs) <= set(consistency):
+                    t = _ContactTest(c, False, consistency, config, spread)
+                    t.kind = "consistency"
+                    self.tests.append(t)
+        self.accepted = False
+        self.ready_n = 0
+
+    def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
+        ok = True
+        for t in self.tests:
+            if not t.update(x, y, c, s, th):
+                ok = False
+        self.accepted = ok
+        return ok
+
+
+_FIELDS = ("x", "y", "theta", "vx", "vy", "omega", "fx", "fy", "torque")
+
+
+class Segmenter:
+    """Stepped segmenter and estimator (module docstring). ``reset()``, ``update(sample)``,
+    ``estimates()``, ``intervals()``."""
+
+    def __init__(
+        self, task: TaskDecomposition | None = None, config: SegmenterConfig | None = None
+    ) -> None:
+        self.task = task if task is not None else load_task(None)
+        self.config = config if config is not None else SegmenterConfig()
+        self._subs = self.task.subtasks
+        # Next subtask only adds contacts to the current one: its data also fits the current
+        # hypothesis, so the transition may not wait for the current window to fail.
+        self._adds = [
+            i + 1 < len(self._subs)
+            and set(sp.contacts) <= set(self._subs[i + 1].contacts)
+            and bool(sp.contacts)
+            for i, sp in enumerate(self._subs)
+        ]
+        self.reset()
+
+    # -- public --------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        cfg = self.config
+        w = cfg.window
+        self._gate = ForceGate(cfg.force_cutoff_hz, cfg.sample_period_s, cfg.force_threshold)
+        self._rx = [0.0] * w
+        self._ry = [0.0] * w
+        self._rth = [0.0] * w
+        self._rc = [0.0] * w
+        self._rs = [0.0] * w
+        self._rst = [0] * w
+        self._k = -1  # index of the latest good sample
+        self._spread_k = -2
+        self._spread_v = 0.0
+        self._cur = 0
+        self._attempt = 1
+        self._hcur: _Hypothesis | None = None
+        self._hnext: _Hypothesis | None = None
+        self._next_stale = False
+        self._acc: dict[tuple[int, Contact], list[LSAccumulator]] = {}
+        self._cur_acc: list[tuple[ContactModel, LSAccumulator]] = []
+        self._last_added = -1
+        self._last_acc_k = -1
+        self._pending: deque[tuple[int, float, float, float, float, float]] = deque()
+        self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
+        self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
+        self._next_fail_n = 0
+        self._entry_k = 0
+        self._gated = 0
+        self._off = 0
+        self._bad: dict[str, int] = {}
+        self._bad_total = 0
+        self._dropped = 0
+        self._last_bad: str | None = None
+        self._last_stamp: int | None = None
+        self._est: Estimates | None = None
+        self._intervals: list[Interval] = []
+        self._seq = 0
+        self._events: list[Event] = []
+
+    def estimates(self) -> Estimates:
+        """The combined property estimates (SI) with std, over all accepted samples."""
+        if self._est is None:
+            self._est = combine(self.task, self._acc, self.config.consistency_prob)
+            self._est.dropped_attempts += self._dropped
+        return self._est
+
+    def intervals(self) -> list[Interval]:
+        """Subtask runs so far (the current one with end_ns None)."""
+        return list(self._intervals)
+
+    @property
+    def subtask(self) -> int:
+        """Current subtask, 1-based."""
+        return self._cur + 1
+
+    def update(self, sample: Any) -> SegmenterState:
+        """Process one 50 Hz sample (core/sample.py Sample or any object with its fields)."""
+        self._events = events = []
+        try:
+            stamp = sample.stamp_ns
+            x = sample.x
+            y = sample.y
+            th = sample.theta
+            fy = sample.fy
+            others = (sample.vx, sample.vy, sample.omega, sample.fx, sample.torque)
+        except AttributeError as exc:
+            return self._skip(f"missing field: {exc.name if hasattr(exc, 'name') else exc}")
+        if type(stamp) is not int:
+            return self._skip("stamp_ns not an integer")
+        try:
+            finite = (
+                math.isfinite(x)
+                and math.isfinite(y)
+                and math.isfinite(th)
+                and math.isfinite(fy)
+                and all(math.isfinite(v) for v in others)
+            )
+        except TypeError:
+            return self._skip("non-numeric field")
+        if not finite:
+            return self._skip("non-finite field")
+        last = self._last_stamp
+        if last is not None and stamp <= last:
+            return self._skip("repeated stamp" if stamp == last else "earlier stamp")
+        self._last_stamp = stamp
+        x = float(x)
+        y = float(y)
+        th = float(th)
+        c = math.cos(th)
+        s = math.sin(th)
+        w = self.config.window
+        k = self._k = self._k + 1
+        h = k % w
+        self._rx[h] = x
+        self._ry[h] = y
+        self._rth[h] = th
+        self._rc[h] = c
+        self._rs[h] = s
+        self._rst[h] = stamp
+        if self._gate.update(float(fy)):
+            self._gated += 1
+            self._off = 0
+        else:
+            self._gated = 0
+            self._off += 1
+        changed = False
+        spec = self._subs[self._cur]
+        if not spec.has_contact:
+            if self._gated:
+                self._leave_free(stamp)
+                changed = True
+        elif self._off >= self.config.liftoff_samples:
+            self._lift_off(stamp)
+            changed = True
+        else:
+            changed = self._contact_step(x, y, c, s, th, stamp)
+        if changed:
+            self._est = None
+        return self._state(stamp, changed)
+
+    # -- per-sample helpers ----------------------------------------------------------------
+
+    def _skip(self, reason: str) -> SegmenterState:
+        self._bad[reason] = self._bad.get(reason, 0) + 1
+        self._bad_total += 1
+        self._last_bad = reason
+        st = self._state(self._last_stamp if self._last_stamp is not None else 0, False)
+        st.skipped = True
+        st.skip_reason = reason
+        return st
+
+    def _state(self, stamp: int, changed: bool) -> SegmenterState:
+        spec = self._subs[self._cur]
+        tests: list[_TestRow] = []
+        hc = self._hcur
+        if hc is not None:
+            tests.extend(t.snapshot("current", hc.spec.index) for t in hc.tests)
+        hn = self._hnext
+        if hn is not None and not self._next_stale:
+            tests.extend(t.snapshot("next", hn.spec.index) for t in hn.tests)
+        self._seq += 1
+        return SegmenterState(
+            stamp,
+            spec.index,
+            spec.name,
+            self._attempt,
+            self._gated > 0,
+            self._gate.value,
+            hc.accepted if hc is not None else False,
+            tuple(tests),
+            self._events,
+            changed,
+            self._bad,
+            self._bad_total,
+            self._last_bad,
+            seq=self._seq,
+        )
+
+    def _spread2(self) -> float:
+        """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), once per sample."""
+        if self._spread_k == self._k:
+            return self._spread_v
+        n = min(self.config.window, self._k + 1)
+        v = 0.0
+        for ring in (self._rx, self._ry):
+            m = math.fsum(ring[:n]) / n
+            v += sum((a - m) * (a - m) for a in ring[:n]) / n
+        m = math.fsum(self._rth[:n]) / n
+        lev = self.config.spread_lever
+        v += lev * lev * sum((a - m) * (a - m) for a in self._rth[:n]) / n
+        self._spread_k = self._k
+        self._spread_v = v
+        return v
+
+    def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:
+        cfg = self.config
+        w = cfg.window
+        hc = self._hcur
+        changed = False
+        if hc is not None:
+            ok = hc.update(x, y, c, s, th) and self._gated >= w
+            hc.accepted = ok
+            if ok:
+                self._mark(self._k - w + 1)
+                self._last_acc_k = self._k
+            if self._pending and self._pending[0][0] <= self._k - self._lag:
+                self._commit(self._k - self._lag)
+                changed = True
+                n = self._n_committed()
+                if self._cur_acc and n >= cfg.min_accepted and n >= 2 * hc.ready_n:
+                    self._rebuild_current()
+        # The next hypothesis matters only when its window cannot overlap the last accepted
+        # current window (or when the next subtask only adds contacts): otherwise it is not
+        # fed, and rebuilt from the buffered window when it matters again.
+        if not self._ready():
+            return changed
+        if self._adds[self._cur] or self._k - w + 1 > self._last_acc_k:
+            hn = self._hnext
+            if hn is None or self._next_stale or self._needs_refresh():
+                self._build_next()
+                self._next_stale = False
+                hn = self._hnext
+                ok = hn is not None and hn.accepted
+            else:
+                ok = hn.update(x, y, c, s, th) and self._gated >= w
+            if ok and hn is not None:
+                start = max(self._k - w + 1, self._entry_k + 1)
+                self._enter(hn.spec.index - 1, start, stamp, "accepted")
+                return True
+        else:
+            self._next_stale = True
+        return changed
+
+    def _n_committed(self) -> int:
+        return min((acc.n for _, acc in self._cur_acc), default=0)
+
+    def _ready(self) -> bool:
+        """The current subtask has enough committed samples to substitute its estimates."""
+        n = min((acc.n for _, acc in self._cur_acc), default=self.config.min_accepted)
+        return n >= self.config.min_accepted and n >= 2 * self._next_fail_n
+
+    def _needs_refresh(self) -> bool:
+        hn = self._hnext
+        n = self._n_committed()
+        return hn is not None and bool(self._cur_acc) and n >= 2 * max(hn.ready_n, 1)
+
+    def _needs_known(self, spec: SubtaskSpec, known: dict[str, float]) -> bool:
+        needs: set[str] = set()
+        for cc in spec.contacts:
+            m = MODELS[cc]
+            needs |= set(m.needs if cc in spec.fitted else m.residual_needs)
+        return needs <= set(known)
+
+    def _build_next(self) -> None:
+        nxt = self._cur + 1
+        if nxt >= len(self._subs) or not self._subs[nxt].has_contact:
+            self._hnext = None
+            return
+        spec = self._subs[nxt]
+        known = self._known()
+        if not self._needs_known(spec, known):
+            self._hnext = None
+            self._next_fail_n = max(1, min((a.n for _, a in self._cur_acc), default=10**9))
+            return
+        hyp = _Hypothesis(spec, known, self.config, self._spread2)
+        hyp.ready_n = self._n_committed()
+        self._replay(hyp)
+        self._hnext = hyp
+
+    def _rebuild_current(self) -> None:
+        """Current hypothesis with a consistency test against its own committed estimate:
+        the window must also fit the estimate so far (RMS residual test), so windows that
+        fit the contact's model only by a different set of parameters (another constraint's
+        smooth motion) are not accepted. Rebuilt whenever the committed count doubles."""
+        hc = self._hcur
+        assert hc is not None
+        known = self._known()
+        hyp = _Hypothesis(hc.spec, hc.known, self.config, self._spread2, consistency=known)
+        hyp.ready_n = self._n_committed()
+        self._replay(hyp)
+        self._hcur = hyp
+
+    def _known(self) -> dict[str, float]:
+        """Current property values for substitution (fast, no uncertainty)."""
+        return combined_values(self.task, self._acc)
+
+    def _compact(self) -> None:
+        """At a subtask exit: pool its attempts' accumulators into one (consistent attempts
+        merged, inconsistent earlier ones dropped and counted), so history stays O(1)."""
+        spec = self._subs[self._cur]
+        if not self._cur_acc:
+            return
+        known = self._known()
+        for cc in spec.fitted:
+            key = (spec.index, cc)
+            accs = self._acc.get(key, [])
+            if len(accs) < 2:
+                continue
+            m = MODELS[cc]
+            if any(k not in known for k in m.needs):
+                continue
+            q = tuple(known[k] for k in m.needs)
+            pooled, _used, dropped = pool(accs, q, self.config.consistency_prob)
+            self._dropped += dropped
+            if pooled is not None:
+                self._acc[key] = [pooled]
+
+    def _replay(self, hyp: _Hypothesis) -> None:
+        """Feed the buffered window (oldest first) to a fresh hypothesis."""
+        w = self.config.window
+        k = self._k
+        ok = False
+        for j in range(max(0, k - w + 1), k + 1):
+            h = j % w
+            ok = hyp.update(self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h])
+        hyp.accepted = ok and self._gated >= w
+
+    def _mark(self, first: int) -> None:
+        """Queue the accepted window's new samples; they are committed ``commit_lag`` samples
+        later, unless a transition or lift-off claims them first."""
+        w = self.config.window
+        lo = max(first, self._last_added + 1, self._entry_k)
+        pend = self._pending
+        for j in range(lo, self._k + 1):
+            h = j % w
+            pend.append((j, self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h]))
+        self._last_added = self._k
+
+    def _commit(self, upto: int) -> None:
+        """Add queued samples with index ≤ ``upto`` to the current accumulators."""
+        pend = self._pending
+        cur = self._cur_acc
+        while pend and pend[0][0] <= upto:
+            _, x, y, c, s, th = pend.popleft()
+            for m, acc in cur:
+                q = acc.q0
+                phi, tau = m.row(x, y, c, s, th, q)  # type: ignore[misc]
+                acc.add(phi, tau, m.dtau(x, y, c, s, th, q))  # type: ignore[misc]
+        self._est = None
+
+    def _flush(self, boundary_k: int) -> None:
+        """At a subtask exit: commit queued samples before ``boundary_k``, drop the rest."""
+        self._commit(boundary_k - 1)
+        self._pending.clear()
+
+    # -- transitions ---------------------------------------------------------------------
+
+    def _emit(self, kind: str, idx: int, stamp: int, detected: int, reason: str = "") -> None:
+        self._events.append(
+            Event(kind, idx + 1, self._subs[idx].name, stamp, detected, self._attempt, reason)
+        )
+
+    def _enter(self, new: int, start_k: int, detected: int, reason: str) -> None:
+        """Leave the current subtask at sample ``start_k`` and enter ``new`` there."""
+        w = self.config.window
+        start_k = max(start_k, self._k - w + 1, 0)
+        boundary = self._rst[start_k % w]
+        self._flush(start_k - self._guard)
+        self._compact()
+        self._emit("exit", self._cur, boundary, detected, reason)
+        if self._intervals:
+            self._intervals[-1].end_ns = boundary
+        self._cur = new
+        spec = self._subs[new]
+        self._emit("enter", new, boundary, detected, reason)
+        self._intervals.append(Interval(spec.index, spec.name, boundary, None, self._attempt))
+        self._hnext = None
+        self._next_stale = False
+        self._next_fail_n = 0
+        self._cur_acc = []
+        self._last_acc_k = -1
+        self._entry_k = start_k + (self._guard if reason == "accepted" else 0)
+        self._last_added = self._entry_k - 1
+        if not spec.has_contact:
+            self._hcur = None
+            return
+        known = self._known()
+        hyp = _Hypothesis(spec, known, self.config, self._spread2)
+        for cc in spec.fitted:
+            m = MODELS[cc]
+            acc = LSAccumulator(m.n_params, tuple(known[q] for q in m.needs))
+            self._acc.setdefault((spec.index, cc), []).append(acc)
+            self._cur_acc.append((m, acc))
+        self._replay(hyp)
+        self._hcur = hyp
+        if hyp.accepted:
+            self._mark(self._k - w + 1)
+        self._est = None
+
+    def _leave_free(self, stamp: int) -> None:
+        """Contact began in a contact-free subtask: the next contact subtask starts."""
+        nxt = self._cur + 1
+        while nxt < len(self._subs) and not self._subs[nxt].has_contact:
+            nxt += 1
+        if nxt >= len(self._subs):  # after release: a new cycle
+            self._attempt += 1
+            nxt = next(i for i, sp in enumerate(self._subs) if sp.has_contact)
+            self._emit("cycle", self._cur, stamp, stamp, "contact after release")
+        self._enter(nxt, self._k, stamp, "force_gate")
+
+    def _lift_off(self, stamp: int) -> None:
+        """The gate has been off for ``liftoff_samples`` in a contact subtask."""
+        start = self._k - self._off + 1
+        nxt = self._cur + 1
+        if nxt < len(self._subs) and not self._subs[nxt].has_contact:
+            self._enter(nxt, start, stamp, "force_gate")
+            return
+        self._emit("retry", self._cur, self._rst[max(start, self._k - self.config.window + 1)
+                   % self.config.window], stamp, "lift_off")  # fmt: skip
+        self._enter(0, start, stamp, "lift_off")
+        self._attempt += 1
+        self._intervals[-1].attempt = self._attempt
