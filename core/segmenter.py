@@ -15,14 +15,15 @@
    fit its own estimate so far (a residual "consistency" test, rebuilt as the count
    doubles): a smooth motion under another constraint can fit the model's regression
    with other parameters (R² ≈ 1), but not the parameters already identified.
-   The next one is built once the current subtask has ``min_accepted`` accepted samples,
-   with the current estimates substituted (step 6), and rebuilt when that count doubles.
+   The next one is built once the current subtask has ``min_accepted`` committed samples,
+   with the current estimates substituted (step 6), and rebuilt when that count doubles;
+   it is fed only while it could trigger (otherwise rebuilt from the buffered window).
 4. Accepted samples (the union of accepted windows) are committed ``commit_lag`` samples
    later (default 2 windows) to an exact recursive least squares estimator per (subtask,
    contact, attempt). Around a subtask boundary a guard band of ``boundary_guard`` samples
    (default half a window) on each side is left out of both subtasks' estimates: windows
-   straddling a contact change can pass a test with a few samples of the other state. :meth:`Segmenter.estimates` combines the estimators with uncertainty
-   (core/estimator.py).
+   straddling a contact change can pass a test with a few samples of the other state.
+   :meth:`Segmenter.estimates` combines the estimators with uncertainty (core/estimator.py).
 
 Subtasks without contacts: the first (carry) ends when the force gate turns on (paper §IV-C)
 and the next contact subtask begins there; a contact-free subtask after the last contact
@@ -418,7 +419,7 @@ class Segmenter:
 
     def update(self, sample: Any) -> SegmenterState:
         """Process one 50 Hz sample (core/sample.py Sample or any object with its fields)."""
-        self._events = events = []
+        self._events = []
         try:
             stamp = sample.stamp_ns
             x = sample.x
