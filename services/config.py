@@ -109,7 +109,10 @@ class ControllerConfig:
     ``speed`` is the simulated-time rate relative to wall time (2.0 = twice real time) or
     "max" (as fast as subscribers take the data: reliable + BLOCK publishers). ``trials`` runs
     that many trials one after another (0 = forever), ``pause_s`` of wall time apart; trial k
-    uses seed ``seed + k``. ``block`` is the number of 10 kHz steps per raw block.
+    uses seed ``seed + k``. ``block`` is the number of 10 kHz steps per raw block;
+    ``max_trial_s`` caps a trial's simulated time. ``wait_for`` names processes (e.g.
+    ``["decimator", "recorder"]``) whose liveliness tokens must exist before the first block
+    is published (at most ``wait_timeout_s``), so nothing is published into the void.
     """
 
     common: CommonConfig = field(default_factory=CommonConfig)
@@ -120,7 +123,9 @@ class ControllerConfig:
     trials: int = 1
     pause_s: float = 1.0
     truth: bool = True
-    max_trial_s: float = 600.0
+    max_trial_s: float = 60.0
+    wait_for: list[str] = field(default_factory=list)
+    wait_timeout_s: float = 30.0
     health_period_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -134,12 +139,48 @@ class ControllerConfig:
             )
         if self.trials < 0:
             raise ConfigError("controller.trials", "an integer >= 0 (0 = forever)", self.trials)
-        for name in ("pause_s", "max_trial_s", "health_period_s"):
+        for name in ("pause_s", "max_trial_s", "wait_timeout_s", "health_period_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"controller.{name}", "a finite number >= 0 (seconds)", v)
         if self.health_period_s <= 0:
             raise ConfigError("controller.health_period_s", "a positive number (s)", 0)
+
+
+@dataclass
+class DecimatorServiceConfig:
+    """``[decimator]``: the decimator service (services/decimator.py); ``mode``,
+    ``max_fill_ms``, ``switch_window_ms`` and ``resync_blocks`` are those of
+    core/decimate.py's DecimatorConfig; ``queue_size`` bounds the callback → worker queue
+    (overflow is counted as drops)."""
+
+    common: CommonConfig = field(default_factory=CommonConfig)
+    mode: Literal["filter", "subsample"] = "filter"
+    max_fill_ms: float = 50.0
+    switch_window_ms: float = 20.0
+    resync_blocks: int = 3
+    queue_size: int = 10_000
+    health_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.queue_size < 1:
+            raise ConfigError("decimator.queue_size", "an integer >= 1", self.queue_size)
+        if not (math.isfinite(self.health_period_s) and self.health_period_s > 0):
+            raise ConfigError(
+                "decimator.health_period_s", "a positive number (s)", self.health_period_s
+            )
+        self.core()  # checks the decimator fields (ConfigError names decimator.<key>)
+
+    def core(self) -> Any:
+        """The core DecimatorConfig of these settings."""
+        from propid.core.decimate import DecimatorConfig
+
+        return DecimatorConfig(
+            mode=self.mode,
+            max_fill_ms=self.max_fill_ms,
+            switch_window_ms=self.switch_window_ms,
+            resync_blocks=self.resync_blocks,
+        )
 
 
 #: Section name → dataclass, or a lazy "module:attr" reference resolved when the section is
@@ -148,7 +189,7 @@ class ControllerConfig:
 SECTIONS: dict[str, type | str | None] = {
     "common": CommonConfig,
     "controller": ControllerConfig,
-    "decimator": None,
+    "decimator": DecimatorServiceConfig,
     "segmenter": None,
     "recorder": "propid.services.recorder:Config",
     "replay": "propid.services.replay:Config",

@@ -1,0 +1,271 @@
+"""Controller service: runs simulated trials and publishes ``teleop/raw`` and ``sim/truth``.
+
+Each trial is a ``propid.core.sim.trial.SimulatedTrial`` stepped in blocks of ``block`` 10 kHz
+steps, paced to ``speed`` × real time (or "max": as fast as the reliable, BLOCKing
+publishers let it). The source clock is continuous over trials: trial k+1 starts
+``max(pause_s, 1 s)`` of source time after trial k ended (so downstream filters see a gap and
+restart), and ``seq`` keeps counting. Health reports the achieved rate, lateness and overruns.
+Prints one JSON line at the end: the trials run with their true geometry.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+from propid.core.messages import MessageError, encode_raw_block, encode_truth_block
+from propid.core.raw import RawBlock, TruthBlock
+
+from .config import ControllerConfig
+from .health import Health, Snapshot, alive_key
+from .runtime import LoopStats, install_stop_signals
+from .session import RAW, TRUTH, declare_publisher, key
+
+PROCESS = "controller"
+_log = logging.getLogger(f"propid.{PROCESS}")
+_MIN_TRIAL_GAP_NS = 1_000_000_000
+
+
+class Pacer:
+    """Holds a source-time stream to ``speed`` × wall time.
+
+    ``wait(source_ns)`` returns when wall time reaches the moment ``source_ns`` is due (at
+    once in max mode), waiting on ``stop`` so a signal interrupts it. ``lateness_s`` of the
+    last call (> 0: behind schedule); ``overruns``: calls that were more than ``slack_s``
+    late, after which the schedule is re-anchored (no burst to catch up).
+    """
+
+    def __init__(self, speed: float | str, stop: threading.Event, slack_s: float = 0.05):
+        self.max = speed == "max"
+        self.speed = 1.0 if self.max else float(speed)
+        self.stop = stop
+        self.slack_s = slack_s
+        self.overruns = 0
+        self.lateness_s = 0.0
+        self._anchor: tuple[float, int] | None = None
+
+    def reset(self) -> None:
+        self._anchor = None
+
+    def wait(self, source_ns: int) -> None:
+        now = time.monotonic()
+        if self._anchor is None:
+            self._anchor = (now, source_ns)
+        if self.max:
+            self.lateness_s = 0.0
+            return
+        wall0, src0 = self._anchor
+        due = wall0 + (source_ns - src0) * 1e-9 / self.speed
+        self.lateness_s = now - due
+        if self.lateness_s > self.slack_s:
+            self.overruns += 1
+            self._anchor = (now, source_ns)
+        elif self.lateness_s < 0:
+            self.stop.wait(-self.lateness_s)
+
+
+@dataclass
+class TrialRecord:
+    index: int
+    seed: int
+    geometry: dict[str, float]
+    start_stamp_ns: int
+    end_stamp_ns: int = 0
+    blocks: int = 0
+    completed: bool = False
+
+
+@dataclass
+class _Counters:
+    blocks: int = 0
+    truth_blocks: int = 0
+    publish_errors: int = 0
+    trials_started: int = 0
+    trials_completed: int = 0
+    source_ns: int = 0
+    last_error: str = ""
+    trials: list[TrialRecord] = field(default_factory=list)
+
+
+def _restamped(raw: RawBlock, truth: TruthBlock, offset_ns: int, seq: int):
+    r = RawBlock(raw.stamp_ns + offset_ns, seq, raw.columns, raw.switch, raw.period_ns)
+    t = TruthBlock(
+        truth.stamp_ns + offset_ns,
+        seq,
+        truth.subtask,
+        truth.contacts,
+        truth.geometry,
+        truth.period_ns,
+    )
+    return r, t
+
+
+def _trials(config: ControllerConfig) -> Iterator[int]:
+    k = 0
+    while config.trials == 0 or k < config.trials:
+        yield k
+        k += 1
+
+
+def wait_for_processes(
+    session: zenoh.Session, rig: str, names: list[str], timeout_s: float, stop: threading.Event
+) -> list[str]:
+    """Block until every process in ``names`` has its liveliness token (or timeout/stop);
+    the names still missing."""
+    missing = list(names)
+    deadline = time.monotonic() + timeout_s
+    while missing and not stop.is_set() and time.monotonic() < deadline:
+        for name in list(missing):
+            replies = session.liveliness().get(alive_key(rig, name), timeout=0.5)
+            if any(r.ok is not None for r in replies):
+                missing.remove(name)
+        if missing:
+            stop.wait(0.05)
+    return missing
+
+
+class ControllerService:
+    """The trial loop, separate from ``main`` so tests can run it in-process."""
+
+    def __init__(self, config: ControllerConfig, session: zenoh.Session) -> None:
+        from propid.core.sim.trial import SimulatedTrial, TrialConfig  # heavy: load on use
+
+        self._trial_cls = SimulatedTrial
+        self._trial_cfg = TrialConfig
+        self.config = config
+        self.session = session
+        rig = config.common.rig
+        self._raw = declare_publisher(session, key(rig, RAW))
+        self._truth = declare_publisher(session, key(rig, TRUTH)) if config.truth else None
+        self.c = _Counters()
+        self.loop = LoopStats()
+        self.pacer: Pacer | None = None
+        self._wall0 = time.monotonic()
+        self._src0 = 0
+
+    def _put(self, pub: zenoh.Publisher, data: bytes) -> bool:
+        try:
+            pub.put(data)
+            return True
+        except zenoh.ZError as e:
+            self.c.publish_errors += 1
+            self.c.last_error = f"publish: {e}"
+            return False
+
+    def run(self, stop: threading.Event) -> None:
+        cfg = self.config
+        self.pacer = Pacer(cfg.speed, stop)
+        offset = 0
+        seq = 0
+        for k in _trials(cfg):
+            if stop.is_set():
+                break
+            trial = self._trial_cls(
+                self._trial_cfg(
+                    seed=cfg.seed + k, randomise=cfg.randomise, max_seconds=cfg.max_trial_s
+                )
+            )
+            rec = TrialRecord(k, cfg.seed + k, trial.geometry.as_properties(), offset)
+            self.c.trials.append(rec)
+            self.c.trials_started += 1
+            _log.info("trial %d (seed %d) starts at source %.3f s", k, rec.seed, offset * 1e-9)
+            self.pacer.reset()
+            end = offset
+            while not trial.done and not stop.is_set():
+                t = time.perf_counter()
+                raw, truth = _restamped(*trial.run_block(cfg.block), offset, seq)
+                try:
+                    ok = self._put(self._raw, encode_raw_block(raw))
+                    if self._truth is not None:
+                        self.c.truth_blocks += self._put(self._truth, encode_truth_block(truth))
+                except MessageError as e:  # a non-finite simulation value: count, go on
+                    ok = False
+                    self.c.publish_errors += 1
+                    self.c.last_error = f"encode: {e}"
+                self.c.blocks += ok
+                rec.blocks += 1
+                seq += 1
+                end = raw.stamp_ns + raw.n * raw.period_ns
+                self.c.source_ns = end
+                self.loop.add(time.perf_counter() - t)
+                self.pacer.wait(end)
+            rec.end_stamp_ns = end
+            rec.completed = trial.done
+            self.c.trials_completed += trial.done
+            _log.info(
+                "trial %d %s after %.3f s",
+                k,
+                "done" if trial.done else "stopped",
+                (end - offset) * 1e-9,
+            )
+            offset = end + max(int(cfg.pause_s * 1e9), _MIN_TRIAL_GAP_NS)
+            offset += -offset % 20_000_000  # next trial starts on the 50 Hz grid
+            last = cfg.trials != 0 and k + 1 >= cfg.trials
+            if not last and cfg.pause_s > 0:
+                stop.wait(cfg.pause_s)
+
+    def snapshot(self) -> Snapshot:
+        c = self.c
+        wall = max(time.monotonic() - self._wall0, 1e-9)
+        timing = {
+            "source_s": c.source_ns * 1e-9,
+            "speed_achieved": c.source_ns * 1e-9 / wall,
+            "rate_blocks_per_s": c.blocks / wall,
+            **self.loop.summary("block"),
+        }
+        if self.pacer is not None:
+            timing["lateness_ms"] = self.pacer.lateness_s * 1e3
+        counts = {
+            "blocks": c.blocks,
+            "truth_blocks": c.truth_blocks,
+            "publish_errors": c.publish_errors,
+            "trials_started": c.trials_started,
+            "trials_completed": c.trials_completed,
+            "overruns": self.pacer.overruns if self.pacer else 0,
+        }
+        return Snapshot(counts, timing, c.last_error, "degraded" if c.publish_errors else "ok")
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "trials": [vars(t) for t in self.c.trials],
+            **self.snapshot().counts,
+        }
+
+    def close(self) -> None:
+        self._raw.undeclare()
+        if self._truth is not None:
+            self._truth.undeclare()
+
+
+def main(
+    config: ControllerConfig, session: zenoh.Session, stop: threading.Event | None = None
+) -> int:
+    """``propid controller``: run ``trials`` trials (0 = until SIGINT/SIGTERM or ``stop``).
+    Returns 0 (1 on publish errors)."""
+    stop = stop or threading.Event()
+    restore = install_stop_signals(stop)
+    svc = ControllerService(config, session)
+    health = Health(session, config.common.rig, PROCESS, svc.snapshot, config.health_period_s)
+    try:
+        health.start()
+        if config.wait_for:
+            missing = wait_for_processes(
+                session, config.common.rig, list(config.wait_for), config.wait_timeout_s, stop
+            )
+            if missing:
+                _log.warning(
+                    "starting without %s (not alive after %.0f s)", missing, config.wait_timeout_s
+                )
+        svc.run(stop)
+    finally:
+        health.stop()
+        svc.close()
+        restore()
+    print(json.dumps({PROCESS: svc.summary()}), flush=True)
+    return 1 if svc.c.publish_errors else 0

@@ -1,0 +1,207 @@
+"""The shared shape of a propid service process.
+
+* :func:`install_stop_signals` — SIGINT/SIGTERM set a stop event (a second one of the same
+  kind falls back to the default action, so a hung shutdown can still be interrupted).
+* :func:`setup_logging` — one stderr format for every process; Zenoh's own log at "error".
+* :class:`BadInput` — "report each kind of bad input once with a reason, count all".
+* :class:`Inbox` — the only thing a Zenoh callback should do: copy the payload into a bounded
+  queue (drops counted), never block; a worker thread drains it.
+* :class:`LoopStats` — durations of work iterations → p50/p99/max for health.
+* :class:`Worker` — a thread running ``fn`` until the stop event, recording a crash instead
+  of dying silently.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+_log = logging.getLogger("propid")
+_zenoh_log_done = False
+
+
+def setup_logging(level: str = "INFO", process: str = "propid") -> logging.Logger:
+    """Configure stderr logging ``<time> <process> <LEVEL> <message>``; returns the
+    process's logger (``propid.<process>``)."""
+    global _zenoh_log_done
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(
+        logging.Formatter(f"%(asctime)s {process} %(levelname)s %(message)s", "%H:%M:%S")
+    )
+    root.addHandler(handler)
+    root.setLevel(level.upper())
+    if not _zenoh_log_done:
+        try:
+            import zenoh
+
+            zenoh.init_log_from_env_or("error")
+        except Exception:  # noqa: BLE001 - logging must never stop a service
+            pass
+        _zenoh_log_done = True
+    return logging.getLogger(f"propid.{process}")
+
+
+def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
+    """SIGINT and SIGTERM set ``stop``; a repeat of the same signal gets the default action.
+
+    Returns a function restoring the previous handlers. Outside the main thread (e.g. a
+    service run in-process by a test) nothing is installed and the restore is a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous: dict[int, Any] = {}
+
+    def handler(signum: int, _frame: object) -> None:
+        if stop.is_set():
+            signal.signal(signum, signal.SIG_DFL if signum != signal.SIGINT else previous[signum])
+            signal.raise_signal(signum)
+            return
+        _log.info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+
+    def restore() -> None:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+    return restore
+
+
+class BadInput:
+    """Counts bad inputs by kind; logs the first of each kind with its reason (and then at
+    the 10th, 100th, ... so a flood stays visible without filling the log)."""
+
+    def __init__(self, logger: logging.Logger | None = None) -> None:
+        self.log = logger or _log
+        self.counts: dict[str, int] = {}
+        self.last_error = ""
+        self._lock = threading.Lock()
+
+    def report(self, kind: str, reason: str) -> None:
+        with self._lock:
+            n = self.counts.get(kind, 0) + 1
+            self.counts[kind] = n
+            self.last_error = f"{kind}: {reason}"[:500]
+        if n == 1 or (n >= 10 and str(n).rstrip("0") == "1"):
+            more = "" if n == 1 else f" ({n} so far)"
+            self.log.warning("bad input [%s]%s: %s", kind, more, reason)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)
+
+
+@dataclass(frozen=True)
+class Received:
+    """One message from a subscription: key, payload bytes, local receive time (ns)."""
+
+    key: str
+    payload: bytes
+    recv_ns: int
+
+
+class Inbox:
+    """A bounded queue fed by Zenoh callbacks (``session.declare_subscriber(k, inbox)``).
+
+    The callback copies the payload and returns at once; when the queue is full the message
+    is dropped and counted (``drops``) rather than blocking Zenoh's thread.
+    """
+
+    def __init__(self, maxsize: int = 10_000) -> None:
+        self._q: queue.Queue[Received] = queue.Queue(maxsize=maxsize)
+        self.received = 0
+        self.drops = 0
+
+    def __call__(self, sample: Any) -> None:
+        try:
+            item = Received(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            self._q.put_nowait(item)
+            self.received += 1
+        except queue.Full:
+            self.drops += 1
+        except Exception:  # noqa: BLE001 - never raise into Zenoh
+            self.drops += 1
+
+    def put(self, item: Received) -> None:
+        """Enqueue directly (tests, in-process feeding); drops count as above."""
+        try:
+            self._q.put_nowait(item)
+            self.received += 1
+        except queue.Full:
+            self.drops += 1
+
+    def get(self, timeout: float = 0.1) -> Received | None:
+        """The next message, or None after ``timeout`` s."""
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+
+class LoopStats:
+    """Durations of the work done per message (or per loop), summarised for health."""
+
+    def __init__(self, keep: int = 4096) -> None:
+        self._d = np.zeros(keep)
+        self._n = 0
+        self._lock = threading.Lock()
+
+    def add(self, seconds: float) -> None:
+        with self._lock:
+            self._d[self._n % len(self._d)] = seconds
+            self._n += 1
+
+    def summary(self, prefix: str = "work") -> dict[str, float]:
+        """``{prefix}_ms_p50``, ``_p99``, ``_max`` over the last ``keep`` entries (empty if
+        nothing was recorded)."""
+        with self._lock:
+            d = self._d[: min(self._n, len(self._d))].copy()
+        if not len(d):
+            return {}
+        p50, p99 = np.percentile(d, [50, 99]) * 1e3
+        return {
+            f"{prefix}_ms_p50": float(p50),
+            f"{prefix}_ms_p99": float(p99),
+            f"{prefix}_ms_max": float(d.max() * 1e3),
+        }
+
+
+class Worker(threading.Thread):
+    """Runs ``fn(stop)`` in a thread; an exception is logged, kept in ``error`` and sets
+    ``stop`` so the service shuts down instead of running headless."""
+
+    def __init__(self, name: str, fn: Callable[[threading.Event], None], stop: threading.Event):
+        super().__init__(name=name, daemon=True)
+        self._fn = fn
+        self._stop_event = stop
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            self._fn(self._stop_event)
+        except BaseException as e:  # noqa: BLE001 - reported, then the service stops
+            self.error = e
+            _log.exception("worker %s crashed", self.name)
+            self._stop_event.set()
