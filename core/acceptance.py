@@ -170,13 +170,13 @@ def accept_fit(r2: float, ss_res: float, th: Thresholds) -> bool:
     return r2 >= th.r2_min
 
 
-def accept_single(sigma: float, ss_res: float, spread2: float, th: Thresholds) -> bool:
-    """One unknown: σ ≤ β_σ (or χ²) and the window moved (spread² ≥ min_spread²)."""
-    if not (spread2 >= th.min_spread2):
-        return False
-    if th.mode is TestMode.CHI2:
-        return ss_res <= th.ss_max
-    return sigma <= th.sigma_max
+def accept_single(
+    sigma: float, ss_res: float, spread2: Callable[[], float], th: Thresholds
+) -> bool:
+    """One unknown: σ ≤ β_σ (or χ²) and the window moved (spread² ≥ min_spread², m²;
+    ``spread2`` is called only when the σ test passes)."""
+    ok = ss_res <= th.ss_max if th.mode is TestMode.CHI2 else sigma <= th.sigma_max
+    return ok and spread2() >= th.min_spread2
 
 
 def accept_residual(ss: float, th: Thresholds) -> bool:

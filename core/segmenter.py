@@ -286,7 +286,7 @@ class _ContactTest:
             return False
         if exc is None:
             self.cond = 1.0
-            ok = accept_single(fit.sigma, fit.ss_res, self.spread(), self.thr)
+            ok = accept_single(fit.sigma, fit.ss_res, self.spread, self.thr)
         else:
             ok = accept_fit(fit.r2, fit.ss_res, self.thr)
             if ok:  # the excitation bound only when the fit passes (it costs a 4×4 det)
@@ -337,7 +337,15 @@ class _Hypothesis:
         return ok
 
 
-_FIELDS = ("x", "y", "theta", "vx", "vy", "omega", "fx", "fy", "torque")
+def _var(ring: list[float], n: int) -> float:
+    """Population variance of ring[:n], shifted by its first value (no cancellation)."""
+    r0 = ring[0]
+    s = s2 = 0.0
+    for i in range(n):
+        d = ring[i] - r0
+        s += d
+        s2 += d * d
+    return max(s2 - s * s / n, 0.0) / n
 
 
 class Segmenter:
@@ -426,7 +434,7 @@ class Segmenter:
             y = sample.y
             th = sample.theta
             fy = sample.fy
-            others = (sample.vx, sample.vy, sample.omega, sample.fx, sample.torque)
+            vx, vy, om, fx, tq = sample.vx, sample.vy, sample.omega, sample.fx, sample.torque
         except AttributeError as exc:
             return self._skip(f"missing field: {exc.name if hasattr(exc, 'name') else exc}")
         if type(stamp) is not int:
@@ -437,7 +445,11 @@ class Segmenter:
                 and math.isfinite(y)
                 and math.isfinite(th)
                 and math.isfinite(fy)
-                and all(math.isfinite(v) for v in others)
+                and math.isfinite(vx)
+                and math.isfinite(vy)
+                and math.isfinite(om)
+                and math.isfinite(fx)
+                and math.isfinite(tq)
             )
         except TypeError:
             return self._skip("non-numeric field")
@@ -525,13 +537,8 @@ class Segmenter:
         if self._spread_k == self._k:
             return self._spread_v
         n = min(self.config.window, self._k + 1)
-        v = 0.0
-        for ring in (self._rx, self._ry):
-            m = math.fsum(ring[:n]) / n
-            v += sum((a - m) * (a - m) for a in ring[:n]) / n
-        m = math.fsum(self._rth[:n]) / n
         lev = self.config.spread_lever
-        v += lev * lev * sum((a - m) * (a - m) for a in self._rth[:n]) / n
+        v = _var(self._rx, n) + _var(self._ry, n) + lev * lev * _var(self._rth, n)
         self._spread_k = self._k
         self._spread_v = v
         return v
@@ -576,11 +583,14 @@ class Segmenter:
         return changed
 
     def _n_committed(self) -> int:
-        return min((acc.n for _, acc in self._cur_acc), default=0)
+        """Samples committed to the current subtask's accumulators (all get the same rows)."""
+        return self._cur_acc[0][1].n if self._cur_acc else 0
 
     def _ready(self) -> bool:
         """The current subtask has enough committed samples to substitute its estimates."""
-        n = min((acc.n for _, acc in self._cur_acc), default=self.config.min_accepted)
+        if not self._cur_acc:
+            return True
+        n = self._cur_acc[0][1].n
         return n >= self.config.min_accepted and n >= 2 * self._next_fail_n
 
     def _needs_refresh(self) -> bool:
