@@ -25,6 +25,8 @@ Opening never blocks on the network beyond ~0.5 s: the peer connector keeps retr
 from __future__ import annotations
 
 import json
+import threading
+import time
 from typing import Any
 
 import zenoh
@@ -145,3 +147,17 @@ def declare_publisher(
         express=express,
         priority=priority,
     )
+
+
+def wait_matching(
+    publisher: zenoh.Publisher, timeout_s: float = 10.0, stop: threading.Event | None = None
+) -> bool:
+    """Wait until ``publisher`` has a matching subscriber (True) or ``timeout_s`` passes or
+    ``stop`` is set (False). Polls every 10 ms on an Event, never from a callback."""
+    tick = stop or threading.Event()
+    deadline = time.monotonic() + timeout_s
+    while not publisher.matching_status.matching:
+        if tick.is_set() or time.monotonic() > deadline:
+            return False
+        tick.wait(0.01)
+    return True

@@ -1,0 +1,133 @@
+"""Decimator service over real Zenoh on loopback: equals the offline decimator, survives
+malformed payloads (counted, estimates-relevant output unchanged), runs as a process."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from collections.abc import Callable
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+from propid.core.decimate import Decimator
+from propid.core.messages import decode_sample_with_seq, encode_raw_block, raw_block_to_dict
+from propid.core.raw import RAW_FIELDS, RawBlock
+from propid.schemas import load_schema
+from propid.services import decimator as svc
+from propid.services.config import CommonConfig, DecimatorServiceConfig
+from propid.services.session import HEALTH, RAW, SAMPLE, declare_publisher, key, wait_matching
+
+N_BLOCKS = 120  # 1.2 s of 10 kHz data → 55 samples
+
+
+def _blocks(n_blocks: int = N_BLOCKS, t0: int = 0) -> list[RawBlock]:
+    rng = np.random.default_rng(5)
+    out = []
+    for b in range(n_blocks):
+        t = (b * 100 + np.arange(100)) * 1e-4
+        cols = {k: 0.01 * np.sin(2 * np.pi * (1 + i / 5) * t) for i, k in enumerate(RAW_FIELDS)}
+        cols["fy"] = cols["fy"] + rng.normal(scale=1e-3, size=100)
+        sw = np.zeros(100, dtype=bool)
+        sw[50] = b % 30 == 0
+        out.append(RawBlock(t0 + b * 10_000_000, b, cols, sw))
+    return out
+
+
+def _offline(blocks: list[RawBlock]) -> list:
+    d = Decimator()
+    return [s for b in blocks for s in d.update(b)]
+
+
+def _bad_payloads(good: RawBlock) -> list[bytes]:
+    d = raw_block_to_dict(good)
+    nan = json.dumps(d).replace(str(d["columns"]["fx"][3]), "NaN", 1).encode()
+    wrong = dict(d, n=7)
+    old = encode_raw_block(RawBlock(0, 0, good.columns, good.switch))  # out-of-order stamp
+    return [
+        b"not json at all",
+        b"\xff\xfe\x00",
+        json.dumps({"stamp_ns": 1}).encode(),
+        json.dumps(wrong).encode(),
+        nan,
+        b"[" + b"1," * 9_000_000 + b"1]",  # huge (> 16 MiB)
+        old,
+    ]
+
+
+@pytest.fixture
+def running(zenoh_session_factory, common_config: CommonConfig, wait_alive):
+    """The decimator service's main() in a thread of this process, on its own session."""
+    config = DecimatorServiceConfig(common=common_config)
+    session = zenoh_session_factory()
+    stop = threading.Event()
+    rc: list[int] = []
+    t = threading.Thread(target=lambda: rc.append(svc.main(config, session, stop)))
+    t.start()
+    try:
+        wait_alive(zenoh_session_factory(), common_config.rig, "decimator")
+        yield stop, rc, t
+    finally:
+        stop.set()
+        t.join(timeout=20)
+        assert not t.is_alive()
+
+
+def _publish(session: zenoh.Session, rig: str, payloads: list[bytes]) -> None:
+    pub = declare_publisher(session, key(rig, RAW))
+    try:
+        assert wait_matching(pub, 10.0)
+        for p in payloads:
+            pub.put(p)
+    finally:
+        pub.undeclare()
+
+
+def test_service_equals_offline_and_survives_malformed_payloads(
+    running, zsession: zenoh.Session, rig: str, collect: Callable
+) -> None:
+    stop, rc, thread = running
+    samples = collect(zsession, key(rig, SAMPLE))
+    health = collect(zsession, key(rig, f"{HEALTH}/decimator"))
+    blocks = _blocks()
+    want = _offline(blocks)
+    payloads = [encode_raw_block(b) for b in blocks]
+    bad = _bad_payloads(blocks[40])
+    mixed = payloads[:40] + bad + payloads[40:]  # bad ones in the middle of the stream
+    _publish(zsession, rig, mixed)
+    got = samples.wait(len(want), timeout=30)
+    decoded = [decode_sample_with_seq(p) for _, p in got]
+    assert [s for s, _ in decoded] == want  # bit-identical to the offline decimator
+    assert [q for _, q in decoded] == list(range(len(want)))
+    schema = jsonschema.Draft202012Validator(load_schema("sample"))
+    for _, p in got:
+        schema.validate(json.loads(p))
+    stop.set()
+    thread.join(timeout=20)
+    assert rc == [0]
+    health.wait(1, timeout=10)  # the final "stopping" report
+    final = health.json()[-1]
+    jsonschema.Draft202012Validator(load_schema("health")).validate(final)
+    c = final["counts"]
+    assert final["status"] == "stopping"
+    assert c["received"] == len(mixed) and c["dropped"] == 0
+    assert c["bad_raw_block"] == 6 and c["raw_stale"] == 1
+    assert c["published"] == len(want)
+
+
+def test_decimator_process_runs_and_stops_cleanly(
+    start_service, zsession: zenoh.Session, rig: str, collect: Callable, wait_alive
+) -> None:
+    proc = start_service("decimator", "--decimation", "subsample")
+    wait_alive(zsession, rig, "decimator")
+    samples = collect(zsession, key(rig, SAMPLE))
+    blocks = _blocks(30)
+    _publish(zsession, rig, [encode_raw_block(b) for b in blocks])
+    got = samples.wait(15, timeout=30)
+    first = decode_sample_with_seq(got[0][1])[0]
+    assert first.stamp_ns == 0 and first.x == blocks[0].columns["remote_x"][0]
+    assert proc.stop(signal.SIGTERM) == 0
+    summary = json.loads(proc.output().strip().splitlines()[-1])["decimator"]
+    assert summary["published"] == 15 and summary["received"] == 30
