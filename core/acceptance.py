@@ -32,6 +32,8 @@ from .errors import ConfigError
 class TestMode(str, Enum):
     """Which acceptance test a fitted window uses."""
 
+    __test__ = False  # not a pytest test class despite its name
+
     R2 = "r2"
     CHI2 = "chi2"
 
