@@ -550,101 +550,59 @@ def _plain(obj: object) -> object:
     return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
 
 
-def health_message(rec: Recorder, seq: int, started_ns: int, now_ns: int) -> bytes:
-    """The recorder's health report (schema ``health``): counts, drops, gaps, errors."""
-    import os
-
-    from propid.core.messages import Health, encode_health
+def snapshot(rec: Recorder) -> object:
+    """The recorder's health snapshot: counts (received, written, flushed, drops, seq gaps
+    in total and per key as ``seq_gaps:<key>``, ...), queue fill, last error."""
+    from .health import Snapshot
 
     h = rec.health()
-    counts = {
-        k: int(h[k])  # type: ignore[call-overload]
-        for k in (
-            "received",
-            "filtered",
-            "written",
-            "flushed",
-            "drops",
-            "queued",
-            "seq_gaps",
-            "seq_resets",
-            "write_errors",
-            "files",
-            "bytes_written",
-        )
-    }
-    counts.update({f"seq_gaps:{k}": int(v) for k, v in h["seq_gaps_by_key"].items()})  # type: ignore[union-attr]
-    degraded = counts["drops"] or counts["write_errors"]
-    return encode_health(
-        Health(
-            stamp_ns=now_ns,
-            seq=seq,
-            process="recorder",
-            pid=os.getpid(),
-            uptime_s=max(0.0, (now_ns - started_ns) / 1e9),
-            status="degraded" if degraded else "ok",
-            counts=counts,
-            timing={"queue_fill": counts["queued"] / rec.config.queue_size},
-            last_error=str(h["last_error"]),
-        )
+    names = ("received", "filtered", "written", "flushed", "drops", "queued", "seq_gaps")
+    names += ("seq_resets", "write_errors", "files", "bytes_written")
+    counts = {k: int(h[k]) for k in names}  # type: ignore[call-overload]
+    gaps: dict[str, int] = h["seq_gaps_by_key"]  # type: ignore[assignment]
+    counts.update({f"seq_gaps:{k}": int(v) for k, v in gaps.items()})
+    return Snapshot(
+        counts=counts,
+        timing={"queue_fill_ratio": counts["queued"] / rec.config.queue_size},
+        last_error=str(h["last_error"]),
+        status="degraded" if counts["drops"] or counts["write_errors"] else "ok",
     )
-
-
-def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
-    """SIGTERM and SIGINT set ``stop`` (only from the main thread); returns the restorer."""
-    import signal
-
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-    for s in old:
-        signal.signal(s, lambda *_: stop.set())
-
-    def restore() -> None:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-    return restore
 
 
 def main(config: Config, session: object, stop: threading.Event | None = None) -> int:
     """``propid record``: archive until SIGTERM/SIGINT (or ``stop``), then finish the file.
 
-    Declares the liveliness token ``alive/recorder`` and publishes health on
-    ``health/recorder`` every ``health_period_s``.  Prints one JSON line with the files
-    written; returns 0 (1 if any message was dropped or failed to be written).
+    Liveliness token ``alive/recorder``, health on ``health/recorder`` every
+    ``health_period_s`` (services/health.py).  Prints one JSON line with the files written;
+    returns 0, or 1 if any message was dropped or failed to be written.
     """
-    from .session import ALIVE, HEALTH, declare_publisher, key
+    from .health import Health
+    from .runtime import install_stop_signals, setup_logging
 
+    log = setup_logging(config.common.log_level, "recorder")
     stop = stop or threading.Event()
     restore = install_stop_signals(stop)
-    rig = config.common.rig
     rec = Recorder(config, session)
-    token = session.liveliness().declare_token(key(rig, f"{ALIVE}/recorder"))  # type: ignore[attr-defined]
-    pub = declare_publisher(session, key(rig, f"{HEALTH}/recorder"), lossless=False)  # type: ignore[arg-type]
-    started = time.time_ns()
+    health = Health(
+        session,  # type: ignore[arg-type]
+        config.common.rig,
+        "recorder",
+        lambda: snapshot(rec),  # type: ignore[arg-type, return-value]
+        period_s=config.health_period_s,
+    )
     rec.start()
-    seq = 0
+    log.info("recording propid/%s/** into %s", config.common.rig, config.out)
     try:
-        while not stop.wait(config.health_period_s):
-            pub.put(health_message(rec, seq, started, time.time_ns()))
-            seq += 1
+        with health:
+            while not stop.wait(0.5):
+                pass
+            rec.stop()  # before the final "stopping" health report
     finally:
         rec.stop()
-        pub.undeclare()
-        token.undeclare()
         restore()
     h = rec.health()
-    print(
-        json.dumps(
-            {
-                "recorder": {
-                    "out": config.out,
-                    "files": [str(p) for p in rec.writer.paths],
-                    **{k: h[k] for k in ("received", "written", "drops", "seq_gaps")},
-                }
-            }
-        ),
-        flush=True,
-    )
+    files = [str(p) for p in rec.writer.paths]
+    log.info("finished %d file(s), %d messages, %d drops", len(files), h["written"], h["drops"])
+    summary = {k: h[k] for k in ("received", "written", "drops", "seq_gaps", "write_errors")}
+    print(json.dumps({"recorder": {"out": config.out, "files": files, **summary}}), flush=True)
     return 1 if h["drops"] or h["write_errors"] else 0

@@ -34,12 +34,12 @@ class Config:
     chunk_size: int = 2**20
 
     def __post_init__(self) -> None:
-        if not isinstance(self.file, str | Path) or not str(self.file):
-            raise ConfigError("file", "path of an MCAP file", self.file)
+        if not isinstance(self.file, str | Path):
+            raise ConfigError("recover.file", "path of an MCAP file", self.file)
         if not isinstance(self.out, str | Path):
-            raise ConfigError("out", "output path or ''", self.out)
+            raise ConfigError("recover.out", "output path or ''", self.out)
         if not isinstance(self.chunk_size, int) or self.chunk_size <= 0:
-            raise ConfigError("chunk_size", "positive int (bytes)", self.chunk_size)
+            raise ConfigError("recover.chunk_size", "positive int (bytes)", self.chunk_size)
 
 
 def default_output(path: Path) -> Path:
@@ -114,6 +114,9 @@ def recover_file(
 def main(config: Config) -> int:
     """Run ``propid recover``; print the report; 0 when something was salvaged, 1 if the
     file is not MCAP at all, 2 on a path error."""
+    if not config.file:
+        print("propid recover: no FILE given", file=sys.stderr)
+        return 2
     src = Path(config.file)
     dst = Path(config.out) if config.out else default_output(src)
     try:

@@ -25,7 +25,7 @@ from propid.core.sample import Sample
 from . import session as _session
 from .archive import ArchivedMessage, archive_files, iter_messages
 from .config import CommonConfig, register_section
-from .recorder import install_stop_signals, relative_topic, topic_filter
+from .recorder import relative_topic, topic_filter
 
 
 @dataclass
@@ -118,12 +118,15 @@ def replay(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], Any] = time.sleep,
     stop: threading.Event | None = None,
+    live: ReplayStats | None = None,
 ) -> ReplayStats:
     """Publish ``messages`` through ``publish(key, data)``, message k at wall time
     ``t0 + (log_k − log_0) / speed`` (``clock``/``sleep`` injectable, s); with ``speed =
     "max"`` without waiting.  ``keep`` filters on the relative topic; ``stop`` ends early.
-    A ``publish`` that raises is counted in ``errors`` and the replay goes on."""
+    A ``publish`` that raises is counted in ``errors`` and the replay goes on.  ``live``
+    (optional) gets the same counts added as they happen (for health)."""
     stats = ReplayStats()
+    live = live if live is not None else ReplayStats()
     t0 = clock()
     log0: int | None = None
     last_log = 0
@@ -133,6 +136,7 @@ def replay(
             break
         if keep is not None and not keep(relative_topic(m.topic)):
             stats.skipped += 1
+            live.skipped += 1
             continue
         if log0 is None:
             log0 = m.log_time_ns
@@ -146,8 +150,10 @@ def replay(
             publish(retarget(m.topic, rig), m.data)
         except Exception:  # noqa: BLE001 - one bad publish must not end the replay
             stats.errors += 1
+            live.errors += 1
             continue
         stats.published += 1
+        live.published += 1
     stats.span_s = (last_log - log0) / 1e9 if log0 is not None else 0.0
     stats.wall_s = clock() - t0
     return stats
@@ -182,8 +188,14 @@ class _Publishers:
         self.pubs.clear()
 
 
-def run(config: Config, session: Any, stop: threading.Event | None = None) -> ReplayStats:
-    """Replay ``config.files`` on ``session`` (``loop`` times); returns the summed stats."""
+def run(
+    config: Config,
+    session: Any,
+    stop: threading.Event | None = None,
+    progress: ReplayStats | None = None,
+) -> ReplayStats:
+    """Replay ``config.files`` on ``session`` (``loop`` times); returns the summed stats.
+    ``progress`` (optional) is updated live (published/skipped/errors) for health."""
     stop = stop or threading.Event()
     files = archive_files(config.files)
     keep = topic_filter(config.include, config.exclude)
@@ -199,6 +211,7 @@ def run(config: Config, session: Any, stop: threading.Event | None = None) -> Re
                 keep=keep,
                 sleep=stop.wait,
                 stop=stop,
+                live=progress,
             )
             total.published += s.published
             total.skipped += s.skipped
@@ -213,24 +226,42 @@ def run(config: Config, session: Any, stop: threading.Event | None = None) -> Re
     return total
 
 
-def main(config: Config, session: Any) -> int:
-    """``propid replay``: replay, SIGTERM/SIGINT stop early; prints a one-line summary.
-    Returns 0, or 2 when the archive cannot be read."""
+def main(config: Config, session: Any, stop: threading.Event | None = None) -> int:
+    """``propid replay``: replay ``config.files``; SIGTERM/SIGINT (or ``stop``) end it
+    early.  Liveliness ``alive/replay`` and health ``health/replay`` while it runs.  Prints
+    one JSON line ``{"replay": {published, skipped, errors, span_s, wall_s, speedup,
+    stopped}}``; returns 0, or 2 when the archive cannot be read."""
     import json
     import sys
 
     from .archive import ArchiveError
+    from .health import Health, Snapshot
+    from .runtime import install_stop_signals, setup_logging
 
-    stop = threading.Event()
+    log = setup_logging(config.common.log_level, "replay")
+    stop = stop or threading.Event()
     restore = install_stop_signals(stop)
+    progress = ReplayStats()
+
+    def snap() -> Snapshot:
+        return Snapshot(
+            counts={
+                "published": progress.published,
+                "skipped": progress.skipped,
+                "errors": progress.errors,
+            },
+        )
+
     try:
-        stats = run(config, session, stop)
+        with Health(session, config.common.rig, "replay", snap):
+            stats = run(config, session, stop, progress=progress)
     except ArchiveError as exc:
         print(f"propid replay: {exc}", file=sys.stderr)
         return 2
     finally:
         restore()
-    print(json.dumps({"replay": stats.as_dict()}))
+    log.info("replayed %d messages (%.1f× real time)", stats.published, stats.speedup)
+    print(json.dumps({"replay": stats.as_dict()}), flush=True)
     return 0
 
 

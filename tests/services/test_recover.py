@@ -85,5 +85,6 @@ def test_main_reports_and_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(Config(file=str(junk), out=str(tmp_path / "j.mcap"))) == 1
     assert "not an MCAP file" in capsys.readouterr().out
     assert main(Config(file=str(tmp_path / "missing.mcap"))) == 2
+    assert main(Config()) == 2
     with pytest.raises(ConfigError):
-        Config(file="")
+        Config(chunk_size=0)

@@ -199,3 +199,22 @@ def test_replay_over_zenoh_under_another_rig(
         assert [d for k, d in items if k.endswith(topic)] == [
             d for k, d in sent if k.endswith(topic)
         ]
+
+
+def test_main_prints_stats_and_fails_on_a_missing_archive(
+    tmp_path: Path, common_config: CommonConfig, zenoh_session_factory, capsys
+) -> None:
+    import json
+
+    from propid.services.replay import main
+
+    s = zenoh_session_factory(CommonConfig(rig=common_config.rig, listen=[]))
+    w = ArchiveWriter(tmp_path, "old", start_ns=T0)
+    for i in range(5):
+        w.write("propid/old/teleop/sample", b'{"seq": %d}' % i, T0 + i * MS)
+    w.close()
+    cfg = Config(common=common_config, files=[str(tmp_path)], speed=1000.0, wait_match_s=0.0)
+    assert main(cfg, s) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["replay"]
+    assert (out["published"], out["skipped"], out["errors"]) == (5, 0, 0)
+    assert main(Config(common=common_config, files=[str(tmp_path / "none")]), s) == 2
