@@ -14,7 +14,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,11 +41,18 @@ class Pacer:
     late, after which the schedule is re-anchored (no burst to catch up).
     """
 
-    def __init__(self, speed: float | str, stop: threading.Event, slack_s: float = 0.05):
+    def __init__(
+        self,
+        speed: float | str,
+        stop: threading.Event,
+        slack_s: float = 0.05,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.max = speed == "max"
         self.speed = 1.0 if self.max else float(speed)
         self.stop = stop
         self.slack_s = slack_s
+        self.clock = clock
         self.overruns = 0
         self.lateness_s = 0.0
         self._anchor: tuple[float, int] | None = None
@@ -54,7 +61,7 @@ class Pacer:
         self._anchor = None
 
     def wait(self, source_ns: int) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if self._anchor is None:
             self._anchor = (now, source_ns)
         if self.max:

@@ -27,20 +27,21 @@ import numpy as np
 
 _log = logging.getLogger("propid")
 _zenoh_log_done = False
+_handler: logging.Handler | None = None
 
 
 def setup_logging(level: str = "INFO", process: str = "propid") -> logging.Logger:
     """Configure stderr logging ``<time> <process> <LEVEL> <message>``; returns the
     process's logger (``propid.<process>``)."""
-    global _zenoh_log_done
+    global _zenoh_log_done, _handler
     root = logging.getLogger()
-    for h in list(root.handlers):
-        root.removeHandler(h)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(
+    if _handler is not None:
+        root.removeHandler(_handler)
+    _handler = logging.StreamHandler(sys.stderr)
+    _handler.setFormatter(
         logging.Formatter(f"%(asctime)s {process} %(levelname)s %(message)s", "%H:%M:%S")
     )
-    root.addHandler(handler)
+    root.addHandler(_handler)
     root.setLevel(level.upper())
     if not _zenoh_log_done:
         try:
