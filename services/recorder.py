@@ -149,6 +149,7 @@ class ArchiveWriter:
         self._schemas: dict[str, int] = {}
         self._file_start_ns = 0
         self._last_log_ns = 0
+        self._next_index = 0
 
     # ---- files ---------------------------------------------------------------------------
 
@@ -158,9 +159,15 @@ class ArchiveWriter:
 
     def _open(self, log_time_ns: int) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        index = len(self.paths)
-        path = self.out_dir / f"{self.rig}-{self.stamp}-{index:04d}.mcap"
-        self._file = open(path, "xb")  # noqa: SIM115 - closed by _finish()
+        index = self._next_index
+        while True:  # another recorder of this rig started in the same second: skip its names
+            path = self.out_dir / f"{self.rig}-{self.stamp}-{index:04d}.mcap"
+            try:
+                self._file = open(path, "xb")  # noqa: SIM115 - closed by _finish()
+                break
+            except FileExistsError:
+                index += 1
+        self._next_index = index + 1
         self._writer = Writer(
             self._file,
             chunk_size=self.chunk_size,
@@ -373,6 +380,7 @@ class Recorder:
         self.flushed_messages = 0  # messages written when the last chunk was ended
         self._thread: threading.Thread | None = None
         self._subscriber: object | None = None
+        Path(config.out).mkdir(parents=True, exist_ok=True)  # fail early, and it exists
         self.writer = ArchiveWriter(
             config.out,
             config.common.rig,

@@ -84,6 +84,18 @@ def test_rotation_by_size_bounds_files(tmp_path: Path) -> None:
     assert sum(1 for _ in iter_messages([tmp_path])) == 100
 
 
+def test_two_writers_started_in_the_same_second_do_not_collide(tmp_path: Path) -> None:
+    a = ArchiveWriter(tmp_path, "r", start_ns=T0, max_duration_ns=S)
+    b = ArchiveWriter(tmp_path, "r", start_ns=T0, max_duration_ns=S)
+    for i in range(4):
+        a.write("propid/r/a", b"{}", T0 + i * S)
+        b.write("propid/r/b", b"{}", T0 + i * S)
+    a.close()
+    b.close()
+    assert len(set(a.paths) | set(b.paths)) == 8
+    assert sum(1 for _ in iter_messages([tmp_path])) == 8
+
+
 def test_log_times_are_made_non_decreasing(tmp_path: Path) -> None:
     w = ArchiveWriter(tmp_path, "r", start_ns=T0)
     for t in [5, 3, 7, 6, 9]:
