@@ -21,6 +21,7 @@ from propid.core.errors import ConfigError
 from propid import __version__
 
 from .archive import RECOVERED_SUFFIX, Salvage, SalvageReport
+from .config import register_section
 
 
 @dataclass
@@ -40,6 +41,9 @@ class Config:
             raise ConfigError("recover.out", "output path or ''", self.out)
         if not isinstance(self.chunk_size, int) or self.chunk_size <= 0:
             raise ConfigError("recover.chunk_size", "positive int (bytes)", self.chunk_size)
+
+
+register_section("recover", Config)
 
 
 def default_output(path: Path) -> Path:
