@@ -125,7 +125,8 @@ from propid.services.session import open_session
 rig, ep, out = sys.argv[1:4]
 common = CommonConfig(rig=rig, listen=[ep])
 with open_session(common) as s:
-    code = main(Config(common=common, out=out, health_period_s=0.02), s)
+    cfg = Config(common=common, out=out, health_period_s=0.02, exclude=["health/recorder"])
+    code = main(cfg, s)
 sys.exit(code)
 """
 
@@ -167,8 +168,9 @@ def bench_recorder(seconds: float = 3.0, factor: float = 10.0, paced: bool = Tru
     rig, ep = "bench", f"tcp/127.0.0.1:{free_port()}"
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "archive"
+        log = open(Path(tmp) / "recorder.log", "wb")  # noqa: SIM115 - closed below
         proc = subprocess.Popen(
-            [sys.executable, "-c", _RECORDER, rig, ep, str(out)], stdout=subprocess.PIPE
+            [sys.executable, "-c", _RECORDER, rig, ep, str(out)], stdout=log, stderr=log
         )
         try:
             with open_session(CommonConfig(rig=rig, connect=[ep])) as s:
@@ -196,9 +198,10 @@ def bench_recorder(seconds: float = 3.0, factor: float = 10.0, paced: bool = Tru
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(10)
-            if proc.stdout is not None:
-                proc.stdout.close()
-        archived = sum(1 for m in iter_messages([out]) if "/health/recorder" not in m.topic)
+            log.close()
+        if proc.returncode != 0:
+            sys.stderr.write((Path(tmp) / "recorder.log").read_text())
+        archived = sum(1 for _ in iter_messages([out]))
         files = len(list(out.glob("*.mcap")))
     dt = t1 - t0
     return {
