@@ -19,7 +19,16 @@ from pathlib import Path
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    Message,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from propid.core.errors import PropidError
 
@@ -107,6 +116,7 @@ class Salvage:
     def __post_init__(self) -> None:
         self.path = Path(self.path)
         self.report = SalvageReport(self.path)
+        self._summary = False
 
     def records(self) -> Iterator[Schema | Channel | Message | Metadata | Attachment]:
         rep = self.report
@@ -166,9 +176,18 @@ class Salvage:
             yield from self._accept(record)
 
     def _accept(self, rec: object) -> Iterator[Schema | Channel | Message | Metadata | Footer]:
+        if isinstance(rec, DataEnd):
+            self._summary = True  # what follows repeats the data section's records
+            return
+        if self._summary and not isinstance(rec, Footer):
+            return
         if isinstance(rec, Schema):
+            if rec.id in self.schemas:
+                return
             self.schemas[rec.id] = rec
         elif isinstance(rec, Channel):
+            if rec.id in self.channels:
+                return
             self.channels[rec.id] = rec
         elif isinstance(rec, Message):
             if rec.channel_id not in self.channels:

@@ -71,6 +71,9 @@ def test_recover_a_finished_file_keeps_everything(tmp_path: Path) -> None:
     w.close()
     rep = recover_file(w.paths[0], tmp_path / "copy.mcap")
     assert rep.finished and rep.error == "" and rep.messages == 10 and rep.lost_bytes == 0
+    summary = _summary(tmp_path / "copy.mcap")
+    assert len(summary.channels) == 1 and len(summary.schemas) == 0  # no duplicates
+    assert summary.statistics.message_count == 10
 
 
 def test_main_reports_and_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
