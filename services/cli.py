@@ -89,6 +89,7 @@ register(
             Flag(
                 ("--speed",), "controller.speed", {"type": _speed, "help": "K × real time or max"}
             ),
+            Flag(("--pacing",), "controller.pacing", {"choices": ["spin", "sleep"]}),
             Flag(("--trials",), "controller.trials", {"type": int, "help": "0 = forever"}),
             Flag(("--seed",), "controller.seed", {"type": int}),
             Flag(

@@ -107,7 +107,8 @@ class ControllerConfig:
     """``[controller]``: the simulated controller (services/controller.py).
 
     ``speed`` is the simulated-time rate relative to wall time (2.0 = twice real time) or
-    "max" (as fast as subscribers take the data: reliable + BLOCK publishers). ``trials`` runs
+    "max" (as fast as subscribers take the data: reliable + BLOCK publishers); ``pacing`` is
+    services/pacing.py's mode for the per-block deadlines. ``trials`` runs
     that many trials one after another (0 = forever), ``pause_s`` of wall time apart; trial k
     uses seed ``seed + k``. ``block`` is the number of 10 kHz steps per raw block;
     ``max_trial_s`` caps a trial's simulated time. ``wait_for`` names processes (e.g.
@@ -119,6 +120,7 @@ class ControllerConfig:
     seed: int = 0
     randomise: bool = False
     speed: float | Literal["max"] = 1.0
+    pacing: Literal["spin", "sleep"] = "spin"
     block: int = 100
     trials: int = 1
     pause_s: float = 1.0

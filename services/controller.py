@@ -1,8 +1,9 @@
 """Controller service: runs simulated trials and publishes ``teleop/raw`` and ``sim/truth``.
 
 Each trial is a ``propid.core.sim.trial.SimulatedTrial`` stepped in blocks of ``block`` 10 kHz
-steps, paced to ``speed`` × real time (or "max": as fast as the reliable, BLOCKing
-publishers let it). The source clock is continuous over trials: trial k+1 starts
+steps, paced block by block (services/pacing.py, absolute deadlines, ``pacing`` = "spin" or
+"sleep") to ``speed`` × real time, or "max": as fast as the reliable, BLOCKing publishers
+let it. The source clock is continuous over trials: trial k+1 starts
 ``max(pause_s, 1 s)`` of source time after trial k ended (so downstream filters see a gap and
 restart), and ``seq`` keeps counting. Health reports the achieved rate, lateness and overruns.
 Prints one JSON line at the end: the trials run with their true geometry.
@@ -14,67 +15,23 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
 from propid.core.messages import MessageError, encode_raw_block, encode_truth_block
-from propid.core.raw import RawBlock, TruthBlock
+from propid.core.raw import CONTROL_PERIOD_NS, RawBlock, TruthBlock
 
 from .config import ControllerConfig
 from .health import Health, Snapshot, alive_key
+from .pacing import Pacer, PacingConfig
 from .runtime import LoopStats, install_stop_signals
 from .session import RAW, TRUTH, declare_publisher, key
 
 PROCESS = "controller"
 _log = logging.getLogger(f"propid.{PROCESS}")
 _MIN_TRIAL_GAP_NS = 1_000_000_000
-
-
-class Pacer:
-    """Holds a source-time stream to ``speed`` × wall time.
-
-    ``wait(source_ns)`` returns when wall time reaches the moment ``source_ns`` is due (at
-    once in max mode), waiting on ``stop`` so a signal interrupts it. ``lateness_s`` of the
-    last call (> 0: behind schedule); ``overruns``: calls that were more than ``slack_s``
-    late, after which the schedule is re-anchored (no burst to catch up).
-    """
-
-    def __init__(
-        self,
-        speed: float | str,
-        stop: threading.Event,
-        slack_s: float = 0.05,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.max = speed == "max"
-        self.speed = 1.0 if self.max else float(speed)
-        self.stop = stop
-        self.slack_s = slack_s
-        self.clock = clock
-        self.overruns = 0
-        self.lateness_s = 0.0
-        self._anchor: tuple[float, int] | None = None
-
-    def reset(self) -> None:
-        self._anchor = None
-
-    def wait(self, source_ns: int) -> None:
-        now = self.clock()
-        if self._anchor is None:
-            self._anchor = (now, source_ns)
-        if self.max:
-            self.lateness_s = 0.0
-            return
-        wall0, src0 = self._anchor
-        due = wall0 + (source_ns - src0) * 1e-9 / self.speed
-        self.lateness_s = now - due
-        if self.lateness_s > self.slack_s:
-            self.overruns += 1
-            self._anchor = (now, source_ns)
-        elif self.lateness_s < 0:
-            self.stop.wait(-self.lateness_s)
 
 
 @dataclass
@@ -152,7 +109,16 @@ class ControllerService:
         self._truth = declare_publisher(session, key(rig, TRUTH)) if config.truth else None
         self.c = _Counters()
         self.loop = LoopStats()
-        self.pacer: Pacer | None = None
+        max_mode = config.speed == "max"
+        self.pacer = Pacer(
+            PacingConfig(
+                mode="max" if max_mode else config.pacing,
+                period_ns=config.block * CONTROL_PERIOD_NS,
+                speed=1.0 if max_mode else float(config.speed),
+            )
+        )
+        self._overruns = 0
+        self._resyncs = 0
         self._wall0 = time.monotonic()
         self._src0 = 0
 
@@ -167,7 +133,6 @@ class ControllerService:
 
     def run(self, stop: threading.Event) -> None:
         cfg = self.config
-        self.pacer = Pacer(cfg.speed, stop)
         offset = 0
         seq = 0
         for k in _trials(cfg):
@@ -182,9 +147,10 @@ class ControllerService:
             self.c.trials.append(rec)
             self.c.trials_started += 1
             _log.info("trial %d (seed %d) starts at source %.3f s", k, rec.seed, offset * 1e-9)
-            self.pacer.reset()
+            self.pacer.start()
             end = offset
             while not trial.done and not stop.is_set():
+                self.pacer.wait()  # block k is due k block periods / speed after the start
                 t = time.perf_counter()
                 raw, truth = _restamped(*trial.run_block(cfg.block), offset, seq)
                 try:
@@ -201,7 +167,6 @@ class ControllerService:
                 end = raw.stamp_ns + raw.n * raw.period_ns
                 self.c.source_ns = end
                 self.loop.add(time.perf_counter() - t)
-                self.pacer.wait(end)
             rec.end_stamp_ns = end
             rec.completed = trial.done
             self.c.trials_completed += trial.done
@@ -226,15 +191,18 @@ class ControllerService:
             "rate_blocks_per_s": c.blocks / wall,
             **self.loop.summary("block"),
         }
-        if self.pacer is not None:
-            timing["lateness_ms"] = self.pacer.lateness_s * 1e3
+        pacing = self.pacer.stats.snapshot(self.pacer.clock.now_ns())  # since the last report
+        timing.update({k: v for k, v in pacing.items() if k.startswith("lateness")})
+        self._overruns += int(pacing["overruns"])
+        self._resyncs += int(pacing["resyncs"])
         counts = {
             "blocks": c.blocks,
             "truth_blocks": c.truth_blocks,
             "publish_errors": c.publish_errors,
             "trials_started": c.trials_started,
             "trials_completed": c.trials_completed,
-            "overruns": self.pacer.overruns if self.pacer else 0,
+            "overruns": self._overruns,
+            "resyncs": self._resyncs,
         }
         return Snapshot(counts, timing, c.last_error, "degraded" if c.publish_errors else "ok")
 

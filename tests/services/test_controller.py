@@ -17,37 +17,6 @@ from propid.services.config import CommonConfig, ControllerConfig
 from propid.services.session import RAW, TRUTH, key
 
 
-class _Stop(threading.Event):
-    """A stop event whose wait() records the requested time instead of sleeping."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.waits: list[float] = []
-
-    def wait(self, timeout: float | None = None) -> bool:
-        self.waits.append(float(timeout or 0.0))
-        return self.is_set()
-
-
-def test_pacer_schedules_source_time_at_speed() -> None:
-    now = [100.0]
-    stop = _Stop()
-    p = ctl.Pacer(2.0, stop, slack_s=0.05, clock=lambda: now[0])
-    p.wait(0)  # anchors
-    p.wait(1_000_000_000)  # 1 s of source time is due 0.5 s later at speed 2
-    assert stop.waits == [0.5]
-    now[0] = 100.7  # 0.2 s late for the 1 s mark: an overrun, re-anchored
-    p.wait(1_000_000_000)
-    assert p.overruns == 1 and abs(p.lateness_s - 0.2) < 1e-12
-    p.wait(1_200_000_000)  # 0.2 s source after the new anchor → 0.1 s wall
-    assert abs(stop.waits[-1] - 0.1) < 1e-12
-    m = ctl.Pacer("max", stop, clock=lambda: now[0])
-    before = len(stop.waits)
-    m.wait(0)
-    m.wait(10**12)
-    assert len(stop.waits) == before and m.lateness_s == 0.0  # max mode never waits
-
-
 def test_two_short_trials_in_process(
     zenoh_session_factory: Callable[..., zenoh.Session],
     common_config: CommonConfig,
@@ -95,7 +64,7 @@ def test_controller_process_finishes_and_stops_on_sigterm(
     start_service, zsession: zenoh.Session, rig: str, wait_alive, collect: Callable
 ) -> None:
     done = start_service(
-        "controller", "--speed", "max", "--trials", "1", "--set", "controller.max_trial_s=0.3"
+        "controller", "--speed", "20", "--trials", "1", "--set", "controller.max_trial_s=0.3"
     )
     assert done.wait(60) == 0
     summary = json.loads(done.output().strip().splitlines()[-1])["controller"]
