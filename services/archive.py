@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import heapq
 import io
-import json
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -364,12 +363,3 @@ def read_metadata(paths: Iterable[Path | str]) -> list[ArchivedMetadata]:
             records = [r for r in Salvage(path).records() if isinstance(r, Metadata)]
         out.extend(ArchivedMetadata(path, r.name, dict(r.metadata)) for r in records)
     return out
-
-
-def decode_json(data: bytes) -> dict | None:
-    """A JSON object payload, or None when it is not one."""
-    try:
-        obj = json.loads(data)
-    except (ValueError, UnicodeDecodeError):
-        return None
-    return obj if isinstance(obj, dict) else None
