@@ -10,7 +10,8 @@ Common flags (every subcommand): ``--config FILE`` (else $PROPID_CONFIG), ``--se
 section.key=value`` (repeatable), ``--rig``, ``--mode peer|client``, ``--connect EP``,
 ``--listen EP`` (repeatable or comma-separated), ``--port``, ``--log-level``,
 ``--print-config`` (print the effective config as JSON and exit).
-Exit codes: the entry point's, 2 for a config error, 130 on a second Ctrl-C.
+Exit codes: the entry point's, 2 for a config error, 1 when the Zenoh session cannot be
+opened (e.g. no router in client mode), 130 on a second Ctrl-C.
 """
 
 from __future__ import annotations
@@ -240,9 +241,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not cmd.session:
             return int(entry(config))
+        import zenoh
+
         from .session import open_session
 
-        with open_session(common) as session:
+        try:
+            session = open_session(common)
+        except zenoh.ZError as e:
+            print(f"propid {cmd.name}: error: cannot open the Zenoh session: {e}", file=sys.stderr)
+            return 1
+        with session:
             return int(entry(config, session))
     except KeyboardInterrupt:
         return 130
