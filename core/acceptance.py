@@ -10,8 +10,8 @@
 - χ² test (beyond the paper): SS_res ≤ σ_n² χ²_{n−p}(1 − p_reject), residuals against the
   sensor noise level; it does not reward large motion as R² does.
 - Excitation: the column-scaled condition number of the window's Φ ≤ ``max_cond``.
-- Residual test for a fully known contact: RMS residual ≤ ``residual_tol`` (R² mode) or the
-  χ²_n bound on Σ r² (χ² mode).
+- Residual test for a fully known contact: RMS residual ≤ ``residual_tol`` (both modes: the
+  residual carries the known properties' estimation error as well as sensor noise).
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ class Thresholds:
     """Precomputed per-hypothesis limits, so the per-sample path is plain comparisons.
 
     ``r2_min``: R² ≥ (R² mode, p ≥ 2); ``sigma_max``: σ ≤ (R² mode, p = 1);
-    ``ss_max``: SS_res ≤ (χ² mode); ``res_ss_max``: Σ r² ≤ for residual tests.
+    ``ss_max``: SS_res ≤ (χ² mode); ``res_ss_max``: Σ r² ≤ for residual tests (n·tol²).
     """
 
     mode: TestMode
@@ -149,10 +149,9 @@ def thresholds(config: SegmenterConfig, n_params: int, has_intercept: bool) -> T
     s2 = config.noise_std**2
     dof = max(n - n_params, 1)
     ss_max = s2 * float(chi2.ppf(1.0 - config.chi2_reject_prob, dof))
-    if config.test_mode is TestMode.CHI2:
-        res_ss_max = s2 * float(chi2.ppf(1.0 - config.chi2_reject_prob, n))
-    else:
-        res_ss_max = n * config.residual_tol**2
+    # Residual tests of known contacts use the RMS tolerance in both modes: their residuals
+    # carry the known properties' estimation error, not only sensor noise.
+    res_ss_max = n * config.residual_tol**2
     return Thresholds(
         config.test_mode,
         r2_min,

@@ -30,7 +30,7 @@ from .task import TaskDecomposition
 class LSAccumulator:
     """Exact recursive least squares τ = φ·θ over every row added (Givens QR update)."""
 
-    __slots__ = ("p", "m", "q0", "r", "z", "rss", "n")
+    __slots__ = ("p", "m", "q0", "r", "z", "rss", "n", "attempts")
 
     def __init__(self, p: int, q0: Sequence[float] = ()) -> None:
         self.p = p
@@ -40,6 +40,7 @@ class LSAccumulator:
         self.z = [[0.0] * (1 + self.m) for _ in range(p)]
         self.rss = 0.0
         self.n = 0
+        self.attempts = 1  # how many attempts' rows this holds (merged() sums them)
 
     def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
         """Rotate one row into the factor; its left-over right-hand side adds to SS_res."""
@@ -115,6 +116,7 @@ class LSAccumulator:
                 out.add(acc.r[i], z[i], acc.z[i][1:])
             out.n += acc.n - acc.p
             out.rss += acc.rss
+        out.attempts = sum(a.attempts for a in (self, *others))
         return out
 
 
@@ -190,7 +192,7 @@ def pool(
 
     Working back from the latest attempt, an earlier attempt is merged when its estimate is
     consistent (Mahalanobis d² ≤ χ²_p quantile at 1 − consistency_prob), else dropped.
-    Returns (pooled, n_used, n_dropped).
+    Returns (pooled, attempts pooled, attempts dropped).
     """
     usable = []
     for acc in attempts:
@@ -202,8 +204,8 @@ def pool(
         return None, 0, 0
     pooled, (t1, c1, _) = usable[-1]
     if len(usable) == 1:
-        return pooled, 1, 0
-    used, dropped = 1, 0
+        return pooled, pooled.attempts, 0
+    dropped = 0
     limit = _chi2_limit(consistency_prob, pooled.p)
     for acc, (t2, c2, _) in reversed(usable[:-1]):
         d = t1 - t2
@@ -214,19 +216,18 @@ def pool(
         if d2 <= limit or not np.any(d):
             pooled = pooled.merged([acc], q)
             t1, c1, _ = pooled.solve(q)
-            used += 1
         else:
-            dropped += 1
-    return pooled, used, dropped
+            dropped += acc.attempts
+    return pooled, pooled.attempts, dropped
 
 
 def combined_values(
     task: TaskDecomposition,
     accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
 ) -> dict[str, float]:
-    """Property values only (no uncertainty), fast: each (subtask, contact) uses the latest
-    attempt that can be solved, pooled with the one before it (the segmenter keeps at most
-    a compacted history and the current attempt). For substitution during segmentation."""
+    """Property values only (no uncertainty), fast: each (subtask, contact) uses its latest
+    attempt that can be solved (never a blind merge of attempts). For substitution during
+    segmentation; :func:`combine` gives the reported, consistency-pooled estimates."""
     val: dict[str, float] = {}
     for spec in task.subtasks:
         for c in spec.fitted:
@@ -236,13 +237,10 @@ def combined_values(
                 continue
             q = tuple(val[k] for k in model.needs)
             theta = None
-            if len(accs) >= 2 and accs[-1].n > accs[-1].p:
-                theta = accs[-1].merged(accs[-2:-1], q).theta(q)
-            if theta is None:
-                for acc in reversed(accs):
-                    theta = acc.theta(q)
-                    if theta is not None:
-                        break
+            for acc in reversed(accs):
+                theta = acc.theta(q)
+                if theta is not None:
+                    break
             if theta is None:
                 continue
             assert model.to_props is not None

@@ -388,6 +388,7 @@ class Segmenter:
         self._hcur: _Hypothesis | None = None
         self._hnext: _Hypothesis | None = None
         self._next_stale = False
+        self._retrying = False
         self._acc: dict[tuple[int, Contact], list[LSAccumulator]] = {}
         self._cur_acc: list[tuple[ContactModel, LSAccumulator]] = []
         self._last_added = -1
@@ -459,6 +460,9 @@ class Segmenter:
         if last is not None and stamp <= last:
             return self._skip("repeated stamp" if stamp == last else "earlier stamp")
         self._last_stamp = stamp
+        if not self._intervals:
+            sp0 = self._subs[0]
+            self._intervals.append(Interval(sp0.index, sp0.name, stamp, None, self._attempt))
         x = float(x)
         y = float(y)
         th = float(th)
@@ -587,10 +591,12 @@ class Segmenter:
         return self._cur_acc[0][1].n if self._cur_acc else 0
 
     def _ready(self) -> bool:
-        """The current subtask has enough committed samples to substitute its estimates."""
+        """The current subtask has enough committed samples (this attempt and earlier ones
+        together) to substitute its estimates."""
         if not self._cur_acc:
             return True
-        n = self._cur_acc[0][1].n
+        idx = self._subs[self._cur].index
+        n = min(sum(a.n for a in self._acc[(idx, cc)]) for cc in self._subs[self._cur].fitted)
         return n >= self.config.min_accepted and n >= 2 * self._next_fail_n
 
     def _needs_refresh(self) -> bool:
@@ -729,7 +735,11 @@ class Segmenter:
             self._hcur = None
             return
         known = self._known()
-        hyp = _Hypothesis(spec, known, self.config, self._spread2)
+        # On a retry within one task the earlier attempt's estimates already constrain the
+        # windows (consistency test from the start); a new cycle may be a new geometry.
+        hyp = _Hypothesis(
+            spec, known, self.config, self._spread2, consistency=known if self._retrying else None
+        )
         for cc in spec.fitted:
             m = MODELS[cc]
             acc = LSAccumulator(m.n_params, tuple(known[q] for q in m.needs))
@@ -750,6 +760,7 @@ class Segmenter:
             self._attempt += 1
             nxt = next(i for i, sp in enumerate(self._subs) if sp.has_contact)
             self._emit("cycle", self._cur, stamp, stamp, "contact after release")
+            self._retrying = False
         self._enter(nxt, self._k, stamp, "force_gate")
 
     def _lift_off(self, stamp: int) -> None:
@@ -763,4 +774,5 @@ class Segmenter:
                    % self.config.window], stamp, "lift_off")  # fmt: skip
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
+        self._retrying = True
         self._intervals[-1].attempt = self._attempt

@@ -1,0 +1,85 @@
+"""The synthetic kinematic trial generator: exact constraints, noise, clock, force, switch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from propid.core.errors import ConfigError
+from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_stream, kinematic_trial
+from propid.core.properties import Contact, Geometry
+from propid.core.regressors import MODELS
+
+ACTIVE = {
+    2: [Contact.CORNER_ON_TABLE],
+    3: [Contact.HOLE_CORNER_ON_PEG_SIDE],
+    4: [Contact.HOLE_CORNER_ON_PEG_SIDE, Contact.PEG_CORNER_ON_RIGHT_WALL],
+    5: [Contact.PEG_CORNER_ON_RIGHT_WALL, Contact.PEG_CORNER_ON_BOTTOM],
+    6: [Contact.PEG_SIDE_ON_RIGHT_WALL, Contact.PEG_CORNER_ON_BOTTOM],
+}
+SLOPED = Geometry(table_slope=0.06, hole_corner_y=0.06 * 0.053 - 0.080)
+
+
+@pytest.mark.parametrize("geometry", [Geometry(), SLOPED])
+def test_exact_samples_satisfy_every_active_constraint(geometry: Geometry) -> None:
+    tr = kinematic_trial(KinematicConfig(noise=False, geometry=geometry, retry=True))
+    props = geometry.as_properties()
+    for sample, lab in zip(tr.samples, tr.subtask, strict=True):
+        th = sample.theta
+        for contact in ACTIVE.get(int(lab), []):
+            m = MODELS[contact]
+            q = tuple(props[k] for k in m.residual_needs)
+            r2 = m.residual(sample.x, sample.y, math.cos(th), math.sin(th), th, q)
+            assert r2 < 1e-28, (lab, contact)
+
+
+def test_sequence_clock_force_and_switch() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=4))
+    labels = [int(v) for k, v in enumerate(tr.subtask) if k == 0 or v != tr.subtask[k - 1]]
+    assert labels == [1, 2, 3, 4, 5, 6, 7]
+    stamps = np.array([s.stamp_ns for s in tr.samples])
+    assert np.all(np.diff(stamps) == PERIOD_NS)
+    fy = np.array([s.fy for s in tr.samples])
+    contact = (tr.subtask >= 2) & (tr.subtask <= 6)
+    # after the ~0.1 s force ramp, contact means fy < −0.2 N; free motion is near zero
+    settled = contact & np.r_[False, False, False, False, contact[:-4]]
+    assert np.all(fy[settled] < -0.2)
+    assert np.all(np.abs(fy[tr.subtask == 1]) < 0.2)
+    sw = np.array([s.switch for s in tr.samples])
+    changes = np.nonzero(np.diff(tr.subtask))[0] + 1
+    presses = np.nonzero(np.diff(sw.astype(int)) == 1)[0] + 1
+    assert len(presses) == len(changes)
+    lag = (presses - changes) * PERIOD_NS * 1e-9
+    assert np.all((lag >= 0.15 - 0.011) & (lag <= 0.4 + 0.011))
+
+
+def test_noise_is_quantised_and_seeded() -> None:
+    a = kinematic_trial(KinematicConfig(seed=7))
+    b = kinematic_trial(KinematicConfig(seed=7))
+    c = kinematic_trial(KinematicConfig(seed=8))
+    assert a.samples == b.samples
+    assert a.samples != c.samples
+    q = 3e-5
+    x = np.array([s.x for s in a.samples])
+    assert np.allclose(np.round(x / q) * q, x, atol=1e-12)
+    exact = kinematic_trial(KinematicConfig(seed=7, noise=False))
+    dx = x - np.array([s.x for s in exact.samples])
+    assert 0.005e-3 < float(np.std(dx)) < 0.03e-3
+
+
+def test_retry_labels_and_stream() -> None:
+    tr = kinematic_trial(KinematicConfig(retry=True))
+    labels = [int(v) for k, v in enumerate(tr.subtask) if k == 0 or v != tr.subtask[k - 1]]
+    assert labels == [1, 2, 3, 1, 2, 3, 4, 5, 6, 7]
+    samples = list(kinematic_stream(3, seed=1))
+    stamps = [s.stamp_ns for s in samples]
+    assert stamps == sorted(set(stamps))
+    assert len(samples) == 3 * len(kinematic_trial(KinematicConfig()).samples)
+
+
+def test_config_checks() -> None:
+    with pytest.raises(ConfigError, match="hole_corner_y"):
+        KinematicConfig(geometry=Geometry(hole_corner_y=-0.07))
+    with pytest.raises(ConfigError, match="slide_s"):
+        KinematicConfig(slide_s=0.5)

@@ -1,0 +1,279 @@
+"""The stepped segmenter: subtask sequence, exact fits, bad input, schemas, retries, modes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from propid.core.acceptance import SegmenterConfig, TestMode
+from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
+from propid.core.properties import Geometry
+from propid.core.sample import Sample
+from propid.core.segmenter import Segmenter
+
+SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
+
+
+def _validator(name: str) -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(json.loads((SCHEMAS / name).read_text()))
+
+
+def _run(samples, config=None):
+    seg = Segmenter(None, config)
+    states = [seg.update(s) for s in samples]
+    return seg, states
+
+
+def _entries(states) -> list[tuple[int, int, int]]:
+    return [(e.subtask, e.stamp_ns, e.detected_ns) for st in states for e in st.events
+            if e.kind == "enter"]  # fmt: skip
+
+
+def _true_starts(trial) -> dict[int, int]:
+    out = {}
+    for k, lab in enumerate(trial.subtask):
+        if k and lab != trial.subtask[k - 1]:
+            out.setdefault(int(lab), trial.samples[k].stamp_ns)
+    return out
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_exact_and_noisy_trial_passes_all_seven_subtasks_in_order(noise: bool) -> None:
+    tr = kinematic_trial(KinematicConfig(noise=noise, seed=1))
+    seg, states = _run(tr.samples)
+    ent = _entries(states)
+    assert [e[0] for e in ent] == [2, 3, 4, 5, 6, 7]
+    truth = _true_starts(tr)
+    for idx, stamp, detected in ent:
+        err = (stamp - truth[idx]) * 1e-9
+        lag = (detected - truth[idx]) * 1e-9
+        print(f"subtask {idx}: boundary error {err:+.2f} s, detected {lag:+.2f} s after truth")
+        assert abs(err) <= 0.6  # within one window (30 samples)
+        assert -0.1 <= lag <= 1.3
+    assert states[-1].subtask == 7
+    assert [i.subtask for i in seg.intervals()] == [1, 2, 3, 4, 5, 6, 7]
+
+
+def test_exact_data_windows_fit_with_r2_one_and_exact_parameters() -> None:
+    tr = kinematic_trial(KinematicConfig(noise=False))
+    truth = tr.geometry.as_properties()
+    seg, states = _run(tr.samples)
+    checked = 0
+    for st, lab in zip(states, tr.subtask, strict=True):
+        if st.subtask != lab or not st.accepted:
+            continue
+        for h in st.to_dict()["hypotheses"]:
+            if h["role"] != "current" or h["kind"] != "fit" or lab != h["subtask"]:
+                continue
+            assert h["r2"] == pytest.approx(1.0, abs=1e-9)
+            for k, v in h["window_estimate"].items():
+                assert v == pytest.approx(truth[k], abs=1e-9), k
+            checked += 1
+    assert checked > 100
+    for k, e in seg.estimates().to_dict().items():
+        assert e["value"] == pytest.approx(truth[k], abs=1e-9), k
+
+
+def test_states_events_and_estimates_match_their_schemas() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=2, retry=True))
+    names = ("segmenter_state.schema.json", "event.schema.json", "estimates.schema.json")
+    vs, ve, vest = (_validator(n) for n in names)
+    seg = Segmenter()
+    n_events = 0
+    for s in tr.samples:
+        st = seg.update(s)
+        d = st.to_dict()
+        json.dumps(d, allow_nan=False)
+        vs.validate(d)
+        for e in st.events:
+            ve.validate(e.to_dict())
+            n_events += 1
+    est = seg.estimates().to_dict()
+    vest.validate(est)
+    json.dumps(est, allow_nan=False)
+    assert n_events > 10
+
+
+def test_bad_input_is_skipped_counted_and_never_raises() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=3))
+    clean = _run(tr.samples)[0].estimates().to_dict()
+    s0 = tr.samples[500]
+
+    class NoForce:
+        stamp_ns = s0.stamp_ns + 1
+        x = y = theta = vx = vy = omega = fx = torque = 0.0
+
+    bad = [
+        dataclasses.replace(s0, x=math.nan),
+        dataclasses.replace(s0, fy=math.inf),
+        dataclasses.replace(s0, vx=-math.inf),
+        dataclasses.replace(s0),  # repeated stamp
+        dataclasses.replace(s0, stamp_ns=s0.stamp_ns - PERIOD_NS),  # earlier stamp
+        NoForce(),  # missing field
+        dataclasses.replace(s0, theta="0.1"),  # type: ignore[arg-type]
+        dataclasses.replace(s0, stamp_ns=float(s0.stamp_ns + 5)),  # type: ignore[arg-type]
+        None,
+    ]
+    seg = Segmenter()
+    seen = []
+    for i, s in enumerate(tr.samples):
+        seg.update(s)
+        if i == 500:
+            for b in bad:
+                st = seg.update(b)
+                assert st.skipped
+                seen.append(st.skip_reason)
+    st = seg.update(dataclasses.replace(tr.samples[-1], stamp_ns=tr.samples[-1].stamp_ns + 1))
+    assert st.bad_total == len(bad)
+    assert st.bad_counts == {
+        "non-finite field": 3,
+        "repeated stamp": 1,
+        "earlier stamp": 1,
+        "missing field: fy": 1,
+        "non-numeric field": 1,
+        "stamp_ns not an integer": 1,
+        "missing field: stamp_ns": 1,
+    }
+    assert st.to_dict()["bad_input"]["last_reason"] == "missing field: stamp_ns"
+    assert seg.estimates().to_dict() == clean  # skipped samples change nothing
+
+
+def test_retry_returns_to_carry_and_pools_consistent_attempts() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=5, retry=True))
+    seg, states = _run(tr.samples)
+    kinds = [(e.kind, e.subtask) for st in states for e in st.events]
+    assert ("retry", 3) in kinds
+    ent = [e[0] for e in _entries(states)]
+    assert ent == [2, 3, 1, 2, 3, 4, 5, 6, 7]
+    assert states[-1].attempt == 2
+    est = seg.estimates()
+    assert est.properties["peg_width"].attempts == 2  # two consistent slides pooled
+    assert est.properties["hole_corner_x"].attempts == 2
+    assert est.dropped_attempts == 0
+    truth = tr.geometry.as_properties()
+    for k, e in est.properties.items():
+        assert abs(e.value - truth[k]) < 3 * e.std + 1e-12, k
+
+
+def test_inconsistent_second_cycle_replaces_the_first() -> None:
+    """Two tasks on different tables: estimates are not averaged; the latest wins."""
+    a = kinematic_trial(KinematicConfig(seed=6, noise=False))
+    g = Geometry(table_offset=-0.085, hole_corner_y=-0.085)
+    b = kinematic_trial(
+        KinematicConfig(seed=7, noise=False, geometry=g, start_ns=a.samples[-1].stamp_ns + 1)
+    )
+    seg, states = _run(a.samples + b.samples)
+    kinds = [e.kind for st in states for e in st.events]
+    assert "cycle" in kinds
+    est = seg.estimates()
+    assert est.dropped_attempts >= 2  # at least slide (B) and insert_one (β) moved
+    for k, e in est.properties.items():
+        assert e.value == pytest.approx(g.as_properties()[k], abs=1e-9), k
+
+
+def test_liftoff_in_slide_is_a_retry_not_a_freeze() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=8))
+    cut = [i for i, lab in enumerate(tr.subtask) if lab == 2][120]
+    lifted = [dataclasses.replace(s, fy=0.0) for s in tr.samples[cut : cut + 20]]
+    samples = tr.samples[:cut] + lifted + tr.samples[cut + 20 :]
+    _, states = _run(samples)
+    kinds = [(e.kind, e.subtask) for st in states for e in st.events]
+    assert ("retry", 2) in kinds
+    assert states[-1].subtask == 7
+
+
+def _window_counts(samples, config) -> tuple[int, int]:
+    """(accepted, tested) full windows of the slide hypothesis over ``samples``."""
+    seg = Segmenter(None, config)
+    acc = tested = 0
+    for s in samples:
+        st = seg.update(s)
+        for row in st.tests:
+            if row[0] == "current" and row[3] == "fit" and row[4] is not None:
+                tested += 1
+                acc += row[7]
+    return acc, tested
+
+
+def _slope_stream(ripple: float) -> list[Sample]:
+    """A pushed corner sliding 80 mm along a table of slope 0.5, rocking, with a ripple of
+    ``ripple`` metres (period 0.2 s) off the line: large motion in τ, small misfit."""
+    g = Geometry()
+    m = 0.5
+    out = []
+    for i in range(200):
+        t = i * 0.02
+        th = 0.45 + 0.15 * math.sin(2 * math.pi * 0.8 * t)
+        cx = -0.06 + 0.02 * t
+        cy = m * cx + g.table_offset + ripple * math.sin(2 * math.pi * t / 0.2)
+        c, s = math.cos(th), math.sin(th)
+        x = cx + 0.5 * g.peg_width * c - g.peg_length * s
+        y = cy + 0.5 * g.peg_width * s + g.peg_length * c
+        out.append(Sample(i * PERIOD_NS, x, y, th, fy=-1.0))
+    return out
+
+
+def _flat_stream() -> list[Sample]:
+    """Straight motion at a constant angle, pushed: fits a line with R² = 1."""
+    return [Sample(i * PERIOD_NS, -0.05 + 2e-4 * i, -0.02 + 1e-4 * i, 0.45, fy=-1.0)
+            for i in range(200)]  # fmt: skip
+
+
+def test_r2_rewards_large_motion_chi2_does_not() -> None:
+    """Same data, both tests. A corner rippling 0.15 mm off the line during an 80 mm slide on a
+    sloped table: R² ≥ 0.99 accepts (the motion makes SS_tot large), the χ² test against a
+    0.05 mm noise level rejects. Straight motion at a constant angle fits with R² = 1 but the
+    excitation check rejects it in both modes."""
+    r2cfg = SegmenterConfig()
+    chicfg = SegmenterConfig(test_mode=TestMode.CHI2, noise_std=5e-5)
+    rows = {}
+    for name, data in (
+        ("rippled", _slope_stream(0.00015)),
+        ("on the line", _slope_stream(0.0)),
+        ("constant angle", _flat_stream()),
+    ):
+        rows[name] = (_window_counts(data, r2cfg), _window_counts(data, chicfg))
+        print(f"{name:15s} R2 accepted {rows[name][0][0]}/{rows[name][0][1]}   "
+              f"chi2 accepted {rows[name][1][0]}/{rows[name][1][1]}")  # fmt: skip
+    (r2_off, n_off), (chi_off, _) = rows["rippled"]
+    assert r2_off > 0.5 * n_off and chi_off == 0
+    assert rows["on the line"][0][0] == rows["on the line"][0][1] == rows["on the line"][1][0]
+    assert rows["constant angle"][0][0] == 0 and rows["constant angle"][1][0] == 0
+
+
+def test_both_modes_segment_the_same_trials() -> None:
+    """Compare R² and χ² on the same data: boundary errors per subtask (printed)."""
+    for seed in (0, 1):
+        tr = kinematic_trial(KinematicConfig(seed=seed))
+        truth = _true_starts(tr)
+        for mode in (TestMode.R2, TestMode.CHI2):
+            _, states = _run(tr.samples, SegmenterConfig(test_mode=mode))
+            ent = _entries(states)
+            assert [e[0] for e in ent] == [2, 3, 4, 5, 6, 7], (seed, mode)
+            errs = [round((s - truth[i]) * 1e-9, 2) for i, s, _ in ent]
+            print(f"seed {seed} {mode.value:4s} boundary errors (s): {errs}")
+
+
+def test_reset_restarts() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=9))
+    seg = Segmenter()
+    for s in tr.samples:
+        seg.update(s)
+    first = seg.estimates().to_dict()
+    seg.reset()
+    assert seg.estimates().to_dict() == {}
+    for s in tr.samples:
+        seg.update(s)
+    assert seg.estimates().to_dict() == first
+
+
+def test_estimates_changed_flag() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=10))
+    _, states = _run(tr.samples)
+    flags = np.array([st.estimates_changed for st in states])
+    assert 0 < flags.sum() < len(flags)
