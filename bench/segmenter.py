@@ -1,0 +1,97 @@
+"""Segmenter figures: windowed RLS vs batch lstsq, offline identify throughput, accuracy on
+the reference trial and the R² vs χ² comparison (one run, printed).
+
+    python bench/segmenter.py            # an hour of synthetic 50 Hz data (~180 000 samples)
+    python bench/segmenter.py --minutes 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from propid.core.identify import identify  # noqa: E402
+from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial  # noqa: E402
+from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS  # noqa: E402
+from propid.core.segmenter import SegmenterConfig, TestMode  # noqa: E402
+from rls_speed import measure  # noqa: E402  (bench/rls_speed.py, beside this file)
+
+
+def _stream(seconds: float) -> list:
+    """Consecutive kinematic trials (every fourth with a retry), continuous stamps."""
+    out: list = []
+    start = 0
+    seed = 0
+    while len(out) * PERIOD_NS * 1e-9 < seconds:
+        tr = kinematic_trial(KinematicConfig(seed=seed, retry=seed % 4 == 3, start_ns=start))
+        out.extend(tr.samples)
+        start = out[-1].stamp_ns + PERIOD_NS
+        seed += 1
+    return out
+
+
+def _boundaries(trial, result) -> list[float]:
+    truth = {}
+    for k, lab in enumerate(trial.subtask):
+        if k and lab != trial.subtask[k - 1]:
+            truth.setdefault(int(lab), trial.samples[k].stamp_ns)
+    return [
+        round((e.stamp_ns - truth[e.subtask]) * 1e-9, 2)
+        for e in result.events
+        if e.kind == "enter" and e.subtask in truth
+    ]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--minutes", type=float, default=60.0)
+    args = ap.parse_args()
+
+    rls = measure()
+    print(f"rls_vs_batch_speedup: {rls['rls_vs_batch_speedup']:.2f}")
+    print(
+        f"  rls_us_per_step: {rls['rls_us_per_step']:.2f}  "
+        f"batch_us_per_step: {rls['batch_us_per_step']:.2f}  "
+        f"max_rel_diff_theta: {rls['max_rel_diff_theta']:.2e}"
+    )
+
+    samples = _stream(args.minutes * 60.0)
+    t0 = time.perf_counter()
+    res = identify(samples)
+    dt = time.perf_counter() - t0
+    print(f"offline_samples_per_s: {len(samples) / dt:.0f}")
+    cycles = sum(1 for e in res.events if e.kind == "cycle")
+    retries = sum(1 for e in res.events if e.kind == "retry")
+    print(
+        f"  samples: {len(samples)} ({len(samples) / 50 / 60:.1f} min of 50 Hz), "
+        f"{dt:.2f} s, cycles: {cycles}, retries: {retries}"
+    )
+
+    # Accuracy on the reference geometry with PHANToM-class noise, and R² vs χ².
+    for mode in (TestMode.R2, TestMode.CHI2):
+        worst: dict[str, float] = {}
+        for seed in range(10):
+            tr = kinematic_trial(KinematicConfig(seed=seed))
+            r = identify(tr.samples, config=SegmenterConfig(test_mode=mode))
+            truth = tr.geometry.as_properties()
+            for k in PROPERTY_KEYS:
+                e = r.estimates.get(k)
+                err = abs(e["value"] - truth[k]) if e else float("inf")
+                worst[k] = max(worst.get(k, 0.0), err)
+            if seed == 0:
+                print(
+                    f"boundary_error_s[{mode.value}] seed 0 (subtasks 2..7): {_boundaries(tr, r)}"
+                )
+        for k in PROPERTY_KEYS:
+            if k in LENGTH_KEYS:
+                print(f"max_abs_error_mm[{mode.value}] {k}: {worst[k] * 1e3:.3f}")
+            else:
+                print(f"max_abs_error[{mode.value}] {k}: {worst[k]:.5f}")
+
+
+if __name__ == "__main__":
+    main()
