@@ -62,7 +62,7 @@ def step_cost(n: int) -> dict[str, float]:
     }
 
 
-def paced(mode: str, seconds: float) -> dict[str, float]:
+def paced(mode: str, seconds: float, **kw: int) -> dict[str, float]:
     trial = _fresh(1)
     n = int(seconds * 10_000)
     count = [0]
@@ -73,25 +73,37 @@ def paced(mode: str, seconds: float) -> dict[str, float]:
         if count[0] % 100 == 0:
             trial.take_block()
 
-    return run_paced(step, Pacer(PacingConfig(mode=mode)), n)
+    pacer = Pacer(PacingConfig(mode=mode, **kw))
+    out = run_paced(step, pacer, n)
+    rt = pacer.realtime_report
+    out["realtime"] = ", ".join(rt) if rt else "none"  # type: ignore[assignment]
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="length of each real-time run")
     ap.add_argument("--steps", type=int, default=200_000, help="steps timed for the step cost")
+    ap.add_argument(
+        "--rt-priority", type=int, default=10, help="SCHED_FIFO priority of the spin run (0: off)"
+    )
+    ap.add_argument("--spin-us", type=int, default=60, help="spin margin before a deadline")
+    ap.add_argument("--skip-cost", action="store_true", help="skip the step-cost part")
+    ap.add_argument("--modes", default="spin,sleep", help="pacing modes to run")
     args = ap.parse_args(argv)
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cpus, load {os.getloadavg()}")
-    for k, v in step_cost(args.steps).items():
-        print(f"{k} {v:.2f}")
-    for mode in ("spin", "sleep"):
-        s = paced(mode, args.seconds)
+    if not args.skip_cost:
+        for k, v in step_cost(args.steps).items():
+            print(f"{k} {v:.2f}")
+    for mode in args.modes.split(","):
+        s = paced(mode, args.seconds, rt_priority=args.rt_priority, spin_ns=args.spin_us * 1000)
         print(f"# pacing={mode} ({'sleep-then-spin' if mode == 'spin' else 'time.sleep'})")
         print(f"{mode}_rate_hz {s['rate_hz']:.2f}")
         print(f"{mode}_rate_error_pct {100 * (s['rate_hz'] / 10_000 - 1):+.4f}")
         for q in ("p50", "p99", "max"):
             print(f"{mode}_lateness_us_{q} {s['lateness_us_' + q]:.1f}")
         print(f"{mode}_overruns {int(s['overruns'])}")
+        print(f"{mode}_realtime {s['realtime']}")
     print(f"load_after {os.getloadavg()}")
     return 0
 

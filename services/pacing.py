@@ -12,6 +12,13 @@ Modes (``PacingConfig.mode``):
   deadlines; Linux sleeps at least the timer slack (~50 µs) and wakes late.
 - ``"max"`` — no waiting: simulation as fast as the CPU goes.
 
+On a loaded machine a spinning CFS task is preempted for whole time slices (ms), so the
+scheme can also run the loop thread ``SCHED_FIFO`` (``rt_priority`` > 0, needs
+CAP_SYS_NICE) with a 1 µs timer slack: the sleep part of each period (≥ 30 µs at 10 kHz with
+the 60 µs default margin) keeps it under the kernel's RT throttling (95 %), which a pure
+spin at FIFO priority hits (a 50 ms stall each second). What was applied or refused is in
+``Pacer.realtime``.
+
 ``speed`` K divides the period (``--speed K``: K × real time). A step that starts more than
 ``resync_ns`` late (e.g. the process was stopped) re-anchors the schedule instead of
 bursting to catch up; it is counted in ``resyncs``. ``overruns`` counts steps that started
@@ -27,11 +34,14 @@ more than one period late.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
 import time
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 from propid.core.errors import ConfigError
@@ -55,6 +65,63 @@ class SystemClock:
         time.sleep(ns * 1e-9)
 
 
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
+
+
+def _prctl(option: int, value: int = 0) -> int:
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(option, value, 0, 0, 0))
+    except (OSError, AttributeError):
+        return -1
+
+
+@dataclass
+class RealtimeState:
+    """What :func:`enter_realtime` changed, so :func:`leave_realtime` can undo it."""
+
+    policy: int | None = None
+    priority: int = 0
+    timer_slack_ns: int = -1
+    applied: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
+
+
+def enter_realtime(priority: int, timer_slack_ns: int) -> RealtimeState:
+    """Optionally run this thread SCHED_FIFO at ``priority`` (> 0; needs CAP_SYS_NICE) and
+    set its timer slack (Linux prctl; shortens nanosleep overshoot). Failures are recorded,
+    never raised: pacing then degrades, it does not stop."""
+    st = RealtimeState()
+    if timer_slack_ns > 0:
+        old = _prctl(_PR_GET_TIMERSLACK)
+        if old >= 0 and _prctl(_PR_SET_TIMERSLACK, timer_slack_ns) == 0:
+            st.timer_slack_ns = old
+            st.applied.append(f"timer_slack_ns={timer_slack_ns}")
+        else:
+            st.refused.append("timer_slack_ns")
+    if priority > 0 and hasattr(os, "sched_setscheduler"):
+        try:
+            st.policy = os.sched_getscheduler(0)
+            st.priority = os.sched_getparam(0).sched_priority
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            st.applied.append(f"SCHED_FIFO:{priority}")
+        except OSError as e:
+            st.policy = None
+            st.refused.append(f"SCHED_FIFO ({e.strerror})")
+    return st
+
+
+def leave_realtime(st: RealtimeState) -> None:
+    """Undo :func:`enter_realtime`."""
+    if st.policy is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, st.policy, os.sched_param(st.priority))
+        st.policy = None
+    if st.timer_slack_ns > 0:
+        _prctl(_PR_SET_TIMERSLACK, st.timer_slack_ns)
+        st.timer_slack_ns = -1
+
+
 @dataclass(frozen=True)
 class PacingConfig:
     """Pacing mode, nominal period (ns, 100 000 = 10 kHz), speed factor K, the spin margin
@@ -63,8 +130,10 @@ class PacingConfig:
     mode: Literal["spin", "sleep", "max"] = "spin"
     period_ns: int = 100_000
     speed: float = 1.0
-    spin_ns: int = 200_000
+    spin_ns: int = 60_000
     resync_ns: int = 20_000_000
+    rt_priority: int = 0
+    timer_slack_ns: int = 1_000
 
     def __post_init__(self) -> None:
         if self.mode not in ("spin", "sleep", "max"):
@@ -75,7 +144,9 @@ class PacingConfig:
             raise ConfigError("pacing.speed", "a finite number > 0", self.speed)
         if self.speed <= 0:
             raise ConfigError("pacing.speed", "a finite number > 0", self.speed)
-        for key in ("spin_ns", "resync_ns"):
+        if not isinstance(self.rt_priority, int) or not 0 <= self.rt_priority <= 99:
+            raise ConfigError("pacing.rt_priority", "an integer 0..99 (0 = no SCHED_FIFO)", 0)
+        for key in ("spin_ns", "resync_ns", "timer_slack_ns"):
             v = getattr(self, key)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(f"pacing.{key}", "an integer >= 0 (ns)", v)
@@ -124,10 +195,31 @@ class Pacer:
         self.clock: Clock = clock if clock is not None else SystemClock()
         self.period_ns = max(1, round(self.config.period_ns / self.config.speed))
         self.stats = PacingStats()
+        self.realtime: RealtimeState | None = None
+        self.realtime_report: list[str] = []  # what start() applied / was refused
         self._next: int | None = None
 
+    def close(self) -> None:
+        """Restore the scheduling policy and timer slack changed by :meth:`start`."""
+        if self.realtime is not None:
+            leave_realtime(self.realtime)
+            self.realtime = None
+
+    def __enter__(self) -> Pacer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def start(self) -> None:
-        """Anchor the schedule: the first step is due now."""
+        """Anchor the schedule (the first step is due now); in spin mode on the system clock,
+        apply ``rt_priority`` / ``timer_slack_ns`` (undone by :meth:`close`)."""
+        c = self.config
+        if c.mode == "spin" and isinstance(self.clock, SystemClock) and self.realtime is None:
+            self.realtime = enter_realtime(c.rt_priority, c.timer_slack_ns)
+            self.realtime_report = self.realtime.applied + [
+                f"refused {r}" for r in self.realtime.refused
+            ]
         now = self.clock.now_ns()
         self._next = now
         self.stats = PacingStats()
@@ -179,11 +271,14 @@ def run_paced(
     stop: Callable[[], bool] | None = None,
 ) -> dict[str, float]:
     """Run ``step`` ``n_steps`` times under ``pacer`` (or until ``stop()``); the stats."""
-    pacer.start()
-    wait = pacer.wait
-    for i in range(n_steps):
-        if stop is not None and i % 1000 == 0 and stop():
-            break
-        wait()
-        step()
-    return pacer.stats.snapshot(pacer.clock.now_ns())
+    try:
+        pacer.start()
+        wait = pacer.wait
+        for i in range(n_steps):
+            if stop is not None and i % 1000 == 0 and stop():
+                break
+            wait()
+            step()
+        return pacer.stats.snapshot(pacer.clock.now_ns())
+    finally:
+        pacer.close()

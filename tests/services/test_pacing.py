@@ -34,10 +34,12 @@ def _run(mode: str, clock: FakeClock, n: int = 1000, step_ns: int = 8_000, **kw)
 
 
 def test_spin_meets_every_deadline_at_10khz() -> None:
-    clock = FakeClock()
+    clock = FakeClock(slack_ns=30_000)  # nanosleep overshoot with a 1 µs timer slack
     t0 = clock.t
     stats = _run("spin", clock)
-    assert clock.sleeps == []  # the 92 µs gap is under spin_ns: pure spin
+    # each 92 µs gap: sleep all but the 60 µs margin, wake 30 µs early, spin to the deadline
+    assert len(clock.sleeps) == 999
+    assert all(s == pytest.approx(92_000 - 60_000, abs=300) for s in clock.sleeps)
     assert stats["lateness_us_max"] < 0.2  # at most two clock reads
     assert stats["overruns"] == 0
     # absolute schedule, no drift: 1000 steps end just after t0 + 999 periods + one step
@@ -45,11 +47,24 @@ def test_spin_meets_every_deadline_at_10khz() -> None:
     assert stats["rate_hz"] == pytest.approx(10_000, rel=1e-3)
 
 
+def test_spin_with_the_os_default_slack_is_late_by_the_excess() -> None:
+    clock = FakeClock(slack_ns=70_000)  # wakes 10 µs after the deadline
+    stats = _run("spin", clock)
+    assert stats["lateness_us_p50"] == pytest.approx(10.05, abs=0.1)
+
+
+def test_pacer_on_a_fake_clock_changes_no_scheduling() -> None:
+    pacer = Pacer(PacingConfig(rt_priority=10), FakeClock())
+    pacer.start()
+    assert pacer.realtime is None and pacer.realtime_report == []
+    pacer.close()
+
+
 def test_spin_sleeps_the_long_part_of_slow_periods() -> None:
-    clock = FakeClock(slack_ns=60_000)
+    clock = FakeClock(slack_ns=50_000)
     stats = _run("spin", clock, n=50, period_ns=10_000_000)  # 100 Hz
     assert len(clock.sleeps) == 49
-    assert all(s == pytest.approx(10_000_000 - 8_000 - 200_000, abs=500) for s in clock.sleeps)
+    assert all(s == pytest.approx(10_000_000 - 8_000 - 60_000, abs=500) for s in clock.sleeps)
     assert stats["lateness_us_max"] < 0.2  # slack absorbed by the spin margin
 
 
@@ -123,9 +138,25 @@ def test_stop_ends_the_loop() -> None:
         ({"period_ns": 0}, "pacing.period_ns"),
         ({"speed": 0.0}, "pacing.speed"),
         ({"spin_ns": -1}, "pacing.spin_ns"),
+        ({"rt_priority": 100}, "pacing.rt_priority"),
     ],
 )
 def test_bad_config(kw: dict, key: str) -> None:
     with pytest.raises(ConfigError) as e:
         PacingConfig(**kw)
     assert e.value.key == key
+
+
+def test_timer_slack_is_applied_and_restored() -> None:
+    from propid.services import pacing
+
+    before = pacing._prctl(pacing._PR_GET_TIMERSLACK)
+    st = pacing.enter_realtime(0, 2_000)  # priority 0: no scheduler change
+    try:
+        assert st.policy is None
+        if before >= 0:  # Linux
+            assert st.applied == ["timer_slack_ns=2000"]
+            assert pacing._prctl(pacing._PR_GET_TIMERSLACK) == 2_000
+    finally:
+        pacing.leave_realtime(st)
+    assert pacing._prctl(pacing._PR_GET_TIMERSLACK) == before
