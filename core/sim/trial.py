@@ -150,6 +150,11 @@ class SimulatedTrial:
         return self.operator.done or self.steps * DT >= self.config.max_seconds
 
     @property
+    def completed(self) -> bool:
+        """The operator finished the task (not merely cut off by max_seconds)."""
+        return self.operator.done
+
+    @property
     def time(self) -> float:
         """Simulated time of the next step, s."""
         return self.steps * DT

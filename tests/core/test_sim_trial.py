@@ -37,6 +37,13 @@ def test_blocks_are_contiguous(trial_blocks: list[tuple[RawBlock, TruthBlock]]) 
         assert truth.geometry == REFERENCE_GEOMETRY
 
 
+def test_done_and_completed() -> None:
+    t = SimulatedTrial(TrialConfig(seed=2, max_seconds=0.5))
+    while not t.done:
+        t.run_block(1000)
+    assert t.steps == 5000 and not t.completed
+
+
 def test_trial_passes_through_the_subtasks(trial_blocks: list) -> None:
     s = _concat(trial_blocks)
     assert subtasks_in_order(s["subtask"])
