@@ -79,7 +79,9 @@ class OperatorConfig:
             elif not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"operator.{f.name}", "a finite number >= 0", v)
         if self.slip_probability > 1:
-            raise ConfigError("operator.slip_probability", "a probability in [0, 1]", v)
+            raise ConfigError(
+                "operator.slip_probability", "a probability in [0, 1]", self.slip_probability
+            )
 
 
 def _tremor(rng: np.random.Generator, scale: float, n: int) -> list[float]:

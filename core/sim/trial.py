@@ -39,7 +39,8 @@ RANDOM_RANGES: dict[str, float] = {
     "hole_width": 0.002,
     "hole_depth": 0.002,
 }
-_SEAT_RANGE = (math.radians(24.0), math.radians(42.0))
+_SEAT_RANGE = (math.radians(24.0), math.radians(42.0))  # randomised geometries
+_SEAT_LIMITS = (math.radians(15.0), math.radians(45.0))  # a given geometry
 _OPERATOR_TICK = 10  # the operator updates its hand target every 10 steps (1 kHz)
 
 
@@ -70,8 +71,14 @@ class TrialConfig:
                 raise ConfigError(
                     "trial.geometry.hole_corner_y", "the hole corner on the table, β = Mα + B", g
                 )
-            if not math.isfinite(seat_angle(g)):
-                raise ConfigError("trial.geometry", "a hole the tilted peg can seat in", g)
+            psi = seat_angle(g)
+            if not (math.isfinite(psi) and _SEAT_LIMITS[0] <= psi <= _SEAT_LIMITS[1]):
+                raise ConfigError(
+                    "trial.geometry",
+                    "a hole the operator's tilted insertion fits (seat angle ψ* where "
+                    "(W_h − w cos ψ) cot ψ = D, within 15°..45°)",
+                    g,
+                )
         if not (isinstance(self.max_seconds, (int, float)) and self.max_seconds > 0):
             raise ConfigError("trial.max_seconds", "a number > 0", self.max_seconds)
 

@@ -118,6 +118,7 @@ def test_decimate_simple(trial_blocks: list) -> None:
         ({"seed": -1}, "trial.seed"),
         ({"geometry": Geometry(hole_corner_y=-0.07)}, "trial.geometry.hole_corner_y"),
         ({"max_seconds": 0}, "trial.max_seconds"),
+        ({"geometry": Geometry(hole_depth=0.002)}, "trial.geometry"),
     ],
 )
 def test_bad_trial_config(kwargs: dict, key: str) -> None:
