@@ -1,0 +1,370 @@
+"""Joint refinement of all properties over all accepted samples of all subtasks (issue 5, 3).
+
+The chained estimate (paper §III-A step 6) fits each subtask alone and substitutes its result
+into the later ones; but w and L enter the corner and wall constraints too (MODEL.md table),
+so those samples also inform them. Here every accepted sample of every contact subtask gives
+one residual per active contact (MODEL.md constraints), and
+``scipy.optimize.least_squares`` fits p = (M, B, w, L, α, β, ρ, D) to all of them at once:
+
+- corner_on_table: perpendicular distance of c_left to y = Mx + B,
+  (Y − (M X + B − a sin θ − b cos θ))/√(1+M²) (eq. 15, a = c_x + M c_y, b = c_y − M c_x);
+- hole_corner_on_peg_side: X cos θ + Y sin θ − w/2 − (α cos θ + β sin θ) (eq. 16);
+- peg_corner_on_right_wall and peg_side_on_right_wall: ρ_j(w, L, M) − ρ (eq. 17);
+- peg_corner_on_bottom: D_j(w, L, M, B) − D (the lowest corner's depth).
+
+Each contact's residuals are weighted by 1/(σ_c √f_c): σ_c its residual RMS at the solution
+and f_c = (1+r₁)/(1−r₁) from its lag-1 autocorrelation r₁ (50 Hz residuals are serially
+correlated; f_c is the AR(1) variance inflation). Residuals beyond ``trim_sigma`` times
+their RMS are dropped (samples a segmentation error gave to the wrong contact) and the fit
+repeated (a median/MAD trim was tried: on a contaminated contact it locked onto the wrong
+mode and dragged the table parameters, so the RMS trim stays). Covariance = (JᵀJ)⁻¹ of the weighted problem. Hole width
+W_h = (ρ − α − Mβ)/√(1+M²) with first-order propagation.
+
+Accepted samples are taken from ``identify(..., keep_states=True)``: a state with
+``accepted`` marks its whole window (the last ``window`` good samples) for its subtask and
+attempt, clipped to the subtask's interval less ``boundary_guard`` samples at each end, as
+the segmenter commits them (core/segmenter.py docstring, point 4).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .errors import ConfigError
+from .properties import Contact
+from .regressors import _lowest_corner, hole_width, rho_j
+from .task import TaskDecomposition, load_task
+
+#: Parameter vector order (property keys).
+PARAMS: tuple[str, ...] = (
+    "table_slope",
+    "table_offset",
+    "peg_width",
+    "peg_length",
+    "hole_corner_x",
+    "hole_corner_y",
+    "hole_right_wall",
+    "hole_depth",
+)
+_TABLE = ("table_slope", "table_offset", "peg_width", "peg_length")
+#: Parameters each contact's residual depends on.
+_USES: dict[Contact, tuple[str, ...]] = {
+    Contact.CORNER_ON_TABLE: _TABLE,
+    Contact.HOLE_CORNER_ON_PEG_SIDE: ("peg_width", "hole_corner_x", "hole_corner_y"),
+    Contact.PEG_CORNER_ON_RIGHT_WALL: ("peg_width", "peg_length", "table_slope", "hole_right_wall"),
+    Contact.PEG_SIDE_ON_RIGHT_WALL: ("peg_width", "peg_length", "table_slope", "hole_right_wall"),
+    Contact.PEG_CORNER_ON_BOTTOM: (*_TABLE, "hole_depth"),
+}
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """``trim_sigma``: drop residuals beyond this many σ_c and refit (``passes`` fits in all);
+    ``min_samples``: a contact with fewer accepted samples is left out; ``autocorr``: weight
+    by the AR(1) inflation f_c; ``window``/``boundary_guard``: the segmenter's (samples); ``compliance`` (m/N) and
+    ``angular_compliance`` (rad/(N·m)): arm compliance compensation, the tip taken at
+    X − c·fx, Y − c·fy, θ − c_θ·τ (the encoders lag the tip by the contact force over the
+    arm stiffness; the controller output balances the contact force), 0 = off."""
+
+    trim_sigma: float = 4.0
+    passes: int = 3
+    min_samples: int = 10
+    autocorr: bool = True
+    window: int = 30
+    boundary_guard: int | None = None
+    compliance: float = 0.0
+    angular_compliance: float = 0.0
+
+    def __post_init__(self) -> None:
+        for key in ("compliance", "angular_compliance"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"refine.{key}", "a finite number ≥ 0 (m/N, rad/(N·m))", v)
+        if not (self.trim_sigma > 1.0 and math.isfinite(self.trim_sigma)):
+            raise ConfigError("refine.trim_sigma", "a number > 1 (σ)", self.trim_sigma)
+        if not (isinstance(self.passes, int) and self.passes >= 1):
+            raise ConfigError("refine.passes", "an integer ≥ 1", self.passes)
+        if not (isinstance(self.min_samples, int) and self.min_samples >= 1):
+            raise ConfigError("refine.min_samples", "an integer ≥ 1", self.min_samples)
+        if not (isinstance(self.window, int) and self.window >= 1):
+            raise ConfigError("refine.window", "an integer ≥ 1 (samples)", self.window)
+        if self.boundary_guard is not None and not (
+            isinstance(self.boundary_guard, int) and self.boundary_guard >= 0
+        ):
+            raise ConfigError(
+                "refine.boundary_guard", "None or an integer ≥ 0", self.boundary_guard
+            )
+
+
+@dataclass
+class RefineResult:
+    """Refined ``estimates`` {KEY: {"value", "std", "n"}} (SI); ``counts`` accepted samples
+    per contact used (after trimming); ``sigma`` per contact residual RMS (m);
+    ``inflation`` f_c per contact; ``cost`` the final weighted cost; ``ok`` False when
+    there was nothing to refine (then estimates is empty)."""
+
+    estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    sigma: dict[str, float] = field(default_factory=dict)
+    inflation: dict[str, float] = field(default_factory=dict)
+    cost: float = math.nan
+    ok: bool = False
+    message: str = ""
+
+
+# ----------------------------------------------------------------------- accepted samples
+
+
+def accepted_indices(
+    states: Sequence[Any], intervals: Sequence[Any], window: int, guard: int
+) -> dict[tuple[int, int], list[int]]:
+    """(subtask, attempt) → sorted indices (into ``states``) of the samples the segmenter
+    accepted there: every accepted state's window of ``window`` good samples, clipped to
+    its interval less ``guard`` good samples at each end."""
+    good = [i for i, s in enumerate(states) if not getattr(s, "skipped", False)]
+    pos = {i: j for j, i in enumerate(good)}
+    stamps = [states[i].stamp_ns for i in good]
+    bounds: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    for iv in intervals:
+        d = iv if isinstance(iv, Mapping) else iv.__dict__
+        lo = int(np.searchsorted(stamps, d["start_ns"], side="left")) + guard
+        end = d["end_ns"]
+        hi = int(np.searchsorted(stamps, end, side="left")) if end is not None else len(good)
+        bounds.setdefault((int(d["subtask"]), int(d["attempt"])), []).append((lo, hi - guard))
+    marks: dict[tuple[int, int], set[int]] = {}
+    for i in good:
+        st = states[i]
+        if not st.accepted:
+            continue
+        key = (int(st.subtask), int(st.attempt))
+        j = pos[i]
+        spans = bounds.get(key, [])
+        for lo, hi in spans:
+            if lo <= j < hi + guard:
+                a, b = max(j - window + 1, lo), min(j, hi - 1)
+                if b >= a:
+                    marks.setdefault(key, set()).update(range(a, b + 1))
+                break
+    return {k: sorted(good[j] for j in v) for k, v in marks.items()}
+
+
+# ----------------------------------------------------------------------- residuals
+
+
+def _residuals(contact: Contact, p: Mapping[str, float], d: np.ndarray) -> np.ndarray:
+    """Signed residuals (m) of one contact over data rows d = [x, y, c, s, θ]."""
+    x, y, c, s = d[:, 0], d[:, 1], d[:, 2], d[:, 3]
+    m, b0, w, length = p["table_slope"], p["table_offset"], p["peg_width"], p["peg_length"]
+    if contact is Contact.CORNER_ON_TABLE:
+        cx, cy = -0.5 * w, -length
+        a, b = cx + m * cy, cy - m * cx
+        return (y - (m * x + b0 - a * s - b * c)) / math.sqrt(1.0 + m * m)
+    if contact is Contact.HOLE_CORNER_ON_PEG_SIDE:
+        return x * c + y * s - 0.5 * w - (p["hole_corner_x"] * c + p["hole_corner_y"] * s)
+    if contact in (Contact.PEG_CORNER_ON_RIGHT_WALL, Contact.PEG_SIDE_ON_RIGHT_WALL):
+        return rho_j(x, y, c, s, w, length, m) - p["hole_right_wall"]
+    if contact is Contact.PEG_CORNER_ON_BOTTOM:
+        dj = np.array([_lowest_corner(*r[:4], w, length, m, b0)[0] for r in d])
+        return dj - p["hole_depth"]
+    raise ValueError(contact)
+
+
+def _init(data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
+    """Starting values from each contact alone (linear fits, medians), in task order."""
+    t = data.get(Contact.CORNER_ON_TABLE)
+    if t is None:
+        return None
+    phi = np.column_stack((t[:, 0], np.ones(len(t)), -t[:, 3], -t[:, 2]))
+    (m, b0, a, b), *_ = np.linalg.lstsq(phi, t[:, 1], rcond=None)
+    k = 1.0 + m * m
+    p = {
+        "table_slope": float(m),
+        "table_offset": float(b0),
+        "peg_width": float(-2.0 * (a - m * b) / k),
+        "peg_length": float(-(b + m * a) / k),
+    }
+    h = data.get(Contact.HOLE_CORNER_ON_PEG_SIDE)
+    if h is not None:
+        rhs = h[:, 0] * h[:, 2] + h[:, 1] * h[:, 3] - 0.5 * p["peg_width"]
+        (al, be), *_ = np.linalg.lstsq(h[:, 2:4], rhs, rcond=None)
+        p["hole_corner_x"], p["hole_corner_y"] = float(al), float(be)
+    for cc in (Contact.PEG_CORNER_ON_RIGHT_WALL, Contact.PEG_SIDE_ON_RIGHT_WALL):
+        if cc in data and "hole_right_wall" not in p:
+            p["hole_right_wall"] = 0.0
+            p["hole_right_wall"] = float(np.median(_residuals(cc, p, data[cc])))
+    if Contact.PEG_CORNER_ON_BOTTOM in data:
+        p["hole_depth"] = 0.0
+        p["hole_depth"] = float(
+            np.median(
+                _residuals(Contact.PEG_CORNER_ON_BOTTOM, p, data[Contact.PEG_CORNER_ON_BOTTOM])
+            )
+        )
+    return p
+
+
+def _compensate(d: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """Rows with the arm deflection removed (RefineConfig.compliance)."""
+    if (cfg.compliance == 0.0 and cfg.angular_compliance == 0.0) or d.shape[1] < 8:
+        return d
+    out = d.copy()
+    out[:, 0] -= cfg.compliance * d[:, 5]
+    out[:, 1] -= cfg.compliance * d[:, 6]
+    th = d[:, 4] - cfg.angular_compliance * d[:, 7]
+    out[:, 2], out[:, 3], out[:, 4] = np.cos(th), np.sin(th), th
+    return out
+
+
+def _lag1(r: np.ndarray) -> float:
+    if r.size < 3:
+        return 0.0
+    z = r - r.mean()
+    den = float(z @ z)
+    return float(z[1:] @ z[:-1]) / den if den > 0 else 0.0
+
+
+# ----------------------------------------------------------------------- the fit
+
+
+def refine_data(
+    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
+) -> RefineResult:
+    """Joint fit over rows [x, y, cos θ, sin θ, θ(, fx, fy, τ)] per contact (module
+    docstring); forces are needed only with compliance compensation."""
+    cfg = config or RefineConfig()
+    data = {
+        c: _compensate(np.asarray(d, float), cfg)
+        for c, d in data.items()
+        if len(d) >= cfg.min_samples
+    }
+    p0 = _init(data)
+    if p0 is None:
+        return RefineResult(message="no accepted table-contact samples")
+    keys = [k for k in PARAMS if k in p0]
+    data = {c: d for c, d in data.items() if set(_USES[c]) <= set(keys)}
+    x0 = np.array([p0[k] for k in keys])
+    scale = {c: 1.0 for c in data}
+    keep = {c: np.ones(len(d), bool) for c, d in data.items()}
+    infl = dict.fromkeys(data, 1.0)
+    sol = None
+
+    def fun(xv: np.ndarray) -> np.ndarray:
+        p = dict(zip(keys, xv, strict=True))
+        return np.concatenate([_residuals(c, p, d[keep[c]]) / scale[c] for c, d in data.items()])
+
+    for _ in range(cfg.passes):
+        # weights from the residuals at the current point, then trim, then fit
+        p = dict(zip(keys, x0, strict=True))
+        for c, d in data.items():
+            r = _residuals(c, p, d)
+            kept = r[keep[c]]
+            sig = max(float(np.sqrt(np.mean(kept**2))) if kept.size else 0.0, 1e-7)
+            keep[c] = np.abs(r) <= cfg.trim_sigma * sig
+            if keep[c].sum() < cfg.min_samples:
+                keep[c] = np.ones(len(d), bool)
+            infl[c] = 1.0
+            if cfg.autocorr:
+                r1 = min(max(_lag1(r[keep[c]]), 0.0), 0.99)
+                infl[c] = (1.0 + r1) / (1.0 - r1)
+            scale[c] = sig * math.sqrt(infl[c])
+        sol = least_squares(fun, x0, method="lm", x_scale="jac")
+        x0 = sol.x
+    assert sol is not None
+    # final weights at the solution: σ_c = residual RMS there (χ²/dof ≈ 1 per contact)
+    p = dict(zip(keys, sol.x, strict=True))
+    sig_out = {}
+    for c, d in data.items():
+        r = _residuals(c, p, d[keep[c]])
+        s = max(float(np.sqrt(np.mean(r**2))), 1e-7)
+        sig_out[c.value] = s
+        if cfg.autocorr:
+            r1 = min(max(_lag1(r), 0.0), 0.99)
+            infl[c] = (1.0 + r1) / (1.0 - r1)
+        scale[c] = s * math.sqrt(infl[c])
+    jac = _num_jac(fun, sol.x)
+    try:
+        cov = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return RefineResult(message="singular normal matrix")
+    n = {c.value: int(keep[c].sum()) for c in data}
+    est: dict[str, dict[str, Any]] = {}
+    for i, k in enumerate(keys):
+        est[k] = {"value": float(sol.x[i]), "std": math.sqrt(max(cov[i, i], 0.0)),
+                  "n": sum(n.values())}  # fmt: skip
+    if {"hole_right_wall", "hole_corner_x", "hole_corner_y"} <= set(keys):
+        idx = [keys.index(k) for k in ("hole_right_wall", "hole_corner_x", "hole_corner_y",
+                                       "table_slope")]  # fmt: skip
+        v = np.array([sol.x[i] for i in idx])
+        g = np.zeros(len(keys))
+        for j, i in enumerate(idx):
+            h = 1e-7
+            vp, vm = v.copy(), v.copy()
+            vp[j] += h
+            vm[j] -= h
+            g[i] = (hole_width(*vp) - hole_width(*vm)) / (2 * h)
+        est["hole_width"] = {"value": float(hole_width(*v)),
+                             "std": math.sqrt(max(float(g @ cov @ g), 0.0)),
+                             "n": sum(n.values())}  # fmt: skip
+    return RefineResult(
+        est, n, sig_out, {c.value: float(f) for c, f in infl.items()}, float(sol.cost), True
+    )
+
+
+def _num_jac(fun: Any, x: np.ndarray) -> np.ndarray:
+    f0 = fun(x)
+    jac = np.empty((f0.size, x.size))
+    for i in range(x.size):
+        h = 1e-7 * max(abs(float(x[i])), 1e-2)
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        jac[:, i] = (fun(xp) - fun(xm)) / (2 * h)
+    return jac
+
+
+def contact_data(
+    samples: Sequence[Any],
+    states: Sequence[Any],
+    intervals: Sequence[Any],
+    task: TaskDecomposition | None = None,
+    window: int = 30,
+    guard: int | None = None,
+) -> dict[Contact, np.ndarray]:
+    """Rows [x, y, cos θ, sin θ, θ, fx, fy, τ] of the accepted samples per active contact."""
+    task = task if task is not None else load_task(None)
+    g = window // 2 if guard is None else guard
+    by_sub = {sp.index: sp for sp in task.subtasks}
+    rows: dict[Contact, list[tuple[float, ...]]] = {}
+    for (sub, _att), idx in accepted_indices(states, intervals, window, g).items():
+        spec = by_sub.get(sub)
+        if spec is None:
+            continue
+        for i in idx:
+            s = samples[i]
+            th = float(s.theta)
+            r = (float(s.x), float(s.y), math.cos(th), math.sin(th), th,
+                 float(s.fx), float(s.fy), float(s.torque))  # fmt: skip
+            for cc in spec.contacts:
+                rows.setdefault(cc, []).append(r)
+    return {c: np.array(v, float) for c, v in rows.items()}
+
+
+def refine(
+    samples: Sequence[Any],
+    result: Any,
+    task: TaskDecomposition | None = None,
+    config: RefineConfig | None = None,
+) -> RefineResult:
+    """Refine an ``identify(samples, keep_states=True)`` result over the same samples."""
+    cfg = config or RefineConfig()
+    if result.states is None or len(result.states) != len(samples):
+        raise ConfigError("refine.result", "identify(..., keep_states=True) on these samples",
+                          None if result.states is None else len(result.states))  # fmt: skip
+    data = contact_data(samples, result.states, result.intervals, task, cfg.window,
+                        cfg.boundary_guard)  # fmt: skip
+    return refine_data(data, cfg)
