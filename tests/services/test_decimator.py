@@ -86,7 +86,7 @@ def _publish(session: zenoh.Session, rig: str, payloads: list[bytes]) -> None:
 
 
 def test_service_equals_offline_and_survives_malformed_payloads(
-    running, zsession: zenoh.Session, rig: str, collect: Callable
+    running, zsession: zenoh.Session, rig: str, collect: Callable, wait_until: Callable
 ) -> None:
     stop, rc, thread = running
     samples = collect(zsession, key(rig, SAMPLE))
@@ -107,8 +107,8 @@ def test_service_equals_offline_and_survives_malformed_payloads(
     stop.set()
     thread.join(timeout=20)
     assert rc == [0]
-    health.wait(1, timeout=10)  # the final "stopping" report
-    final = health.json()[-1]
+    wait_until(lambda: any(m["status"] == "stopping" for m in health.json()), timeout=10)
+    final = health.json()[-1]  # the final "stopping" report
     jsonschema.Draft202012Validator(load_schema("health")).validate(final)
     c = final["counts"]
     assert final["status"] == "stopping"

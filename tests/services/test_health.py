@@ -13,7 +13,11 @@ from propid.services.runtime import BadInput, Inbox, LoopStats
 
 
 def test_token_and_reports(
-    zenoh_session_factory: Callable[..., zenoh.Session], rig: str, collect, wait_alive
+    zenoh_session_factory: Callable[..., zenoh.Session],
+    rig: str,
+    collect,
+    wait_alive,
+    wait_until,
 ) -> None:
     watcher = zenoh_session_factory()
     reports = collect(watcher, health_key(rig, "unit"))
@@ -37,6 +41,7 @@ def test_token_and_reports(
             reports.wait(2, timeout=10)
         assert gone.wait(10), "token not withdrawn on stop"
         items = reports.wait(3, timeout=10)
+        wait_until(lambda: any(m["status"] == "stopping" for m in reports.json()), timeout=10)
     finally:
         sub.undeclare()
     v = jsonschema.Draft202012Validator(load_schema("health"))
