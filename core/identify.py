@@ -49,7 +49,7 @@ def identify(
     keep_states: bool = False,
 ) -> IdentifyResult:
     """Segment a whole stream and estimate the properties (paper §III-A, offline)."""
-    seg = Segmenter(task, config)
+    seg = Segmenter(task, config, details=keep_states)
     events: list[Event] = []
     states: list[SegmenterState] | None = [] if keep_states else None
     n = 0

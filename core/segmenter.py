@@ -11,10 +11,12 @@
    taken only when that window does not overlap the last accepted current window — where
    both explain the data the current one is kept — unless the next subtask merely adds
    contacts to the current one, as 2-contact insertion does to 1-contact insertion).
-   Once the current subtask has ``min_accepted`` committed samples its windows must also
-   fit its own estimate so far (a residual "consistency" test, rebuilt as the count
-   doubles): a smooth motion under another constraint can fit the model's regression
-   with other parameters (R² ≈ 1), but not the parameters already identified.
+   Once the current subtask has ``min_accepted`` committed samples its windows are tested
+   against its own estimate so far (a residual "consistency" gate, rebuilt as the count
+   doubles) instead of by their own fit: a smooth motion under another constraint can fit
+   the model's regression with other parameters (R² ≈ 1), but not the parameters already
+   identified. The window fit is still computed and reported in the state when ``details``
+   is on (the live default); decisions do not depend on ``details``.
    The next one is built once the current subtask has ``min_accepted`` committed samples,
    with the current estimates substituted (step 6), and rebuilt when that count doubles;
    it is fed only while it could trigger (otherwise rebuilt from the buffered window).
@@ -217,6 +219,7 @@ class _ContactTest:
         "cond",
         "ok",
         "spread",
+        "moving",
     )
 
     def __init__(
@@ -237,6 +240,7 @@ class _ContactTest:
         self.exc: ExcitationWindow | None = None
         self.wls: WindowedLS | None = None
         self.spread = spread
+        self.moving = False
         self.ss = math.nan
         self.res = None
         if fitted:
@@ -272,7 +276,10 @@ class _ContactTest:
             self.head = h = h + 1 if h + 1 < w else 0
             if h == 0:  # once per window: re-sum, no drift
                 self.ss = math.fsum(self.ring)
-            self.ok = ok = self.n == w and accept_residual(self.ss, self.thr)
+            ok = self.n == w and accept_residual(self.ss, self.thr)
+            if ok and self.moving:
+                ok = self.spread() >= self.thr.min_spread2
+            self.ok = ok
             return ok
         phi, tau = self.row(x, y, c, s, th, self.q)
         exc = self.exc
@@ -302,9 +309,15 @@ class _ContactTest:
 
 
 class _Hypothesis:
-    """All contact tests of one subtask, fed the same samples."""
+    """All contact tests of one subtask, fed the same samples.
 
-    __slots__ = ("spec", "tests", "known", "accepted", "ready_n")
+    With ``consistency`` (the subtask's own estimates so far), each fitted contact whose
+    estimate is known is tested by its residual against that estimate (a validation gate);
+    its window fit is then advisory — reported when ``details`` is on, not a condition of
+    acceptance, and not computed at all without details.
+    """
+
+    __slots__ = ("spec", "tests", "gates", "advisory", "known", "accepted", "ready_n")
 
     def __init__(
         self,
@@ -313,48 +326,55 @@ class _Hypothesis:
         config: SegmenterConfig,
         spread: Any,
         consistency: dict[str, float] | None = None,
+        details: bool = True,
     ) -> None:
         self.spec = spec
         self.known = dict(known)
         self.tests = [
             _ContactTest(c, c in spec.fitted, known, config, spread) for c in spec.contacts
         ]
-        if consistency is not None:  # fitted contacts also checked against their estimate
+        gated: set[str] = set()
+        if consistency is not None:  # fitted contacts checked against their own estimate
             for c in spec.fitted:
                 if set(MODELS[c].residual_needs) <= set(consistency):
                     t = _ContactTest(c, False, consistency, config, spread)
                     t.kind = "consistency"
+                    # a single unknown is constant in a pause: the window must still move
+                    t.moving = MODELS[c].kind == "single"
                     self.tests.append(t)
+                    gated.add(c.value)
+        # Tests that decide acceptance, and advisory fits (fed only for the record).
+        self.gates = [t for t in self.tests if t.res is not None or t.contact not in gated]
+        self.advisory = [t for t in self.tests if t not in self.gates] if details else []
         self.accepted = False
         self.ready_n = 0
 
     def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
         ok = True
-        for t in self.tests:
+        for t in self.gates:
             if not t.update(x, y, c, s, th):
                 ok = False
+        for t in self.advisory:
+            t.update(x, y, c, s, th)
         self.accepted = ok
         return ok
 
 
-def _var(ring: list[float], n: int) -> float:
-    """Population variance of ring[:n], shifted by its first value (no cancellation)."""
-    r0 = ring[0]
-    s = s2 = 0.0
-    for i in range(n):
-        d = ring[i] - r0
-        s += d
-        s2 += d * d
-    return max(s2 - s * s / n, 0.0) / n
-
-
 class Segmenter:
     """Stepped segmenter and estimator (module docstring). ``reset()``, ``update(sample)``,
-    ``estimates()``, ``intervals()``."""
+    ``estimates()``, ``intervals()``.
+
+    ``details=False`` leaves the per-hypothesis records out of the states (``tests`` empty;
+    everything else is the same) — the offline fast path when no state is kept.
+    """
 
     def __init__(
-        self, task: TaskDecomposition | None = None, config: SegmenterConfig | None = None
+        self,
+        task: TaskDecomposition | None = None,
+        config: SegmenterConfig | None = None,
+        details: bool = True,
     ) -> None:
+        self.details = details
         self.task = task if task is not None else load_task(None)
         self.config = config if config is not None else SegmenterConfig()
         self._subs = self.task.subtasks
@@ -393,6 +413,7 @@ class Segmenter:
         self._cur_acc: list[tuple[ContactModel, LSAccumulator]] = []
         self._last_added = -1
         self._last_acc_k = -1
+        self._prev_n = 0
         self._pending: deque[tuple[int, float, float, float, float, float]] = deque()
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
@@ -513,11 +534,12 @@ class Segmenter:
         spec = self._subs[self._cur]
         tests: list[_TestRow] = []
         hc = self._hcur
-        if hc is not None:
-            tests.extend(t.snapshot("current", hc.spec.index) for t in hc.tests)
-        hn = self._hnext
-        if hn is not None and not self._next_stale:
-            tests.extend(t.snapshot("next", hn.spec.index) for t in hn.tests)
+        if self.details:
+            if hc is not None:
+                tests.extend(t.snapshot("current", hc.spec.index) for t in hc.tests)
+            hn = self._hnext
+            if hn is not None and not self._next_stale:
+                tests.extend(t.snapshot("next", hn.spec.index) for t in hn.tests)
         self._seq += 1
         return SegmenterState(
             stamp,
@@ -541,11 +563,24 @@ class Segmenter:
         if self._spread_k == self._k:
             return self._spread_v
         n = min(self.config.window, self._k + 1)
+        rx, ry, rt = self._rx, self._ry, self._rth
+        x0, y0, t0 = rx[0], ry[0], rt[0]
+        sx = sy = st = sxx = syy = stt = 0.0
+        for i in range(n):
+            dx = rx[i] - x0
+            dy = ry[i] - y0
+            dt = rt[i] - t0
+            sx += dx
+            sy += dy
+            st += dt
+            sxx += dx * dx
+            syy += dy * dy
+            stt += dt * dt
         lev = self.config.spread_lever
-        v = _var(self._rx, n) + _var(self._ry, n) + lev * lev * _var(self._rth, n)
+        v = (sxx - sx * sx / n + syy - sy * sy / n + lev * lev * (stt - st * st / n)) / n
         self._spread_k = self._k
-        self._spread_v = v
-        return v
+        self._spread_v = max(v, 0.0)
+        return self._spread_v
 
     def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:
         cfg = self.config
@@ -595,8 +630,7 @@ class Segmenter:
         together) to substitute its estimates."""
         if not self._cur_acc:
             return True
-        idx = self._subs[self._cur].index
-        n = min(sum(a.n for a in self._acc[(idx, cc)]) for cc in self._subs[self._cur].fitted)
+        n = self._prev_n + self._cur_acc[0][1].n
         return n >= self.config.min_accepted and n >= 2 * self._next_fail_n
 
     def _needs_refresh(self) -> bool:
@@ -635,7 +669,9 @@ class Segmenter:
         hc = self._hcur
         assert hc is not None
         known = self._known()
-        hyp = _Hypothesis(hc.spec, hc.known, self.config, self._spread2, consistency=known)
+        hyp = _Hypothesis(
+            hc.spec, hc.known, self.config, self._spread2, consistency=known, details=self.details
+        )
         hyp.ready_n = self._n_committed()
         self._replay(hyp)
         self._hcur = hyp
@@ -738,13 +774,21 @@ class Segmenter:
         # On a retry within one task the earlier attempt's estimates already constrain the
         # windows (consistency test from the start); a new cycle may be a new geometry.
         hyp = _Hypothesis(
-            spec, known, self.config, self._spread2, consistency=known if self._retrying else None
+            spec,
+            known,
+            self.config,
+            self._spread2,
+            consistency=known if self._retrying else None,
+            details=self.details,
         )
         for cc in spec.fitted:
             m = MODELS[cc]
             acc = LSAccumulator(m.n_params, tuple(known[q] for q in m.needs))
             self._acc.setdefault((spec.index, cc), []).append(acc)
             self._cur_acc.append((m, acc))
+        self._prev_n = min(
+            (sum(a.n for a in self._acc[(spec.index, cc)][:-1]) for cc in spec.fitted), default=0
+        )
         self._replay(hyp)
         self._hcur = hyp
         if hyp.accepted:
