@@ -401,8 +401,8 @@ class Segmenter:
         self._rs = [0.0] * w
         self._rst = [0] * w
         self._k = -1  # index of the latest good sample
-        self._spread_k = -2
-        self._spread_v = 0.0
+        self._sums = [0.0] * 6
+        self._ref = (0.0, 0.0, 0.0)
         self._cur = 0
         self._attempt = 1
         self._hcur: _Hypothesis | None = None
@@ -492,6 +492,16 @@ class Segmenter:
         w = self.config.window
         k = self._k = self._k + 1
         h = k % w
+        # Running shifted sums of the window's x, y, θ and their squares (for the spread).
+        if h == 0:  # once per window: new reference, sums re-computed (no drift)
+            self._ref = (x, y, th)
+            self._sums = [0.0] * 6
+            if k:
+                for i in range(1, w):
+                    self._sum_in(self._rx[i], self._ry[i], self._rth[i], 1.0)
+        elif k >= w:
+            self._sum_in(self._rx[h], self._ry[h], self._rth[h], -1.0)
+        self._sum_in(x, y, th, 1.0)
         self._rx[h] = x
         self._ry[h] = y
         self._rth[h] = th
@@ -558,29 +568,25 @@ class Segmenter:
             seq=self._seq,
         )
 
+    def _sum_in(self, x: float, y: float, th: float, sign: float) -> None:
+        x0, y0, t0 = self._ref
+        dx, dy, dt = x - x0, y - y0, th - t0
+        sm = self._sums
+        sm[0] += sign * dx
+        sm[1] += sign * dy
+        sm[2] += sign * dt
+        sm[3] += sign * dx * dx
+        sm[4] += sign * dy * dy
+        sm[5] += sign * dt * dt
+
     def _spread2(self) -> float:
-        """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), once per sample."""
-        if self._spread_k == self._k:
-            return self._spread_v
+        """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), from running
+        sums shifted by a reference refreshed every window."""
         n = min(self.config.window, self._k + 1)
-        rx, ry, rt = self._rx, self._ry, self._rth
-        x0, y0, t0 = rx[0], ry[0], rt[0]
-        sx = sy = st = sxx = syy = stt = 0.0
-        for i in range(n):
-            dx = rx[i] - x0
-            dy = ry[i] - y0
-            dt = rt[i] - t0
-            sx += dx
-            sy += dy
-            st += dt
-            sxx += dx * dx
-            syy += dy * dy
-            stt += dt * dt
+        sx, sy, st, sxx, syy, stt = self._sums
         lev = self.config.spread_lever
         v = (sxx - sx * sx / n + syy - sy * sy / n + lev * lev * (stt - st * st / n)) / n
-        self._spread_k = self._k
-        self._spread_v = max(v, 0.0)
-        return self._spread_v
+        return v if v > 0.0 else 0.0
 
     def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:
         cfg = self.config
