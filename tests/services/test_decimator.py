@@ -13,7 +13,12 @@ import numpy as np
 import pytest
 import zenoh
 from propid.core.decimate import Decimator
-from propid.core.messages import decode_sample_with_seq, encode_raw_block, raw_block_to_dict
+from propid.core.messages import (
+    decode_raw_block,
+    decode_sample_with_seq,
+    encode_raw_block,
+    raw_block_to_dict,
+)
 from propid.core.raw import RAW_FIELDS, RawBlock
 from propid.schemas import load_schema
 from propid.services import decimator as svc
@@ -131,3 +136,36 @@ def test_decimator_process_runs_and_stops_cleanly(
     assert proc.stop(signal.SIGTERM) == 0
     summary = json.loads(proc.output().strip().splitlines()[-1])["decimator"]
     assert summary["published"] == 15 and summary["received"] == 30
+
+
+def test_controller_to_decimator_processes_match_offline(
+    start_service, zsession: zenoh.Session, rig: str, collect: Callable, wait_alive
+) -> None:
+    """controller process → decimator process → this subscriber: the samples equal the
+    offline decimator applied to the raw blocks the controller published."""
+    raws = collect(zsession, key(rig, RAW))
+    samples = collect(zsession, key(rig, SAMPLE))
+    dec = start_service("decimator")
+    wait_alive(zsession, rig, "decimator")
+    ctl = start_service(
+        "controller",
+        "--speed",
+        "max",
+        "--trials",
+        "2",
+        "--pause",
+        "0",
+        "--set",
+        "controller.max_trial_s=0.5",
+        "--wait-for",
+        "decimator",
+    )
+    assert ctl.wait(60) == 0
+    blocks = [decode_raw_block(p) for _, p in raws.wait(100, timeout=30)]
+    want = _offline(blocks)
+    got = samples.wait(len(want), timeout=30)
+    assert [decode_sample_with_seq(p)[0] for _, p in got] == want
+    # two trials, 1 s apart in source time: the decimator restarted its filter once
+    assert dec.stop(signal.SIGTERM) == 0
+    summary = json.loads(dec.output().strip().splitlines()[-1])["decimator"]
+    assert summary["raw_resets"] == 1 and summary["dropped"] == 0
