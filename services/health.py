@@ -135,3 +135,13 @@ class Health:
 
     def __exit__(self, *_exc: object) -> None:
         self.stop()
+
+
+def list_alive(session: zenoh.Session, rig: str, timeout_s: float = 1.0) -> list[str]:
+    """Names of the processes whose liveliness token ``alive/<process>`` exists (sorted)."""
+    prefix = key(rig, ALIVE) + "/"
+    names = set()
+    for reply in session.liveliness().get(prefix + "*", timeout=timeout_s):
+        if reply.ok is not None:
+            names.add(str(reply.ok.key_expr)[len(prefix) :])
+    return sorted(names)

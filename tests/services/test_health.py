@@ -8,7 +8,7 @@ from collections.abc import Callable
 import jsonschema
 import zenoh
 from propid.schemas import load_schema
-from propid.services.health import Health, Snapshot, alive_key, health_key
+from propid.services.health import Health, Snapshot, alive_key, health_key, list_alive
 from propid.services.runtime import BadInput, Inbox, LoopStats
 
 
@@ -38,6 +38,7 @@ def test_token_and_reports(
         h = Health(zenoh_session_factory(), rig, "unit", snap, period_s=0.05)
         with h:
             wait_alive(watcher, rig, "unit")
+            assert list_alive(watcher, rig) == ["unit"]
             reports.wait(2, timeout=10)
         assert gone.wait(10), "token not withdrawn on stop"
         items = reports.wait(3, timeout=10)
