@@ -19,7 +19,8 @@ Lab network: ``mode = "client"`` with ``connect = ["tcp/router:7447", ...]`` (ze
 deploy/), or ``mode = "peer"`` with explicit ``connect``/``listen`` endpoints; then exactly
 those are used. ``common.zenoh_config`` names a JSON5 Zenoh config used as the base.
 
-Opening never blocks on the network beyond ~0.5 s: the peer connector keeps retrying.
+Opening a peer never blocks on the network beyond ~0.5 s (the connector keeps retrying in the
+background); a client waits up to 10 s for a router, then open fails (ZError).
 """
 
 from __future__ import annotations
