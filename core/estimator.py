@@ -28,45 +28,65 @@ from .task import TaskDecomposition
 
 
 class LSAccumulator:
-    """Exact recursive least squares τ = φ·θ over every row added (Givens QR update)."""
+    """Exact recursive least squares τ = φ·θ over every row added (square-root form).
 
-    __slots__ = ("p", "m", "q0", "r", "z", "rss", "n", "attempts")
+    Rows are queued and folded into the triangular factor in blocks (a Householder QR of
+    [R | Qᵀτ | Qᵀ∂τ/∂q] stacked over the new rows, ``block`` rows at a time and before any
+    read), which is the same exact least squares as a row-by-row Givens update, cheaper.
+    """
 
-    def __init__(self, p: int, q0: Sequence[float] = ()) -> None:
+    __slots__ = ("p", "m", "q0", "_r", "_z", "_rss", "n", "attempts", "_pending", "block")
+
+    def __init__(self, p: int, q0: Sequence[float] = (), block: int = 64) -> None:
         self.p = p
         self.m = len(q0)
         self.q0 = tuple(float(v) for v in q0)
-        self.r = [[0.0] * p for _ in range(p)]
-        self.z = [[0.0] * (1 + self.m) for _ in range(p)]
-        self.rss = 0.0
+        self._r = [[0.0] * p for _ in range(p)]
+        self._z = [[0.0] * (1 + self.m) for _ in range(p)]
+        self._rss = 0.0
         self.n = 0
         self.attempts = 1  # how many attempts' rows this holds (merged() sums them)
+        self._pending: list[tuple[float, ...]] = []
+        self.block = block
 
     def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
-        """Rotate one row into the factor; its left-over right-hand side adds to SS_res."""
-        row = list(phi)
-        rhs = [tau, *dtau]
-        r, z, k1 = self.r, self.z, 1 + self.m
-        for i in range(self.p):
-            xi = row[i]
-            if xi == 0.0:
-                continue
-            ri = r[i]
-            rii = ri[i]
-            h = math.hypot(rii, xi)
-            c, s = rii / h, xi / h
-            ri[i] = h
-            for j in range(i + 1, self.p):
-                a, b = ri[j], row[j]
-                ri[j] = c * a + s * b
-                row[j] = c * b - s * a
-            zi = z[i]
-            for k in range(k1):
-                a, b = zi[k], rhs[k]
-                zi[k] = c * a + s * b
-                rhs[k] = c * b - s * a
-        self.rss += rhs[0] * rhs[0]
+        """Queue one row [φ | τ, ∂τ/∂q]; folded into the factor in blocks."""
+        pend = self._pending
+        pend.append((*phi, tau, *dtau))
         self.n += 1
+        if len(pend) >= self.block:
+            self._fold()
+
+    def _fold(self) -> None:
+        pend = self._pending
+        if not pend:
+            return
+        p = self.p
+        top = np.hstack([np.array(self._r), np.array(self._z)])
+        rf = np.linalg.qr(np.vstack([top, np.array(pend)]), mode="r")
+        self._r = rf[:p, :p].tolist()
+        self._z = rf[:p, p:].tolist()
+        if rf.shape[0] > p:
+            self._rss += float(rf[p, p]) ** 2
+        pend.clear()
+
+    @property
+    def r(self) -> list[list[float]]:
+        """The p×p upper-triangular factor R (ΦᵀΦ = RᵀR)."""
+        self._fold()
+        return self._r
+
+    @property
+    def z(self) -> list[list[float]]:
+        """Qᵀ[τ | ∂τ/∂q], p rows of 1 + m."""
+        self._fold()
+        return self._z
+
+    @property
+    def rss(self) -> float:
+        """SS_res of the least-squares fit over all rows."""
+        self._fold()
+        return self._rss
 
     def _z_at(self, q: Sequence[float] | None) -> list[float]:
         """Qᵀτ moved to the properties q (τ linear in q: exact)."""
@@ -115,7 +135,7 @@ class LSAccumulator:
             for i in range(acc.p):
                 out.add(acc.r[i], z[i], acc.z[i][1:])
             out.n += acc.n - acc.p
-            out.rss += acc.rss
+            out._rss += acc.rss
         out.attempts = sum(a.attempts for a in (self, *others))
         return out
 

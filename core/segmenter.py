@@ -378,6 +378,7 @@ class Segmenter:
         self.task = task if task is not None else load_task(None)
         self.config = config if config is not None else SegmenterConfig()
         self._subs = self.task.subtasks
+        self._contactful = [sp.has_contact for sp in self._subs]
         # Next subtask only adds contacts to the current one: its data also fits the current
         # hypothesis, so the transition may not wait for the current window to fail.
         self._adds = [
@@ -499,9 +500,25 @@ class Segmenter:
             if k:
                 for i in range(1, w):
                     self._sum_in(self._rx[i], self._ry[i], self._rth[i], 1.0)
-        elif k >= w:
-            self._sum_in(self._rx[h], self._ry[h], self._rth[h], -1.0)
-        self._sum_in(x, y, th, 1.0)
+        else:
+            x0, y0, t0 = self._ref
+            sm = self._sums
+            dx, dy, dt = x - x0, y - y0, th - t0
+            if k >= w:
+                ox, oy, ot = self._rx[h] - x0, self._ry[h] - y0, self._rth[h] - t0
+                sm[0] += dx - ox
+                sm[1] += dy - oy
+                sm[2] += dt - ot
+                sm[3] += dx * dx - ox * ox
+                sm[4] += dy * dy - oy * oy
+                sm[5] += dt * dt - ot * ot
+            else:
+                sm[0] += dx
+                sm[1] += dy
+                sm[2] += dt
+                sm[3] += dx * dx
+                sm[4] += dy * dy
+                sm[5] += dt * dt
         self._rx[h] = x
         self._ry[h] = y
         self._rth[h] = th
@@ -515,8 +532,7 @@ class Segmenter:
             self._gated = 0
             self._off += 1
         changed = False
-        spec = self._subs[self._cur]
-        if not spec.has_contact:
+        if not self._contactful[self._cur]:
             if self._gated:
                 self._leave_free(stamp)
                 changed = True
