@@ -53,15 +53,20 @@ def identify(
     events: list[Event] = []
     states: list[SegmenterState] | None = [] if keep_states else None
     n = 0
-    update = seg.update
-    for sample in samples:
-        st = update(sample)
-        n += 1
-        if st.events:
-            events.extend(st.events)
-        if states is not None:
+    if states is not None:
+        update = seg.update
+        for sample in samples:
+            st = update(sample)
+            n += 1
+            if st.events:
+                events.extend(st.events)
             states.append(st)
+    else:
+        step = seg.step  # same decisions as update(), without building each state
+        for sample in samples:
+            ev = step(sample)
+            n += 1
+            if ev:
+                events.extend(ev)
     est = seg.estimates()
-    return IdentifyResult(
-        est.to_dict(), seg.intervals(), events, n, dict(st.bad_counts) if n else {}, est, states
-    )
+    return IdentifyResult(est.to_dict(), seg.intervals(), events, n, seg.bad_counts, est, states)

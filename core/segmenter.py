@@ -450,6 +450,24 @@ class Segmenter:
 
     def update(self, sample: Any) -> SegmenterState:
         """Process one 50 Hz sample (core/sample.py Sample or any object with its fields)."""
+        out = self._process(sample)
+        if out.__class__ is str:
+            return self._skipped(out)  # type: ignore[arg-type]
+        return self._state(self._last_stamp, out)  # type: ignore[arg-type]
+
+    def step(self, sample: Any) -> list[Event]:
+        """``update`` without building the state: the same decisions, returns this sample's
+        events (the offline fast path; :attr:`bad_counts` has the bad-input counts)."""
+        self._process(sample)
+        return self._events
+
+    @property
+    def bad_counts(self) -> dict[str, int]:
+        """Bad-input counts by reason since reset."""
+        return dict(self._bad)
+
+    def _process(self, sample: Any) -> bool | str:
+        """One sample: True/False (estimates changed) or the reason it was skipped."""
         self._events = []
         try:
             stamp = sample.stamp_ns
@@ -459,9 +477,9 @@ class Segmenter:
             fy = sample.fy
             vx, vy, om, fx, tq = sample.vx, sample.vy, sample.omega, sample.fx, sample.torque
         except AttributeError as exc:
-            return self._skip(f"missing field: {exc.name if hasattr(exc, 'name') else exc}")
+            return self._bad_input(f"missing field: {exc.name if hasattr(exc, 'name') else exc}")
         if type(stamp) is not int:
-            return self._skip("stamp_ns not an integer")
+            return self._bad_input("stamp_ns not an integer")
         try:
             finite = (
                 math.isfinite(x)
@@ -475,12 +493,12 @@ class Segmenter:
                 and math.isfinite(tq)
             )
         except TypeError:
-            return self._skip("non-numeric field")
+            return self._bad_input("non-numeric field")
         if not finite:
-            return self._skip("non-finite field")
+            return self._bad_input("non-finite field")
         last = self._last_stamp
         if last is not None and stamp <= last:
-            return self._skip("repeated stamp" if stamp == last else "earlier stamp")
+            return self._bad_input("repeated stamp" if stamp == last else "earlier stamp")
         self._last_stamp = stamp
         if not self._intervals:
             sp0 = self._subs[0]
@@ -543,14 +561,17 @@ class Segmenter:
             changed = self._contact_step(x, y, c, s, th, stamp)
         if changed:
             self._est = None
-        return self._state(stamp, changed)
+        return changed
 
     # -- per-sample helpers ----------------------------------------------------------------
 
-    def _skip(self, reason: str) -> SegmenterState:
+    def _bad_input(self, reason: str) -> str:
         self._bad[reason] = self._bad.get(reason, 0) + 1
         self._bad_total += 1
         self._last_bad = reason
+        return reason
+
+    def _skipped(self, reason: str) -> SegmenterState:
         st = self._state(self._last_stamp if self._last_stamp is not None else 0, False)
         st.skipped = True
         st.skip_reason = reason

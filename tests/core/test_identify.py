@@ -72,3 +72,12 @@ def test_long_stream_of_cycles() -> None:
     for k, e in res.estimates.items():
         assert e["attempts"] == 4, k
         assert abs(e["value"] - truth[k]) <= 3 * e["std"], k
+
+
+def test_fast_path_makes_the_same_decisions_as_update() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=12, retry=True))
+    fast = identify(tr.samples)
+    full = identify(tr.samples, keep_states=True)
+    assert fast.estimates == full.estimates
+    assert fast.events == full.events
+    assert [i.to_dict() for i in fast.intervals] == [i.to_dict() for i in full.intervals]
