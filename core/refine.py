@@ -12,12 +12,13 @@ one residual per active contact (MODEL.md constraints), and
 - peg_corner_on_right_wall and peg_side_on_right_wall: ρ_j(w, L, M) − ρ (eq. 17);
 - peg_corner_on_bottom: D_j(w, L, M, B) − D (the lowest corner's depth).
 
-Each contact's residuals are weighted by 1/(σ_c √f_c): σ_c its residual RMS at the solution
-and f_c = (1+r₁)/(1−r₁) from its lag-1 autocorrelation r₁ (50 Hz residuals are serially
-correlated; f_c is the AR(1) variance inflation). Residuals beyond ``trim_sigma`` times
-their RMS are dropped (samples a segmentation error gave to the wrong contact) and the fit
-repeated (a median/MAD trim was tried: on a contaminated contact it locked onto the wrong
-mode and dragged the table parameters, so the RMS trim stays). Covariance = (JᵀJ)⁻¹ of the weighted problem. Hole width
+Each contact's residuals are weighted by 1/(σ_c √f_c): σ_c their RMS at the solution and
+f_c = 1 + 2 Σ_k ρ_k their integrated autocorrelation time (50 Hz residuals are serially
+correlated, so f_c samples carry about one sample's information). Residuals beyond
+``trim_sigma`` times their RMS are dropped (samples a segmentation error gave to the wrong
+contact) and the fit repeated (a median/MAD trim was tried: on a contaminated contact it
+locked onto the wrong mode and dragged the table parameters). Covariance = (JᵀJ)⁻¹ of the
+weighted problem, plus ``std_floor`` in quadrature. Hole width
 W_h = (ρ − α − Mβ)/√(1+M²) with first-order propagation.
 
 Accepted samples are taken from ``identify(..., keep_states=True)``: a state with
@@ -52,6 +53,7 @@ PARAMS: tuple[str, ...] = (
     "hole_right_wall",
     "hole_depth",
 )
+_SLOPE_LEVER = 0.05  # m: the std floor of the slope is std_floor over a slide's length
 _TABLE = ("table_slope", "table_offset", "peg_width", "peg_length")
 #: Parameters each contact's residual depends on.
 _USES: dict[Contact, tuple[str, ...]] = {
@@ -65,12 +67,15 @@ _USES: dict[Contact, tuple[str, ...]] = {
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """``trim_sigma``: drop residuals beyond this many σ_c and refit (``passes`` fits in all);
-    ``min_samples``: a contact with fewer accepted samples is left out; ``autocorr``: weight
-    by the AR(1) inflation f_c; ``window``/``boundary_guard``: the segmenter's (samples); ``compliance`` (m/N) and
-    ``angular_compliance`` (rad/(N·m)): arm compliance compensation, the tip taken at
-    X − c·fx, Y − c·fy, θ − c_θ·τ (the encoders lag the tip by the contact force over the
-    arm stiffness; the controller output balances the contact force), 0 = off."""
+    """``trim_sigma``: drop residuals beyond this many σ_c and refit (``passes`` fits in
+    all); ``min_samples``: a contact with fewer accepted samples is left out; ``autocorr``:
+    weight by the autocorrelation inflation f_c; ``std_floor`` (m; for the slope over a
+    50 mm lever) is added in quadrature to every std: the encoder count (30 µm/√12 ≈ 9 µm)
+    is a bias slow motion does not average out; ``window``/``boundary_guard``: the
+    segmenter's (samples); ``compliance`` (m/N) and ``angular_compliance`` (rad/(N·m)): arm
+    compliance compensation, the tip taken at X − c·fx, Y − c·fy, θ − c_θ·τ (the encoders
+    lag the tip by the contact force over the arm stiffness, and the controller output
+    balances the contact force); 0 = off."""
 
     trim_sigma: float = 4.0
     passes: int = 3
@@ -80,9 +85,10 @@ class RefineConfig:
     boundary_guard: int | None = None
     compliance: float = 0.0
     angular_compliance: float = 0.0
+    std_floor: float = 1.0e-5
 
     def __post_init__(self) -> None:
-        for key in ("compliance", "angular_compliance"):
+        for key in ("compliance", "angular_compliance", "std_floor"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"refine.{key}", "a finite number ≥ 0 (m/N, rad/(N·m))", v)
@@ -220,12 +226,23 @@ def _compensate(d: np.ndarray, cfg: RefineConfig) -> np.ndarray:
     return out
 
 
-def _lag1(r: np.ndarray) -> float:
-    if r.size < 3:
-        return 0.0
+def _inflation(r: np.ndarray) -> float:
+    """Integrated autocorrelation time 1 + 2 Σ ρ_k of a residual series (ρ_k summed while
+    > 0.05, k < n/4): the variance inflation of a mean of serially correlated samples."""
+    n = r.size
+    if n < 8:
+        return 1.0
     z = r - r.mean()
     den = float(z @ z)
-    return float(z[1:] @ z[:-1]) / den if den > 0 else 0.0
+    if den <= 0:
+        return 1.0
+    tau = 1.0
+    for k in range(1, n // 4):
+        rho = float(z[k:] @ z[:-k]) / den
+        if rho < 0.05:
+            break
+        tau += 2.0 * rho
+    return tau
 
 
 # ----------------------------------------------------------------------- the fit
@@ -267,10 +284,7 @@ def refine_data(
             keep[c] = np.abs(r) <= cfg.trim_sigma * sig
             if keep[c].sum() < cfg.min_samples:
                 keep[c] = np.ones(len(d), bool)
-            infl[c] = 1.0
-            if cfg.autocorr:
-                r1 = min(max(_lag1(r[keep[c]]), 0.0), 0.99)
-                infl[c] = (1.0 + r1) / (1.0 - r1)
+            infl[c] = _inflation(r[keep[c]]) if cfg.autocorr else 1.0
             scale[c] = sig * math.sqrt(infl[c])
         sol = least_squares(fun, x0, method="lm", x_scale="jac")
         x0 = sol.x
@@ -282,9 +296,7 @@ def refine_data(
         r = _residuals(c, p, d[keep[c]])
         s = max(float(np.sqrt(np.mean(r**2))), 1e-7)
         sig_out[c.value] = s
-        if cfg.autocorr:
-            r1 = min(max(_lag1(r), 0.0), 0.99)
-            infl[c] = (1.0 + r1) / (1.0 - r1)
+        infl[c] = _inflation(r) if cfg.autocorr else 1.0
         scale[c] = s * math.sqrt(infl[c])
     jac = _num_jac(fun, sol.x)
     try:
@@ -294,7 +306,8 @@ def refine_data(
     n = {c.value: int(keep[c].sum()) for c in data}
     est: dict[str, dict[str, Any]] = {}
     for i, k in enumerate(keys):
-        est[k] = {"value": float(sol.x[i]), "std": math.sqrt(max(cov[i, i], 0.0)),
+        floor = cfg.std_floor / (_SLOPE_LEVER if k == "table_slope" else 1.0)
+        est[k] = {"value": float(sol.x[i]), "std": math.sqrt(max(cov[i, i], 0.0) + floor**2),
                   "n": sum(n.values())}  # fmt: skip
     if {"hole_right_wall", "hole_corner_x", "hole_corner_y"} <= set(keys):
         idx = [keys.index(k) for k in ("hole_right_wall", "hole_corner_x", "hole_corner_y",
@@ -308,7 +321,7 @@ def refine_data(
             vm[j] -= h
             g[i] = (hole_width(*vp) - hole_width(*vm)) / (2 * h)
         est["hole_width"] = {"value": float(hole_width(*v)),
-                             "std": math.sqrt(max(float(g @ cov @ g), 0.0)),
+                             "std": math.sqrt(max(float(g @ cov @ g), 0.0) + cfg.std_floor**2),
                              "n": sum(n.values())}  # fmt: skip
     return RefineResult(
         est, n, sig_out, {c.value: float(f) for c, f in infl.items()}, float(sol.cost), True

@@ -23,6 +23,25 @@ import numpy as np
 
 from .properties import PROPERTY_KEYS
 
+#: The paper's Table 1 (reference rig): key → (direct measurement, estimate) in mm
+#: (slope dimensionless); each value ± 0.5 (measured) / ± 1 (estimated), slope ± 0.1 / 0.5.
+PAPER_TABLE1: dict[str, tuple[float, float]] = {
+    "peg_width": (12.7, 11.2),
+    "peg_length": (52.5, 53.4),
+    "table_slope": (0.0, 0.03),
+    "table_offset": (-80.0, -79.1),
+    "hole_corner_x": (53.0, 52.5),
+    "hole_corner_y": (-80.0, -81.08),
+    "hole_right_wall": (80.0, 77.3),
+    "hole_width": (27.0, 24.8),
+}
+
+
+def paper_errors() -> dict[str, float]:
+    """|estimate − direct| of the paper's Table 1 (mm; slope dimensionless)."""
+    return {k: abs(e - d) for k, (d, e) in PAPER_TABLE1.items()}
+
+
 #: A labelled run: (subtask 1..7, start_ns, end_ns), end exclusive.
 Run = tuple[int, int, int]
 

@@ -1,0 +1,235 @@
+"""Accuracy study (issue 5): N simulated trials, identified through the live code path.
+
+    python bench/accuracy.py --trials 50 --seed 0 [--workers 2] [--window 30] [--alpha-r 0.99]
+        [--decimation filter|subsample] [--compliance auto|0|M_PER_N] [--no-chi2]
+
+Each trial: ``SimulatedTrial(TrialConfig(seed=S+i, randomise=True))`` (geometry and operator
+drawn from their ranges, printed) → the streaming ``Decimator`` (default mode, what the live
+decimator service runs) → ``identify`` (the live segmenter) → ``core.scoring`` against the
+truth. Also on the same samples: ``identify`` with the χ² test (``TestMode.CHI2``) and the
+joint refinement (``core.refine``) of both, without and with arm-compliance compensation
+(``--compliance auto`` = the simulated arm's 1/k and 1/k_θ, a rig calibration constant).
+
+Prints per property the median / 95th-percentile absolute error (mm; slope ×1), the ±2 std
+coverage and the identified share, per boundary the median delay of the automatic and the
+switch segmentation against the true transition, the paper's Table 1 errors beside, and the
+elapsed time. The last three lines are the summary of the live path (chained estimates, the
+segmenter's default R² test): ``worst_median_error_mm``, ``worst_calibration``,
+``identified_share``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from dataclasses import fields, replace
+from multiprocessing import Pool
+from typing import Any
+
+import numpy as np
+from propid.core import scoring
+from propid.core.acceptance import SegmenterConfig, TestMode
+from propid.core.decimate import Decimator, DecimatorConfig
+from propid.core.identify import identify
+from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.refine import RefineConfig, refine
+from propid.core.sim.operator import OperatorConfig
+from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial
+from propid.core.sim.world import ArmConfig
+
+#: The paper's Table 1 |estimate − direct measurement| (mm; slope dimensionless).
+PAPER_ERRORS_MM: dict[str, float] = scoring.paper_errors()
+
+TARGET_MEDIAN_MM = 0.3
+TARGET_P95_MM = 1.0
+TARGET_SLOPE = 0.003
+TARGET_COVERAGE = 0.90
+TARGET_IDENTIFIED = 0.95
+TARGET_DELAY_MS = 60.0
+
+
+def _scale(key: str) -> float:
+    """SI → report units: mm for lengths, 1 for the slope."""
+    return 1.0 if key == "table_slope" else 1e3
+
+
+def _score(est: dict[str, Any], truth: dict[str, float]) -> dict[str, Any]:
+    return {
+        "err": scoring.property_errors(est, truth),
+        "cov": scoring.covered(est, truth),
+        "all": scoring.all_identified(est),
+    }
+
+
+def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
+    """One trial, every variant; returns plain data for the parent."""
+    seed, opt = args
+    t0 = time.perf_counter()
+    tcfg = TrialConfig(seed=seed, randomise=True)
+    dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
+    samples = []
+    lab_parts, sw_parts, st_parts = [], [], []
+    geometry = None
+    for raw, truth in run_trial(tcfg):
+        samples.extend(dec.update(raw))
+        st_parts.append(raw.stamps_ns())
+        lab_parts.append(truth.subtask)
+        sw_parts.append(raw.switch)
+        geometry = truth.geometry
+    assert geometry is not None
+    stamps = np.concatenate(st_parts)
+    truth_runs = scoring.label_runs(stamps, np.concatenate(lab_parts))
+    presses = scoring.switch_presses(stamps, np.concatenate(sw_parts))
+    true_props = geometry.as_properties()
+    end_ns = int(stamps[-1])
+    seg = SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"])
+    comp = opt["compliance"]
+    out: dict[str, Any] = {"seed": seed, "n_samples": len(samples)}
+    for mode in opt["modes"]:
+        cfg = replace(seg, test_mode=TestMode(mode))
+        res = identify(samples, config=cfg, keep_states=True)
+        auto = scoring.interval_runs(res.intervals, end_ns)
+        delays = scoring.boundary_delays(truth_runs, auto, presses)
+        rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
+        out[f"{mode}/chained"] = _score(res.estimates, true_props)
+        out[f"{mode}/refined"] = _score(refine(samples, res, config=rc).estimates, true_props)
+        if comp is not None:
+            rcc = replace(rc, compliance=comp[0], angular_compliance=comp[1])
+            out[f"{mode}/refined+comp"] = _score(
+                refine(samples, res, config=rcc).estimates, true_props
+            )
+        out[f"{mode}/delays"] = [
+            (d.from_subtask, d.to_subtask, d.auto_delay_ns, d.switch_delay_ns) for d in delays
+        ]
+        out[f"{mode}/overlap"] = scoring.overlap_share(truth_runs, auto)
+    out["switch_overlap"] = scoring.overlap_share(
+        truth_runs, scoring.switch_runs(presses, truth_runs)
+    )
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _fmt(v: float, nd: int = 3) -> str:
+    return "  n/a" if not math.isfinite(v) else f"{v:.{nd}f}"
+
+
+def _variant_table(results: list[dict[str, Any]], variant: str) -> dict[str, Any]:
+    """Print one variant's per-property table; return its summary numbers."""
+    print(f"\n== {variant}: per property (mm; table_slope dimensionless) ==")
+    print(f"{'property':<16} {'median':>8} {'p95':>8} {'cov±2σ':>7} {'ident':>6} {'paper':>6}")
+    worst_med, worst_cov, worst_p95, slope_med = 0.0, 1.0, 0.0, math.nan
+    for k in PROPERTY_KEYS:
+        errs = [r[variant]["err"][k] for r in results]
+        vals = [e * _scale(k) for e in errs if e is not None]
+        med, p95 = scoring.median_p95(vals)
+        cov = scoring.share(r[variant]["cov"][k] for r in results)
+        ident = sum(e is not None for e in errs) / len(errs)
+        paper = PAPER_ERRORS_MM.get(k)
+        print(
+            f"{k:<16} {_fmt(med):>8} {_fmt(p95):>8} {_fmt(cov, 2):>7} {_fmt(ident, 2):>6} "
+            f"{'' if paper is None else f'{paper:.2f}':>6}"
+        )
+        if k in LENGTH_KEYS:
+            worst_med = max(worst_med, med if math.isfinite(med) else math.inf)
+            worst_p95 = max(worst_p95, p95 if math.isfinite(p95) else math.inf)
+        else:
+            slope_med = med
+        worst_cov = min(worst_cov, cov)
+    share_all = scoring.share(r[variant]["all"] for r in results)
+    print(
+        f"worst length median {_fmt(worst_med)} mm (target ≤ {TARGET_MEDIAN_MM}), worst p95 "
+        f"{_fmt(worst_p95)} mm (≤ {TARGET_P95_MM}), slope median {_fmt(slope_med, 4)} "
+        f"(≤ {TARGET_SLOPE}), worst coverage {_fmt(worst_cov, 2)} (≥ {TARGET_COVERAGE}), "
+        f"all identified {_fmt(share_all, 2)} (≥ {TARGET_IDENTIFIED})"
+    )
+    return {"med": worst_med, "cov": worst_cov, "share": share_all}
+
+
+def _delay_table(results: list[dict[str, Any]], mode: str) -> None:
+    print(f"\n== boundary delays, {mode} test (ms, detected − true; median, p95 of |·|) ==")
+    print(f"{'boundary':<10} {'n':>4} {'auto med':>9} {'auto |p95|':>10} {'missed':>6} "
+          f"{'switch med':>10}")  # fmt: skip
+    rows: dict[tuple[int, int], list[tuple[Any, Any]]] = {}
+    for r in results:
+        for a, b, da, ds in r[f"{mode}/delays"]:
+            rows.setdefault((a, b), []).append((da, ds))
+    for (a, b), v in sorted(rows.items()):
+        da = [x[0] / 1e6 for x in v if x[0] is not None]
+        ds = [x[1] / 1e6 for x in v if x[1] is not None]
+        missed = sum(x[0] is None for x in v)
+        med_a = float(np.median(da)) if da else math.nan
+        p95_a = float(np.percentile(np.abs(da), 95)) if da else math.nan
+        med_s = float(np.median(ds)) if ds else math.nan
+        print(f"{a}→{b:<7} {len(v):>4} {_fmt(med_a, 0):>9} {_fmt(p95_a, 0):>10} {missed:>6} "
+              f"{_fmt(med_s, 0):>10}")  # fmt: skip
+    ov = [r[f"{mode}/overlap"] for r in results]
+    print(f"time share labelled as truth: automatic {np.nanmedian(ov):.3f} (median over trials), "
+          f"switch {np.nanmedian([r['switch_overlap'] for r in results]):.3f}")  # fmt: skip
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--window", type=int, default=SegmenterConfig.window)
+    p.add_argument("--alpha-r", type=float, default=SegmenterConfig.alpha_r)
+    p.add_argument("--decimation", choices=["filter", "subsample"], default="filter")
+    p.add_argument("--compliance", default="auto", help="auto | 0 (off) | m/N")
+    p.add_argument("--no-chi2", action="store_true", help="skip the χ² comparison")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parse(argv)
+    arm = ArmConfig()
+    if a.compliance == "auto":
+        comp: tuple[float, float] | None = (1.0 / arm.stiffness, 1.0 / arm.angular_stiffness)
+    elif float(a.compliance) == 0.0:
+        comp = None
+    else:
+        comp = (float(a.compliance), 1.0 / arm.angular_stiffness)
+    modes = ["r2"] if a.no_chi2 else ["r2", "chi2"]
+    opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
+           "compliance": comp, "modes": modes}  # fmt: skip
+    print(f"accuracy study: {a.trials} trials, seeds {a.seed}..{a.seed + a.trials - 1}, "
+          f"{a.workers} workers, window {a.window}, alpha_r {a.alpha_r}, decimator "
+          f"{a.decimation}, refine compliance {comp}")  # fmt: skip
+    print("geometry ranges (± around the reference rig, mm; slope ×1): " + ", ".join(
+        f"{k} ±{v * _scale(k):g}" for k, v in RANDOM_RANGES.items()))  # fmt: skip
+    op = OperatorConfig()
+    print("operator ranges: " + ", ".join(
+        f"{f.name} {getattr(op, f.name)}" for f in fields(op)))  # fmt: skip
+    t0 = time.perf_counter()
+    jobs = [(a.seed + i, opt) for i in range(a.trials)]
+    if a.workers > 1:
+        with Pool(min(a.workers, os.cpu_count() or 1)) as pool:
+            results = pool.map(run_one, jobs, chunksize=1)
+    else:
+        results = [run_one(j) for j in jobs]
+    elapsed = time.perf_counter() - t0
+    variants = [
+        k for k in results[0] if k.count("/") == 1 and not k.endswith(("delays", "overlap"))
+    ]
+    summ = {v: _variant_table(results, v) for v in variants}
+    for mode in modes:
+        _delay_table(results, mode)
+    print(
+        "\n== variants side by side (worst length median mm / worst coverage / all identified) =="
+    )
+    for v, s in summ.items():
+        print(f"{v:<18} {_fmt(s['med'])} / {_fmt(s['cov'], 2)} / {_fmt(s['share'], 2)}")
+    print(f"elapsed_s: {elapsed:.1f} ({elapsed / len(results):.2f} s/trial wall, "
+          f"{np.mean([r['seconds'] for r in results]):.2f} s/trial cpu)")  # fmt: skip
+    live = summ["r2/chained"]
+    print(f"worst_median_error_mm: {live['med']:.3f}")
+    print(f"worst_calibration: {live['cov']:.2f}")
+    print(f"identified_share: {live['share']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

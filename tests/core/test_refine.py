@@ -1,0 +1,124 @@
+"""Joint refinement (core/refine.py): exact kinematic data recovers every property, noisy data
+within its reported std, outliers are trimmed, accepted samples follow the segmenter."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from propid.core.errors import ConfigError
+from propid.core.identify import identify
+from propid.core.kinematic import KinematicConfig, kinematic_trial
+from propid.core.properties import Contact, Geometry
+from propid.core.refine import RefineConfig, accepted_indices, refine, refine_data
+from propid.core.task import load_task
+
+GEOMETRY = Geometry(
+    peg_width=0.0131,
+    peg_length=0.0512,
+    table_slope=0.02,
+    table_offset=-0.079,
+    hole_corner_x=0.051,
+    hole_corner_y=0.02 * 0.051 - 0.079,
+    hole_right_wall=0.051 + 0.02 * (0.02 * 0.051 - 0.079) + 0.0265 * math.sqrt(1 + 0.02**2),
+    hole_depth=0.024,
+)
+
+
+def _truth_data(trial, margin: int = 3) -> dict[Contact, np.ndarray]:
+    """Rows per contact from the true labels (a few samples off each boundary)."""
+    task = load_task(None)
+    lab = trial.subtask
+    rows: dict[Contact, list] = {}
+    for i, s in enumerate(trial.samples):
+        lo, hi = max(0, i - margin), min(len(lab), i + margin + 1)
+        if np.any(lab[lo:hi] != lab[i]):
+            continue
+        spec = task.subtasks[int(lab[i]) - 1]
+        r = (s.x, s.y, math.cos(s.theta), math.sin(s.theta), s.theta, s.fx, s.fy, s.torque)
+        for c in spec.contacts:
+            rows.setdefault(c, []).append(r)
+    return {c: np.array(v) for c, v in rows.items()}
+
+
+def test_exact_data_recovers_every_property() -> None:
+    trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False))
+    res = refine_data(_truth_data(trial), RefineConfig(std_floor=1e-12))
+    assert res.ok, res.message
+    truth = GEOMETRY.as_properties()
+    assert set(res.estimates) == set(truth)
+    for k, t in truth.items():
+        assert abs(res.estimates[k]["value"] - t) < 1e-9, k
+
+
+def test_noisy_data_within_reported_std() -> None:
+    trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, seed=4))
+    res = refine_data(_truth_data(trial))
+    truth = GEOMETRY.as_properties()
+    for k, t in truth.items():
+        e = res.estimates[k]
+        assert abs(e["value"] - t) <= 4 * e["std"], (k, e, t)
+        assert e["std"] < 5e-4
+    assert all(f >= 1.0 for f in res.inflation.values())
+
+
+def test_outliers_are_trimmed() -> None:
+    trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False))
+    data = _truth_data(trial)
+    table = data[Contact.CORNER_ON_TABLE].copy()
+    table[::25, 1] += 0.003  # every 25th slide sample 3 mm off the table
+    data[Contact.CORNER_ON_TABLE] = table
+    res = refine_data(data, RefineConfig(std_floor=1e-12))
+    assert res.counts["corner_on_table"] < len(table)
+    assert abs(res.estimates["table_offset"]["value"] - GEOMETRY.table_offset) < 1e-6
+
+
+def test_compliance_compensation_removes_the_deflection() -> None:
+    trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False))
+    data = _truth_data(trial)
+    c = 2e-4  # m/N: measured = true − F_contact/k and F_contact = −f, so measured = true + c f
+    for d in data.values():
+        d[:, 0] += c * d[:, 5]
+        d[:, 1] += c * d[:, 6]
+    off = refine_data(data, RefineConfig(std_floor=1e-12))
+    on = refine_data(data, RefineConfig(std_floor=1e-12, compliance=c))
+    err_off = abs(off.estimates["table_offset"]["value"] - GEOMETRY.table_offset)
+    err_on = abs(on.estimates["table_offset"]["value"] - GEOMETRY.table_offset)
+    assert err_off > 1e-4 and err_on < 1e-9
+
+
+def test_no_table_samples_is_not_ok() -> None:
+    res = refine_data({Contact.HOLE_CORNER_ON_PEG_SIDE: np.zeros((40, 5))})
+    assert not res.ok and res.estimates == {}
+
+
+def test_accepted_indices_follow_windows_intervals_and_guard() -> None:
+    st = [SimpleNamespace(stamp_ns=i, subtask=1 if i < 20 else 2, attempt=1,
+                          accepted=(i == 30 or i == 45), skipped=(i == 27))
+          for i in range(60)]  # fmt: skip
+    iv = [{"subtask": 1, "start_ns": 0, "end_ns": 20, "attempt": 1},
+          {"subtask": 2, "start_ns": 20, "end_ns": 50, "attempt": 1}]  # fmt: skip
+    got = accepted_indices(st, iv, window=10, guard=2)
+    # window of 10 good samples ending at 30 (27 skipped) → 20..30 less 27, clipped at 22;
+    # window ending at 45 → 36..45, clipped at the end guard (< 48)
+    assert got == {(2, 1): [22, 23, 24, 25, 26, 28, 29, 30, *range(36, 46)]}
+
+
+def test_refine_after_identify_on_exact_trial() -> None:
+    trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False))
+    result = identify(trial.samples, keep_states=True)
+    res = refine(trial.samples, result, config=RefineConfig(std_floor=1e-12))
+    assert res.ok
+    for k in ("peg_width", "peg_length", "table_offset", "hole_corner_x", "hole_right_wall"):
+        assert abs(res.estimates[k]["value"] - GEOMETRY.as_properties()[k]) < 1e-6, k
+    with pytest.raises(ConfigError):
+        refine(trial.samples, identify(trial.samples))
+
+
+def test_config_checks() -> None:
+    for bad in ({"trim_sigma": 0.5}, {"passes": 0}, {"compliance": -1.0}, {"window": 0},
+                {"boundary_guard": -1}, {"std_floor": math.nan}):  # fmt: skip
+        with pytest.raises(ConfigError):
+            RefineConfig(**bad)
