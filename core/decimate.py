@@ -1,6 +1,6 @@
 """Streaming 10 kHz → 50 Hz decimation of raw blocks into samples (DESIGN.md 'decimator').
 
-``mode="filter"`` (default): a two-stage FIR polyphase decimator, designed once:
+``mode="filter"``: a two-stage FIR polyphase decimator, designed once:
 
 * stage 1 at 10 kHz: 41-tap linear-phase equiripple (``scipy.signal.remez``), pass 0–25 Hz,
   stop ≥ 475 Hz, unit DC gain; keep every 20th step (→ 500 Hz). Delay 20 steps (2 ms).
@@ -18,7 +18,14 @@ attenuation of every frequency that aliases into 0–25 Hz, group delay 29.9–3
 and constant-velocity signals), on the 20 ms grid ``stamp_ns ≡ 0 (mod 20 ms)`` when input
 stamps are on the 0.1 ms grid.
 
-``mode="subsample"``: every 200th step as is (no filter, no delay), on the same grid.
+``mode="subsample"`` (default): every 200th step as is (no filter, no delay), on the same
+grid. Default because it measured at least as good for identification: over 40 simulated
+randomised trials (seeds 0–39, core of 2026-12-13 12:30), mean |error| of the length
+estimates 0.615 mm (subsample) vs 0.654 mm (filter) on the 24 trials both identified, all
+nine properties within spec in 14 vs 12 trials; an earlier run (seeds 0–35): 0.544 vs
+0.611 mm, 19 vs 16 trials. The paired difference (0.04 ± 0.09 mm) is not significant; the
+simulated sensors have no vibration to alias. Re-measure on real data: the filter is the
+safe choice against high-frequency noise.
 
 Both carry the switch as "pressed at any step in the sample's last 20 ms" (aligned with the
 delay-corrected stamp). Filter state is carried across blocks of any size, so streaming
@@ -77,7 +84,7 @@ class DecimatorConfig:
     this many consecutive stale blocks that continue one another mean the source restarted
     its clock (a restarted controller): the filter restarts on them (fewer are skipped)."""
 
-    mode: str = "filter"
+    mode: str = "subsample"
     input_period_ns: int = CONTROL_PERIOD_NS
     output_period_ns: int = OUTPUT_PERIOD_NS
     max_fill_ms: float = 50.0

@@ -157,7 +157,7 @@ class DecimatorServiceConfig:
     (overflow is counted as drops)."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
-    mode: Literal["filter", "subsample"] = "filter"
+    mode: Literal["filter", "subsample"] = "subsample"
     max_fill_ms: float = 50.0
     switch_window_ms: float = 20.0
     resync_blocks: int = 3

@@ -16,6 +16,7 @@ from propid.core.errors import ConfigError
 from propid.core.raw import RAW_FIELDS, RawBlock
 from propid.core.sample import FLOAT_FIELDS, Sample
 
+FILTER = DecimatorConfig(mode="filter")
 P = 100_000  # input period, ns
 OUT = 20_000_000  # output period, ns
 
@@ -67,7 +68,7 @@ def _measured_gain(f: float, rng: np.random.Generator) -> tuple[float, float]:
     n = 6_000
     t = np.arange(n) * P * 1e-9
     cols = {"remote_x": np.cos(2 * np.pi * f * t), "remote_y": np.sin(2 * np.pi * f * t)}
-    out = _run(Decimator(), _blocks(cols, sizes=_random_sizes(rng, n)))
+    out = _run(Decimator(FILTER), _blocks(cols, sizes=_random_sizes(rng, n)))
     ts = np.array([s.stamp_ns for s in out]) * 1e-9
     z = np.array([s.x + 1j * s.y for s in out])[ts >= 0.2]
     rot = z * np.exp(-2j * np.pi * f * ts[ts >= 0.2])
@@ -127,8 +128,8 @@ def test_streaming_equals_one_shot_and_reference() -> None:
     rng = np.random.default_rng(7)
     n = 20_000
     cols = {k: np.cumsum(rng.normal(size=n)) * 1e-4 + rng.normal() for k in SAMPLE_SOURCES}
-    one = _run(Decimator(), _blocks(cols, sizes=[n]))
-    streamed = _run(Decimator(), _blocks(cols, sizes=_random_sizes(rng, n)))
+    one = _run(Decimator(FILTER), _blocks(cols, sizes=[n]))
+    streamed = _run(Decimator(FILTER), _blocks(cols, sizes=_random_sizes(rng, n)))
     assert [s.stamp_ns for s in one] == [s.stamp_ns for s in streamed]
     a = np.array([[getattr(s, k) for k in FLOAT_FIELDS] for s in one])
     b = np.array([[getattr(s, k) for k in FLOAT_FIELDS] for s in streamed])
@@ -200,7 +201,7 @@ def _signal(n: int) -> dict[str, np.ndarray]:
 
 def test_short_gap_is_filled_and_counted() -> None:
     blocks = _blocks(_signal(4_000))
-    dec = Decimator()
+    dec = Decimator(FILTER)
     out = _run(dec, blocks[:10] + blocks[11:])  # one 10 ms block lost
     assert dec.counts["seq_gaps"] == 1 and dec.counts["missing_blocks"] == 1
     assert dec.counts["filled_steps"] == 100 and dec.counts["resets"] == 0
@@ -210,31 +211,31 @@ def test_short_gap_is_filled_and_counted() -> None:
     held = blocks[10]
     last = {k: np.full(100, blocks[9].columns[k][-1]) for k in RAW_FIELDS}
     filled = RawBlock(held.stamp_ns, held.seq, last, np.zeros(100, dtype=bool))
-    ref = _run(Decimator(), blocks[:10] + [filled] + blocks[11:])
+    ref = _run(Decimator(FILTER), blocks[:10] + [filled] + blocks[11:])
     assert out == ref
 
 
 def test_long_gap_resets() -> None:
     blocks = _blocks(_signal(6_000))
-    dec = Decimator()
+    dec = Decimator(FILTER)
     out = _run(dec, blocks[:20] + blocks[30:])  # 100 ms lost > 50 ms
     assert dec.counts["resets"] == 1 and dec.counts["missing_blocks"] == 10
     after = [s for s in out if s.stamp_ns >= blocks[30].stamp_ns]
     fresh = _run(
-        Decimator(), [RawBlock(b.stamp_ns, b.seq, b.columns, b.switch) for b in blocks[30:]]
+        Decimator(FILTER), [RawBlock(b.stamp_ns, b.seq, b.columns, b.switch) for b in blocks[30:]]
     )
     assert after == fresh
 
 
 def test_stale_and_bad_blocks_are_counted_and_skipped() -> None:
     blocks = _blocks(_signal(3_000))
-    ref = _run(Decimator(), blocks)
+    ref = _run(Decimator(FILTER), blocks)
     nan = RawBlock(0, 99, {k: np.full(100, np.nan) for k in RAW_FIELDS}, np.zeros(100, bool))
     short = RawBlock(0, 99, {k: np.zeros(5) for k in RAW_FIELDS}, np.zeros(100, bool))
     missing = RawBlock(0, 99, {"fx": np.zeros(100)}, np.zeros(100, bool))
     odd_period = RawBlock(0, 99, blocks[0].columns, blocks[0].switch, period_ns=1000)
     bad = [nan, short, missing, odd_period, "not a block", None]
-    dec = Decimator()
+    dec = Decimator(FILTER)
     out: list[Sample] = []
     for i, b in enumerate(blocks):
         out += dec.update(b)
@@ -257,7 +258,7 @@ def test_stale_and_bad_blocks_are_counted_and_skipped() -> None:
 
 def test_block_of_one_step_and_reset() -> None:
     blocks = _blocks(_signal(2_500), sizes=[1] * 2_500)
-    dec = Decimator()
+    dec = Decimator(FILTER)
     a = _run(dec, blocks)
     dec.reset()
     b = _run(dec, blocks)
@@ -268,7 +269,7 @@ def test_block_of_one_step_and_reset() -> None:
     ("kwargs", "key"),
     [
         ({"mode": "average"}, "decimator.mode"),
-        ({"output_period_ns": 10_000_000}, "decimator.output_period_ns"),
+        ({"mode": "filter", "output_period_ns": 10_000_000}, "decimator.output_period_ns"),
         ({"output_period_ns": 20_000_001}, "decimator.output_period_ns"),
         ({"max_fill_ms": -1.0}, "decimator.max_fill_ms"),
     ],
@@ -288,15 +289,21 @@ def test_subsample_allows_other_ratios() -> None:
 def test_source_restarting_its_clock_resyncs_but_single_stale_blocks_do_not() -> None:
     first = _blocks(_signal(3_000), t0=50 * OUT)
     again = _blocks(_signal(3_000), t0=0)  # e.g. a restarted controller
-    dec = Decimator()
+    dec = Decimator(FILTER)
     _run(dec, first)
     assert dec.update(again[0]) == [] and dec.update(again[1]) == []
     out = _run(dec, again[2:])
     assert dec.counts["restarts"] == 1 and dec.counts["out_of_order"] == 2
-    assert out == _run(Decimator(), again[2:])
+    assert out == _run(Decimator(FILTER), again[2:])
     # isolated stale blocks (not continuing one another) never restart the stream
-    dec = Decimator()
+    dec = Decimator(FILTER)
     _run(dec, first)
     for b in (again[0], again[5], again[1], again[9]):
         assert dec.update(b) == []
     assert dec.counts["restarts"] == 0 and dec.counts["out_of_order"] == 4
+
+
+def test_default_mode_is_subsample() -> None:
+    # measured on simulated trials (see core/decimate.py): subsampling gave estimates at
+    # least as good as the anti-alias filter, so it is the default
+    assert DecimatorConfig().mode == "subsample" and Decimator().delay_ns == 0

@@ -38,8 +38,8 @@ def test_print_config_applies_flags_over_sets(capsys: pytest.CaptureFixture[str]
 
 
 def test_decimator_flags(capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(["decimator", "--decimation", "subsample", "--print-config"]) == 0
-    assert json.loads(capsys.readouterr().out)["mode"] == "subsample"
+    assert cli.main(["decimator", "--decimation", "filter", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["mode"] == "filter"
 
 
 @pytest.mark.parametrize(

@@ -125,7 +125,7 @@ def test_service_equals_offline_and_survives_malformed_payloads(
 def test_decimator_process_runs_and_stops_cleanly(
     start_service, zsession: zenoh.Session, rig: str, collect: Callable, wait_alive
 ) -> None:
-    proc = start_service("decimator", "--decimation", "subsample")
+    proc = start_service("decimator", "--decimation", "subsample")  # (the default)
     wait_alive(zsession, rig, "decimator")
     samples = collect(zsession, key(rig, SAMPLE))
     blocks = _blocks(30)

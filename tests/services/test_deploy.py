@@ -27,7 +27,7 @@ def test_service_toml_loads_in_client_mode() -> None:
     assert c.common.mode == "client" and c.common.connect == ["tcp/router.lab:7447"]
     assert c.trials == 0 and c.wait_for == ["decimator"]
     d = cfg.load(cfg.DecimatorServiceConfig, "decimator", DEPLOY / "propid.toml", env={})
-    assert d.mode == "filter"
+    assert d.mode == "subsample"
 
 
 def test_clients_meet_through_the_router_config(
