@@ -13,9 +13,11 @@ joint refinement (``core.refine``) of both, without and with arm-compliance comp
 Prints per property the median / 95th-percentile absolute error (mm; slope ×1), the ±2 std
 coverage and the identified share, per boundary the median delay of the automatic and the
 switch segmentation against the true transition, the paper's Table 1 errors beside, and the
-elapsed time. The last three lines are the summary of the live path (chained estimates, the
-segmenter's default R² test): ``worst_median_error_mm``, ``worst_calibration``,
-``identified_share``.
+elapsed time. Coverage is over the trials that identified the property. The last three lines
+summarise the live path (chained estimates, default R² test; ``--summary`` picks another):
+``worst_median_error_mm`` (largest median |error| over the length properties),
+``worst_calibration`` (smallest ±2 std coverage) and ``identified_share`` (trials with
+every property identified).
 """
 
 from __future__ import annotations
@@ -125,7 +127,10 @@ def _variant_table(results: list[dict[str, Any]], variant: str) -> dict[str, Any
         errs = [r[variant]["err"][k] for r in results]
         vals = [e * _scale(k) for e in errs if e is not None]
         med, p95 = scoring.median_p95(vals)
-        cov = scoring.share(r[variant]["cov"][k] for r in results)
+        # calibration over the trials that identified the property (no std otherwise)
+        cov = scoring.share(
+            r[variant]["cov"][k] for r in results if r[variant]["cov"][k] is not None
+        )
         ident = sum(e is not None for e in errs) / len(errs)
         paper = PAPER_ERRORS_MM.get(k)
         print(
@@ -179,6 +184,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--alpha-r", type=float, default=SegmenterConfig.alpha_r)
     p.add_argument("--decimation", choices=["filter", "subsample"], default="filter")
     p.add_argument("--compliance", default="auto", help="auto | 0 (off) | m/N")
+    p.add_argument(
+        "--summary",
+        choices=["chained", "refined", "refined+comp"],
+        default="chained",
+        help="which estimates the last three lines summarise (R² test)",
+    )
     p.add_argument("--no-chi2", action="store_true", help="skip the χ² comparison")
     return p.parse_args(argv)
 
@@ -224,7 +235,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{v:<18} {_fmt(s['med'])} / {_fmt(s['cov'], 2)} / {_fmt(s['share'], 2)}")
     print(f"elapsed_s: {elapsed:.1f} ({elapsed / len(results):.2f} s/trial wall, "
           f"{np.mean([r['seconds'] for r in results]):.2f} s/trial cpu)")  # fmt: skip
-    live = summ["r2/chained"]
+    live = summ[f"r2/{a.summary}"]
+    print(
+        f"summary of r2/{a.summary} ({'the live path' if a.summary == 'chained' else 'offline'}):"
+    )
     print(f"worst_median_error_mm: {live['med']:.3f}")
     print(f"worst_calibration: {live['cov']:.2f}")
     print(f"identified_share: {live['share']:.2f}")
