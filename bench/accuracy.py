@@ -1,7 +1,7 @@
 """Accuracy study (issue 5): N simulated trials, identified through the live code path.
 
     python bench/accuracy.py --trials 50 --seed 0 [--workers 2] [--window 30] [--alpha-r 0.99]
-        [--decimation filter|subsample] [--compliance auto|0|M_PER_N] [--no-chi2]
+        [--decimation filter|subsample (default: the Decimator's)] [--compliance auto|0|M_PER_N] [--no-chi2]
 
 Each trial: ``SimulatedTrial(TrialConfig(seed=S+i, randomise=True))`` (geometry and operator
 drawn from their ranges, printed) → the streaming ``Decimator`` (default mode, what the live
@@ -182,7 +182,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--window", type=int, default=SegmenterConfig.window)
     p.add_argument("--alpha-r", type=float, default=SegmenterConfig.alpha_r)
-    p.add_argument("--decimation", choices=["filter", "subsample"], default="filter")
+    p.add_argument(
+        "--decimation",
+        choices=["filter", "subsample"],
+        default=DecimatorConfig().mode,
+        help="decimator mode (default: the Decimator's default)",
+    )
     p.add_argument("--compliance", default="auto", help="auto | 0 (off) | m/N")
     p.add_argument(
         "--summary",
