@@ -55,7 +55,7 @@ class SegmenterConfig:
     test_mode: TestMode = TestMode.R2
     noise_std: float = 5.0e-5
     chi2_reject_prob: float = 1.0e-3
-    liftoff_samples: int = 10
+    liftoff_samples: int = 25
     min_accepted: int = 30
     commit_lag: int | None = None
     boundary_guard: int | None = None

@@ -29,12 +29,15 @@
 
 Subtasks without contacts: the first (carry) ends when the force gate turns on (paper §IV-C)
 and the next contact subtask begins there; a contact-free subtask after the last contact
-subtask (release) begins when the gate has been off for ``liftoff_samples``. A new contact
-after release starts a new cycle at the first contact subtask.
+subtask (release) begins when the gate has been off for ``liftoff_samples`` in a subtask
+whose own estimate is ready and after which nothing is left to estimate (normally complete;
+a seat lifted away from counts too, with complete not recognised). A new contact after
+release starts a new cycle at the first contact subtask.
 
-Retries: if the gate goes off for ``liftoff_samples`` in any contact subtask that is not
-followed by a contact-free one (the operator lifted the peg out), the attempt ends: events
-``exit`` (reason ``lift_off``) and ``retry``, the segmenter returns to the first subtask
+Retries: if the gate goes off for ``liftoff_samples`` in a contact subtask while it or a
+later contact subtask still has properties to estimate (the operator lifted the peg out),
+the attempt ends: events ``exit`` (reason ``lift_off``) and ``retry``, the segmenter
+returns to the first subtask
 (carry) and the attempt number increments; it never waits in a later subtask. Each attempt
 keeps its own accumulators; estimates pool the attempts that are statistically consistent
 with the latest one (Mahalanobis test, ``consistency_prob``) and drop the others, so two
@@ -851,14 +854,21 @@ class Segmenter:
         self._enter(nxt, self._k, stamp, "force_gate")
 
     def _lift_off(self, stamp: int) -> None:
-        """The gate has been off for ``liftoff_samples`` in a contact subtask."""
+        """The gate has been off for ``liftoff_samples`` in a contact subtask: a release if
+        no contact subtask before the next contact-free one has anything left to estimate
+        (e.g. lifted away from seat: complete was not recognised, but the task is done),
+        otherwise a retry."""
         start = self._k - self._off + 1
         nxt = self._cur + 1
-        if nxt < len(self._subs) and not self._subs[nxt].has_contact:
+        while nxt < len(self._subs) and self._contactful[nxt] and not self._subs[nxt].estimates:
+            nxt += 1
+        if nxt < len(self._subs) and not self._contactful[nxt] and self._ready():
             self._enter(nxt, start, stamp, "force_gate")
             return
-        self._emit("retry", self._cur, self._rst[max(start, self._k - self.config.window + 1)
-                   % self.config.window], stamp, "lift_off")  # fmt: skip
+        w = self.config.window
+        self._emit(
+            "retry", self._cur, self._rst[max(start, self._k - w + 1) % w], stamp, "lift_off"
+        )
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
         self._retrying = True

@@ -179,8 +179,8 @@ def test_inconsistent_second_cycle_replaces_the_first() -> None:
 def test_liftoff_in_slide_is_a_retry_not_a_freeze() -> None:
     tr = kinematic_trial(KinematicConfig(seed=8))
     cut = [i for i, lab in enumerate(tr.subtask) if lab == 2][120]
-    lifted = [dataclasses.replace(s, fy=0.0) for s in tr.samples[cut : cut + 20]]
-    samples = tr.samples[:cut] + lifted + tr.samples[cut + 20 :]
+    lifted = [dataclasses.replace(s, fy=0.0) for s in tr.samples[cut : cut + 40]]
+    samples = tr.samples[:cut] + lifted + tr.samples[cut + 40 :]
     _, states = _run(samples)
     kinds = [(e.kind, e.subtask) for st in states for e in st.events]
     assert ("retry", 2) in kinds
