@@ -1,7 +1,8 @@
 """Accuracy study (issue 5): N simulated trials, identified through the live code path.
 
     python bench/accuracy.py --trials 50 --seed 0 [--workers 2] [--window 30] [--alpha-r 0.99]
-        [--decimation filter|subsample (default: the Decimator's)] [--compliance auto|0|M_PER_N] [--no-chi2]
+        [--decimation filter|subsample] [--compliance auto|0|M_PER_N] [--no-chi2]
+        [--summary chained|refined|refined+comp]
 
 Each trial: ``SimulatedTrial(TrialConfig(seed=S+i, randomise=True))`` (geometry and operator
 drawn from their ranges, printed) → the streaming ``Decimator`` (default mode, what the live
