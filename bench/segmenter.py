@@ -61,9 +61,12 @@ def main() -> None:
 
     samples = _stream(args.minutes * 60.0)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     res = identify(samples)
     dt = time.perf_counter() - t0
+    dc = time.process_time() - c0
     print(f"offline_samples_per_s: {len(samples) / dt:.0f}")
+    print(f"  (process CPU time: {len(samples) / dc:.0f} samples per CPU second)")
     cycles = sum(1 for e in res.events if e.kind == "cycle")
     retries = sum(1 for e in res.events if e.kind == "retry")
     print(
