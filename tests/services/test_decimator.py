@@ -133,7 +133,7 @@ def test_decimator_process_runs_and_stops_cleanly(
     got = samples.wait(15, timeout=30)
     first = decode_sample_with_seq(got[0][1])[0]
     assert first.stamp_ns == 0 and first.x == blocks[0].columns["remote_x"][0]
-    assert proc.stop(signal.SIGTERM) == 0
+    assert proc.stop(signal.SIGINT) == 0  # Ctrl-C is a clean stop too
     summary = json.loads(proc.output().strip().splitlines()[-1])["decimator"]
     assert summary["published"] == 15 and summary["received"] == 30
 
