@@ -111,7 +111,7 @@ def zenoh_config(common: CommonConfig) -> zenoh.Config:
     if common.zenoh_config:
         # the file decides everything the user did not set explicitly
         explicit = {"mode"}
-        if common.connect or common.mode == "client":
+        if common.connect:
             explicit |= {k for k in settings if k.startswith("connect/")}
         if common.listen:
             explicit |= {k for k in settings if k.startswith("listen/")}

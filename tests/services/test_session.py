@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 
 import zenoh
@@ -50,6 +51,12 @@ def test_zenoh_config_file_is_the_base(tmp_path) -> None:
     f.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7998"] } }')
     conf = zenoh_config(CommonConfig(zenoh_config=str(f)))
     assert "7998" in conf.get_json("listen/endpoints")
+    g = tmp_path / "c.json5"
+    g.write_text('{ mode: "client", connect: { endpoints: ["tcp/10.9.9.9:7447"] } }')
+    conf = zenoh_config(CommonConfig(mode="client", zenoh_config=str(g)))
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/10.9.9.9:7447"]
+    conf = zenoh_config(CommonConfig(mode="client", zenoh_config=str(g), connect=["tcp/h:1"]))
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/h:1"]
 
 
 def _exchange(pub_session: zenoh.Session, sub_session: zenoh.Session, k: str, collect) -> None:
