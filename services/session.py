@@ -26,11 +26,14 @@ background); a client waits up to 10 s for a router, then open fails (ZError).
 from __future__ import annotations
 
 import json
+import queue
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
+from propid.core.errors import PropidError
 
 from .config import CommonConfig
 
@@ -162,3 +165,79 @@ def wait_matching(
             return False
         tick.wait(0.01)
     return True
+
+
+class QueryError(PropidError):
+    """A queryable answered with an error (its text is the message)."""
+
+
+class Answerer:
+    """A queryable answering with the current value from ``provider()`` (bytes, or None for
+    "nothing yet" → an error reply), e.g. the segmenter's latest estimates.
+
+    The Zenoh callback only enqueues the query; a thread of ours calls ``provider`` and
+    replies (``with query: query.reply(...)``, so the final reply goes out), so a slow
+    provider never stalls the session. ``stop()`` undeclares and joins.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        provider: Callable[[], bytes | None],
+        maxsize: int = 256,
+    ) -> None:
+        self.key_expr = key_expr
+        self._provider = provider
+        self._q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=maxsize)
+        self.answered = 0
+        self.dropped = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"answer-{key_expr}", daemon=True)
+        self._thread.start()
+        self._queryable: zenoh.Queryable | None = session.declare_queryable(
+            key_expr, self._on_query
+        )
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            self._q.put_nowait(query)
+        except queue.Full:
+            self.dropped += 1
+            query.drop()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                query = self._q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with query:
+                try:
+                    value = self._provider()
+                    if value is None:
+                        query.reply_err(b'{"error": "no value yet"}')
+                    else:
+                        query.reply(self.key_expr, value, encoding=zenoh.Encoding.APPLICATION_JSON)
+                    self.answered += 1
+                except Exception as e:  # noqa: BLE001 - the asker gets the reason
+                    query.reply_err(json.dumps({"error": str(e)}).encode())
+
+    def stop(self) -> None:
+        if self._queryable is not None:
+            self._queryable.undeclare()
+            self._queryable = None
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def query(session: zenoh.Session, selector: str, timeout_s: float = 5.0) -> list[tuple[str, bytes]]:
+    """``get`` on ``selector``: (key, payload) of every OK reply; an error reply raises
+    QueryError with its payload (text)."""
+    out: list[tuple[str, bytes]] = []
+    for reply in session.get(selector, timeout=timeout_s):
+        if reply.ok is not None:
+            out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        elif reply.err is not None:
+            raise QueryError(reply.err.payload.to_string())
+    return out

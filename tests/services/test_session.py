@@ -5,13 +5,17 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 
+import pytest
 import zenoh
 from propid.services.config import CommonConfig
 from propid.services.session import (
     RAW,
+    Answerer,
+    QueryError,
     declare_publisher,
     key,
     prefix,
+    query,
     suffix_of,
     zenoh_config,
     zenoh_settings,
@@ -93,3 +97,39 @@ def test_peers_find_each_other_and_survive_the_hub_restarting(
     c = zenoh_session_factory()
     _exchange(c, a, key(rig, "x/4"), collect)
     _exchange(b, c, key(rig, "x/5"), collect)
+
+
+def test_answerer_serves_the_current_value(
+    zenoh_session_factory: Callable[..., zenoh.Session], rig: str, wait_until
+) -> None:
+    server, client = zenoh_session_factory(), zenoh_session_factory()
+    value: list[bytes | None] = [None]
+
+    def provider() -> bytes | None:
+        if value[0] == b"boom":
+            raise RuntimeError("provider failed")
+        return value[0]
+
+    k = key(rig, "ident/estimates")
+    ans = Answerer(server, k, provider)
+    try:
+        # until the queryable is known to the client, a get returns nothing
+        def answered() -> bool:
+            try:
+                return bool(query(client, k, timeout_s=1.0))
+            except QueryError:
+                return True
+
+        wait_until(answered, timeout=10)
+        with pytest.raises(QueryError, match="no value yet"):
+            query(client, k)
+        value[0] = b'{"peg_width": {"value": 0.0127}}'
+        assert query(client, k) == [(k, value[0])]
+        value[0] = b'{"v": 2}'
+        assert query(client, key(rig, "ident/*")) == [(k, b'{"v": 2}')]
+        value[0] = b"boom"
+        with pytest.raises(QueryError, match="provider failed"):
+            query(client, k)
+    finally:
+        ans.stop()
+    assert query(client, k, timeout_s=0.5) == []
