@@ -13,25 +13,32 @@ Numerics (MODEL.md, "Segmentation tests"):
   from the means. Centring removes the near-collinearity of cos θ (almost constant over a
   window) with the constant column, the dominant ill-conditioning of the slide regression.
   With φ = [1], θ̂ is the window mean and σ the window std with n − 1 degrees of freedom.
-- Whitening. At each refactorisation the fitted columns are shifted by a reference row (the
-  window mean) and multiplied by T, the inverse Cholesky factor of their column-scaled Gram
-  matrix (centred with an intercept, raw without), so the running Gram matrix is ≈ I. The
-  normal equations are then solved on a well-conditioned matrix: the error is that of
-  rounding the whitened rows, ~cond · 1e-16, not the cond² · 1e-16 of plain normal equations
-  (centred sin θ and cos θ are themselves nearly collinear).
-- SS_res is the Schur complement q − cᵀC⁻¹c of the augmented, whitened, centred Gram matrix
-  [C c; cᵀ q], never the raw τᵀτ − θᵀΦᵀτ: exact data gives SS_res ≈ 0 and R² = 1. Its
-  relative error is ~1e-15/(1 − R²) (R² itself is good to ~1e-15 absolute). Without a constant
-  column the uncentred equations are solved and SS_res = (centred part) + n (μ − m̄ᵀθ)².
-- Every ``refactor_every`` samples (default: the window length) the reference and T are
-  recomputed from the ring buffer and every sum rebuilt, bounding rounding drift over days of
-  streaming; a constant column that stops being constant triggers a refactorisation at once.
+- Centred updates. The window-centred Gram matrix is updated directly (a sliding Welford
+  formula) and the reference row follows the window mean, so no sum ever carries the mean.
+- Whitening. The fitted columns are used in coordinates z = (φ − φ̄) T with T upper
+  triangular and the centred Gram matrix of z ≈ I. At every step the Cholesky factor L of
+  the updated Gram matrix (I + a rank-2 change) gives the solution, and T ← T L⁻ᵀ makes it I
+  again, so the normal equations are always solved on a well-conditioned matrix (centred
+  sin θ and cos θ are themselves nearly collinear) and T never goes stale. Without a constant
+  column, T whitens the raw Gram matrix at each refactorisation and the uncentred equations
+  (conditioning of Φ itself, e.g. [cos θ, sin θ]) are solved by Cholesky.
+- SS_res is the Schur complement c_ττ − c_Jτᵀ C_JJ⁻¹ c_Jτ of the whitened, centred Gram
+  matrix, never the raw τᵀτ − θᵀΦᵀτ: exact data gives SS_res ≈ 0 and R² = 1. Its relative
+  error is ~1e-15/(1 − R²) (R² itself ~1e-15 absolute). Without a constant column SS_res =
+  (centred part) + n (τ̄ − φ̄ᵀθ)².
+- Refactorisation. Every ``refactor_every`` samples (default window // 2) the means, T and
+  the Gram matrix are recomputed from the ring buffer (numpy, O(n p²); the rows are whitened
+  before their Gram matrix is formed), bounding the slow rounding drift of T and the sums
+  over days of streaming; a constant column that changes triggers one at once.
 - Speed: the add/drop/solve step is straight-line float code generated once per
   (p, intercept column); numpy's per-call overhead would dominate at p ≤ 6.
 
-Rank-deficient windows — two constant columns, an all-zero column, fitted columns whose
-column-scaled (centred, with an intercept) condition number exceeds ~1e7, or a whitened pivot
-below 1e-10 of the mean — give NaN θ, R², σ and SS_res, and ``cond = inf``.
+Measured on realistic slide windows (cond of the column-scaled Φ 1e3–1e4): equal to batch
+lstsq to ≤ 2e-10 relative in θ, 1e-12 in R² (bench/rls_speed.py, tests).
+
+Rank-deficient windows — two constant columns, an all-zero column, fitted columns that are
+numerically constant or whose column-scaled condition number exceeds ~1e7, or a whitened
+pivot below 1e-10 of the mean — give NaN θ, R², σ and SS_res, and ``cond = inf``.
 
 Bad rows (wrong length, non-numeric, non-finite or |value| > 1e100, which would overflow the
 squares) are rejected: not added, counted in ``rejected`` with ``last_reason``, and ``update``
@@ -130,11 +137,11 @@ class WindowedLS:
         """Empty the window (the rejected-row count is kept)."""
         self._rows: list[tuple[float, ...]] = []  # (φ..., τ); a ring buffer once full
         self._head = 0  # slot of the oldest row once full
-        self._state: list[float] = []  # whitened centred Gram matrix and means
+        self._state: list[float] = []  # kernel state: whitened centred Gram, means, T
         self._mode: int | str | None = None  # intercept column, None (none) or _DEFICIENT
         self._const: tuple[int, ...] = ()  # columns that must stay equal to _ref
         self._ref: tuple[float, ...] = ()
-        self._step: Callable[..., tuple[list[float], WindowFit, bool]] | None = None
+        self._step: Callable[..., tuple[list[float], WindowFit]] | None = None
         self._ctx: tuple[float, ...] = ()
         self._since = 0
 
@@ -277,11 +284,6 @@ def _layout(p: int, mode: int | None) -> tuple[list[int], list[int], tuple, tupl
     return cols, [*cols, p], np.triu_indices(q), np.triu_indices(q + 1)
 
 
-@cache
-def _triu(m: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.triu_indices(m)
-
-
 def _cols(p: int, mode: int | None) -> list[int]:
     """The fitted (non-constant) columns of a kernel mode."""
     return [j for j in range(p) if j != mode]
@@ -310,14 +312,15 @@ def _scaled_cond(rows: tuple[tuple[float, ...], ...], p: int) -> float:
 
 # -- generated kernels ---------------------------------------------------------------------
 #
-# A refactorisation hands the kernels the window-centred Gram matrix of the raw rows over all
-# p + 1 columns (row-major, names C{a}_{b}; τ is column p) and the reference row (R{a}: the
-# window means, the exact value for a constant column). The kernels of mode k (intercept
-# column k, or None) work in whitened coordinates z = (φ_fitted − r) T, τ − τ_ref: the q fitted
-# columns at indices 0..q−1, τ at index q. Their running state is the upper triangle of the
-# centred Gram matrix of z (c{a}_{b}) then the means of z (m{a}), updated when a row z
-# replaces a row o (n fixed, δ = z − o):  m' = m + δ/n,  C' = C + w δᵀ + δ wᵀ with
-# w = o − m + ½(1 − 1/n) δ.  T is passed as its upper triangle, row-major (t{i}_{j}).
+# A refactorisation hands ``whiten`` the window-centred Gram matrix of the raw rows over all
+# p + 1 columns (row-major, names C{a}_{b}; τ is column p) and the reference row R (window
+# means; the exact value for a constant column). The kernels of mode k (intercept column k,
+# or None) work in whitened coordinates z = ((φ_J − r) T, τ − τ̄): the q fitted columns J at
+# indices 0..q−1, τ at index q. Their state is the upper triangle of the centred Gram matrix
+# of z (c{a}_{b}), the raw window means r of the fitted columns and τ̄ (r{i}, te), and T
+# (upper triangle, row-major, t{i}_{j}). When a row z replaces a row o (n fixed, δ = z − o,
+# z centred before the step): C' = C + w δᵀ + δ wᵀ with w = o + ½(1 − 1/n) δ, and the means
+# move by (φ_new − φ_old)/n in raw coordinates, so z stays centred (no offset cancellation).
 
 
 def _unpack(names: Sequence[str], src: str) -> str:

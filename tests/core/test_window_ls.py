@@ -110,7 +110,7 @@ def test_intercept_other_than_one_and_in_any_column() -> None:
 # -- property test -------------------------------------------------------------------------
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(
     p=st.integers(1, 6),
     extra=st.integers(2, 30),
@@ -136,7 +136,7 @@ def test_matches_batch_lstsq_on_random_data(
     steps = 3 * n + 20
     phi = offset * scale + scale * rng.normal(size=(steps, p))
     if intercept:
-        phi[:, rng.integers(p)] = 1.0
+        phi[:, rng.integers(p)] = scale  # a constant column (value scale, so τ scales too)
     theta = rng.normal(size=p)
     tau = phi @ theta + 0.1 * scale * rng.normal(size=steps)
     w = WindowedLS(p, n, refactor_every=refactor)
