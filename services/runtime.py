@@ -206,3 +206,116 @@ class Worker(threading.Thread):
             self.error = e
             _log.exception("worker %s crashed", self.name)
             self._stop_event.set()
+
+
+@dataclass
+class _Child:
+    name: str
+    argv: list[str]
+    proc: Any = None
+    starts: int = 0
+    next_start: float = 0.0
+    last_rc: int | None = None
+
+
+class Supervisor:
+    """Runs each command as its own OS process, restarts one that dies, stops all cleanly.
+
+    ``Supervisor({"decimator": [sys.executable, "-m", "propid.services.cli", "decimator"],
+    ...}).run(stop)`` (the basis of ``propid up``): children start in the given order; one
+    that exits while ``stop`` is unset is restarted after ``backoff_s`` (doubling up to
+    ``max_backoff_s`` while it keeps dying within ``stable_s`` of its start). On ``stop``
+    every child gets SIGTERM (in reverse order), then SIGKILL after ``term_timeout_s``.
+    Children share the supervisor's stdout/stderr unless ``output`` gives a file per name.
+    ``restarts`` counts restarts per child; ``run`` returns when all are stopped.
+    """
+
+    def __init__(
+        self,
+        commands: dict[str, list[str]],
+        *,
+        env: dict[str, str] | None = None,
+        backoff_s: float = 0.5,
+        max_backoff_s: float = 10.0,
+        stable_s: float = 10.0,
+        term_timeout_s: float = 15.0,
+        output: Callable[[str], Any] | None = None,
+        log: logging.Logger | None = None,
+    ) -> None:
+        self.children = [_Child(n, list(a)) for n, a in commands.items()]
+        self.env = env
+        self.backoff_s = backoff_s
+        self.max_backoff_s = max_backoff_s
+        self.stable_s = stable_s
+        self.term_timeout_s = term_timeout_s
+        self.output = output
+        self.log = log or _log
+        self.restarts: dict[str, int] = {c.name: 0 for c in self.children}
+        self._started_at: dict[str, float] = {}
+
+    def _start(self, c: _Child) -> None:
+        import subprocess
+
+        out = self.output(c.name) if self.output else None
+        c.proc = subprocess.Popen(
+            c.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=out, stderr=out
+        )
+        c.starts += 1
+        self._started_at[c.name] = time.monotonic()
+        self.log.info("started %s (pid %d)", c.name, c.proc.pid)
+
+    def pids(self) -> dict[str, int | None]:
+        return {
+            c.name: (c.proc.pid if c.proc and c.proc.poll() is None else None)
+            for c in self.children
+        }
+
+    def run(self, stop: threading.Event, poll_s: float = 0.1) -> dict[str, int | None]:
+        """Supervise until ``stop``; the children's last exit codes."""
+        try:
+            for c in self.children:
+                self._start(c)
+            while not stop.wait(poll_s):
+                now = time.monotonic()
+                for c in self.children:
+                    if c.proc is None:
+                        if now >= c.next_start:
+                            self._start(c)
+                        continue
+                    rc = c.proc.poll()
+                    if rc is None:
+                        continue
+                    c.last_rc = rc
+                    up = now - self._started_at[c.name]
+                    streak = 1 if up >= self.stable_s else c.starts
+                    delay = min(self.max_backoff_s, self.backoff_s * 2 ** (streak - 1))
+                    self.log.warning(
+                        "%s exited (%s) after %.1f s; restarting in %.1f s", c.name, rc, up, delay
+                    )
+                    self.restarts[c.name] += 1
+                    if up >= self.stable_s:
+                        c.starts = 0
+                    c.proc = None
+                    c.next_start = now + delay
+        finally:
+            self._stop_all()
+        return {c.name: c.last_rc for c in self.children}
+
+    def _stop_all(self) -> None:
+        import signal as _signal
+        import subprocess
+
+        alive = [c for c in reversed(self.children) if c.proc is not None and c.proc.poll() is None]
+        for c in alive:
+            c.proc.send_signal(_signal.SIGTERM)
+        deadline = time.monotonic() + self.term_timeout_s
+        for c in alive:
+            try:
+                c.last_rc = c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.log.warning("%s did not stop in %.0f s: killing", c.name, self.term_timeout_s)
+                c.proc.kill()
+                c.last_rc = c.proc.wait(5)
+        for c in self.children:
+            if c.proc is not None and c.last_rc is None:
+                c.last_rc = c.proc.poll()
