@@ -145,3 +145,30 @@ def list_alive(session: zenoh.Session, rig: str, timeout_s: float = 1.0) -> list
         if reply.ok is not None:
             names.add(str(reply.ok.key_expr)[len(prefix) :])
     return sorted(names)
+
+
+def collect_health(
+    session: zenoh.Session, rig: str, wait_s: float = 1.5, stop: threading.Event | None = None
+) -> dict[str, HealthMessage]:
+    """The latest health report of every process heard within ``wait_s`` (for ``propid
+    status``); undecodable reports are skipped."""
+    from propid.core.messages import decode_health
+
+    latest: dict[str, HealthMessage] = {}
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            h = decode_health(sample.payload.to_bytes())
+        except MessageError:
+            return
+        with lock:
+            latest[h.process] = h
+
+    sub = session.declare_subscriber(key(rig, f"{HEALTH}/*"), on_sample)
+    try:
+        (stop or threading.Event()).wait(wait_s)
+    finally:
+        sub.undeclare()
+    with lock:
+        return dict(sorted(latest.items()))

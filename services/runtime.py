@@ -9,6 +9,8 @@
 * :class:`LoopStats` — durations of work iterations → p50/p99/max for health.
 * :class:`Worker` — a thread running ``fn`` until the stop event, recording a crash instead
   of dying silently.
+* :class:`Supervisor` — each command its own OS process, restarted when it dies, all stopped
+  with SIGTERM (then SIGKILL) on stop: the basis of ``propid up``.
 """
 
 from __future__ import annotations

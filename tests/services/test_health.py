@@ -8,7 +8,14 @@ from collections.abc import Callable
 import jsonschema
 import zenoh
 from propid.schemas import load_schema
-from propid.services.health import Health, Snapshot, alive_key, health_key, list_alive
+from propid.services.health import (
+    Health,
+    Snapshot,
+    alive_key,
+    collect_health,
+    health_key,
+    list_alive,
+)
 from propid.services.runtime import BadInput, Inbox, LoopStats
 
 
@@ -40,6 +47,8 @@ def test_token_and_reports(
             wait_alive(watcher, rig, "unit")
             assert list_alive(watcher, rig) == ["unit"]
             reports.wait(2, timeout=10)
+            heard = collect_health(watcher, rig, wait_s=0.3)
+            assert list(heard) == ["unit"] and heard["unit"].counts["received"] >= 1
         assert gone.wait(10), "token not withdrawn on stop"
         items = reports.wait(3, timeout=10)
         wait_until(lambda: any(m["status"] == "stopping" for m in reports.json()), timeout=10)
