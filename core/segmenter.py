@@ -484,16 +484,9 @@ class Segmenter:
         if type(stamp) is not int:
             return self._bad_input("stamp_ns not an integer")
         try:
-            finite = (
-                math.isfinite(x)
-                and math.isfinite(y)
-                and math.isfinite(th)
-                and math.isfinite(fy)
-                and math.isfinite(vx)
-                and math.isfinite(vy)
-                and math.isfinite(om)
-                and math.isfinite(fx)
-                and math.isfinite(tq)
+            tot = x + y + th + fy + vx + vy + om + fx + tq  # NaN/inf if any field is
+            finite = tot - tot == 0.0 or all(
+                math.isfinite(v) for v in (x, y, th, fy, vx, vy, om, fx, tq)
             )
         except TypeError:
             return self._bad_input("non-numeric field")
@@ -653,7 +646,7 @@ class Segmenter:
         if self._adds[self._cur] or self._k - w + 1 > self._last_acc_k:
             hn = self._hnext
             if hn is None or self._next_stale or self._needs_refresh():
-                self._build_next()
+                self._build_next(reuse=hn is not None and not self._needs_refresh())
                 self._next_stale = False
                 hn = self._hnext
                 ok = hn is not None and hn.accepted
@@ -691,19 +684,22 @@ class Segmenter:
             needs |= set(m.needs if cc in spec.fitted else m.residual_needs)
         return needs <= set(known)
 
-    def _build_next(self) -> None:
+    def _build_next(self, reuse: bool = False) -> None:
+        """(Re)build the next hypothesis from the buffered window; ``reuse`` keeps the
+        substituted values of the stale one (refreshed only as the committed count doubles)."""
         nxt = self._cur + 1
-        if nxt >= len(self._subs) or not self._subs[nxt].has_contact:
+        if nxt >= len(self._subs) or not self._contactful[nxt]:
             self._hnext = None
             return
         spec = self._subs[nxt]
-        known = self._known()
+        old = self._hnext
+        known = old.known if reuse and old is not None else self._known()
         if not self._needs_known(spec, known):
             self._hnext = None
             self._next_fail_n = max(1, min((a.n for _, a in self._cur_acc), default=10**9))
             return
         hyp = _Hypothesis(spec, known, self.config, self._spread2)
-        hyp.ready_n = self._n_committed()
+        hyp.ready_n = old.ready_n if reuse and old is not None else self._n_committed()
         self._replay(hyp)
         self._hnext = hyp
 
@@ -732,12 +728,14 @@ class Segmenter:
         spec = self._subs[self._cur]
         if not self._cur_acc:
             return
-        known = self._known()
+        known: dict[str, float] | None = None
         for cc in spec.fitted:
             key = (spec.index, cc)
             accs = self._acc.get(key, [])
             if len(accs) < 2:
                 continue
+            if known is None:
+                known = self._known()
             m = MODELS[cc]
             if any(k not in known for k in m.needs):
                 continue
