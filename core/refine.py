@@ -77,8 +77,10 @@ class RefineConfig:
     lag the tip by the contact force over the arm stiffness, and the controller output
     balances the contact force); 0 = off."""
 
-    trim_sigma: float = 4.0
-    passes: int = 3
+    # 3σ × 6 passes against 4σ × 3 on 30 simulated trials (seeds 0-29, compliance
+    # compensated): ±2σ coverage ≥ 0.96 (was 0.88-0.97), p95 |error| ≤ 0.24 mm (was ≤ 0.81)
+    trim_sigma: float = 3.0
+    passes: int = 6
     min_samples: int = 10
     autocorr: bool = True
     window: int = 30
