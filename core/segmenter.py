@@ -37,11 +37,17 @@ release starts a new cycle at the first contact subtask.
 Retries: if the gate goes off for ``liftoff_samples`` in a contact subtask while it or a
 later contact subtask still has properties to estimate (the operator lifted the peg out),
 the attempt ends: events ``exit`` (reason ``lift_off``) and ``retry``, the segmenter
-returns to the first subtask
-(carry) and the attempt number increments; it never waits in a later subtask. Each attempt
-keeps its own accumulators; estimates pool the attempts that are statistically consistent
-with the latest one (Mahalanobis test, ``consistency_prob``) and drop the others, so two
-attempts are never averaged blindly. Subtasks not reached again keep their earlier estimates.
+returns to the first subtask (carry) and the attempt number increments; it never waits in a
+later subtask. In the new attempt the earlier estimates gate the windows from the start
+(consistency test). Each attempt keeps its own accumulators; at each subtask exit its
+attempts are pooled: earlier ones statistically consistent with the latest (Mahalanobis
+test, ``consistency_prob``) are merged, inconsistent ones dropped and counted
+(``Estimates.dropped_attempts``) — two attempts are never averaged blindly, and the latest
+wins a disagreement. Subtasks not reached again keep their earlier estimates. The same
+pooling applies across cycles (a new task after release), whose geometry may differ.
+
+``details=False`` (used by ``identify`` when no states are kept) leaves the per-hypothesis
+records out of the states; ``step(sample)`` makes the same decisions without building a state.
 """
 
 from __future__ import annotations
