@@ -253,13 +253,13 @@ class WindowedLS:
             return _deficient(p, rows) if detect else self._refactor(detect=True)
         # Whiten the rows, then form their Gram matrix (≈ I): slightly more accurate than
         # transforming the raw Gram matrix, which carries the cond² rounding.
-        cols, ext, iu_q, iu_ext = _layout(p, mode)
-        q = len(cols)
-        t_ext = np.zeros((q + 1, q + 1))
-        t_ext[iu_q] = t_flat
-        t_ext[q, q] = 1.0
-        z = d[:, ext] @ t_ext
-        state = (z.T @ z)[iu_ext].tolist() + [ref_t[j] for j in ext] + t_flat
+        cols, place, upper = _layout(p, mode)
+        t_full = [[0.0] * (len(cols) + 1) for _ in range(p + 1)]
+        for (i, j), v in zip(place, (*t_flat, 1.0), strict=True):
+            t_full[i][j] = v
+        z = d @ np.array(t_full)
+        g = (z.T @ z).ravel().tolist()
+        state = [g[k] for k in upper] + [ref_t[j] for j in cols] + [ref_t[p]] + t_flat
         tail = (nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), float(n - p), n)
         if mode is not None:
             tail += (ref_t[mode],)
@@ -277,11 +277,14 @@ def _is_int(x: object) -> bool:
 
 
 @cache
-def _layout(p: int, mode: int | None) -> tuple[list[int], list[int], tuple, tuple]:
-    """Fitted columns, the same plus τ, and the upper-triangle indices of q and q + 1."""
+def _layout(p: int, mode: int | None) -> tuple[list[int], list[tuple[int, int]], list[int]]:
+    """The fitted columns; where T's entries (then τ's 1) go in the (p+1)×(q+1) matrix that
+    takes centred raw rows (φ, τ) to z; the flat indices of the upper triangle of zᵀz."""
     cols = _cols(p, mode)
     q = len(cols)
-    return cols, [*cols, p], np.triu_indices(q), np.triu_indices(q + 1)
+    place = [(cols[i], j) for i in range(q) for j in range(i, q)] + [(p, q)]
+    upper = [a * (q + 1) + b for a in range(q + 1) for b in range(a, q + 1)]
+    return cols, place, upper
 
 
 def _cols(p: int, mode: int | None) -> list[int]:
