@@ -61,6 +61,11 @@ class LSAccumulator:
         pend = self._pending
         if not pend:
             return
+        if len(pend) <= 8:  # a few rows: Givens rotations in plain floats beat numpy's QR
+            for row in pend:
+                self._givens(row)
+            pend.clear()
+            return
         p = self.p
         top = np.hstack([np.array(self._r), np.array(self._z)])
         rf = np.linalg.qr(np.vstack([top, np.array(pend)]), mode="r")
@@ -69,6 +74,32 @@ class LSAccumulator:
         if rf.shape[0] > p:
             self._rss += float(rf[p, p]) ** 2
         pend.clear()
+
+    def _givens(self, full: tuple[float, ...]) -> None:
+        """Rotate one row [φ | τ, ∂τ/∂q] into the factor; its left-over τ adds to SS_res."""
+        p = self.p
+        row = list(full[:p])
+        rhs = list(full[p:])
+        r, z, k1 = self._r, self._z, 1 + self.m
+        for i in range(p):
+            xi = row[i]
+            if xi == 0.0:
+                continue
+            ri = r[i]
+            rii = ri[i]
+            h = math.hypot(rii, xi)
+            c, s = rii / h, xi / h
+            ri[i] = h
+            for j in range(i + 1, p):
+                a, b = ri[j], row[j]
+                ri[j] = c * a + s * b
+                row[j] = c * b - s * a
+            zi = z[i]
+            for k in range(k1):
+                a, b = zi[k], rhs[k]
+                zi[k] = c * a + s * b
+                rhs[k] = c * b - s * a
+        self._rss += rhs[0] * rhs[0]
 
     @property
     def r(self) -> list[list[float]]:

@@ -419,6 +419,8 @@ class Segmenter:
         self._hnext: _Hypothesis | None = None
         self._next_stale = False
         self._retrying = False
+        self._known_key: tuple[int, int, int] | None = None
+        self._known_val: dict[str, float] = {}
         self._acc: dict[tuple[int, Contact], list[LSAccumulator]] = {}
         self._cur_acc: list[tuple[ContactModel, LSAccumulator]] = []
         self._last_added = -1
@@ -725,8 +727,13 @@ class Segmenter:
         self._hcur = hyp
 
     def _known(self) -> dict[str, float]:
-        """Current property values for substitution (fast, no uncertainty)."""
-        return combined_values(self.task, self._acc)
+        """Current property values for substitution (fast, no uncertainty; cached within a
+        sample)."""
+        key = (self._k, self._cur, self._attempt)
+        if self._known_key != key:
+            self._known_val = combined_values(self.task, self._acc)
+            self._known_key = key
+        return self._known_val
 
     def _compact(self) -> None:
         """At a subtask exit: pool its attempts' accumulators into one (consistent attempts
@@ -783,6 +790,7 @@ class Segmenter:
                 phi, tau = m.row(x, y, c, s, th, q)  # type: ignore[misc]
                 acc.add(phi, tau, m.dtau(x, y, c, s, th, q))  # type: ignore[misc]
         self._est = None
+        self._known_key = None
 
     def _flush(self, boundary_k: int) -> None:
         """At a subtask exit: commit queued samples before ``boundary_k``, drop the rest."""
