@@ -518,10 +518,18 @@ class Segmenter:
         # Running shifted sums of the window's x, y, θ and their squares (for the spread).
         if h == 0:  # once per window: new reference, sums re-computed (no drift)
             self._ref = (x, y, th)
-            self._sums = [0.0] * 6
+            sx = sy = st = sxx = syy = stt = 0.0
             if k:
+                rx, ry, rt = self._rx, self._ry, self._rth
                 for i in range(1, w):
-                    self._sum_in(self._rx[i], self._ry[i], self._rth[i], 1.0)
+                    dx, dy, dt = rx[i] - x, ry[i] - y, rt[i] - th
+                    sx += dx
+                    sy += dy
+                    st += dt
+                    sxx += dx * dx
+                    syy += dy * dy
+                    stt += dt * dt
+            self._sums = [sx, sy, st, sxx, syy, stt]
         else:
             x0, y0, t0 = self._ref
             sm = self._sums
@@ -608,17 +616,6 @@ class Segmenter:
             self._last_bad,
             seq=self._seq,
         )
-
-    def _sum_in(self, x: float, y: float, th: float, sign: float) -> None:
-        x0, y0, t0 = self._ref
-        dx, dy, dt = x - x0, y - y0, th - t0
-        sm = self._sums
-        sm[0] += sign * dx
-        sm[1] += sign * dy
-        sm[2] += sign * dt
-        sm[3] += sign * dx * dx
-        sm[4] += sign * dy * dy
-        sm[5] += sign * dt * dt
 
     def _spread2(self) -> float:
         """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), from running
