@@ -438,24 +438,35 @@ def _solve_lines(p: int, mode: int | None) -> list[str]:
             lines.append("tol = _TOL * (" + " + ".join(f"c{i}_{i}" for i in range(q)) + f") / {q}")
         lines += _cholesky([[_sym("c", i, j) for j in range(q)] for i in range(q)], "l", q)
         lines += _forward("l", [f"c{i}_{q}" for i in range(q)], "y", q)
+        # Re-whiten only when C_JJ has drifted from I (a pivot outside [1/4, 4]): every
+        # re-whitening rounds T, so doing it at every step would accumulate that rounding.
+        drift = " or ".join(f"not 0.5 < l{i}_{i} < 2.0" for i in range(q)) or "False"
+        lines.append(f"if {drift}:")
+        sub = []
         for i in range(q):  # G = L⁻¹ (lower)
-            lines.append(f"k{i}_{i} = 1.0 / l{i}_{i}")
+            sub.append(f"k{i}_{i} = 1.0 / l{i}_{i}")
             for j in range(i - 1, -1, -1):
                 acc = " + ".join(f"l{i}_{m} * k{m}_{j}" for m in range(j, i))
-                lines.append(f"k{i}_{j} = -({acc}) * k{i}_{i}")
+                sub.append(f"k{i}_{j} = -({acc}) * k{i}_{i}")
         for i in range(q):  # T ← T Gᵀ (upper; row i right to left reads only its left part)
             for j in range(q - 1, i - 1, -1):
                 acc = " + ".join(f"t{i}_{m} * k{j}_{m}" for m in range(i, j + 1))
-                lines.append(f"t{i}_{j} = {acc}")
-        lines += [
+                sub.append(f"t{i}_{j} = {acc}")
+        sub += [
             f"rp{j} = " + " + ".join(f"rp{m} * k{j}_{m}" for m in range(j + 1))
             for j in range(q - 1, -1, -1)
         ]
         fresh = {f"c{i}_{j}": ("1.0" if i == j else "0.0") for i in range(q) for j in range(i, q)}
         fresh.update({f"c{i}_{q}": f"y{i}" for i in range(q)})
-        lines.append("S2 = [" + ", ".join(fresh.get(nm, nm) for nm in names) + "]")
+        sub.append("S2 = [" + ", ".join(fresh.get(nm, nm) for nm in names) + "]")
+        sub += [f"x{i} = y{i}" for i in range(q)]
+        lines += [f"    {x}" for x in sub] + ["else:"]
+        sub = ["S2 = [" + ", ".join(names) + "]"]
+        for i in range(q - 1, -1, -1):  # Lᵀ x = y
+            acc = " - ".join([f"y{i}"] + [f"l{m}_{i} * x{m}" for m in range(i + 1, q)])
+            sub.append(f"x{i} = ({acc}) / l{i}_{i}")
+        lines += [f"    {x}" for x in sub]
         lines.append("ss_res = " + " - ".join([f"c{q}_{q}"] + [f"y{i} * y{i}" for i in range(q)]))
-        lines += [f"x{i} = y{i}" for i in range(q)]
         acc = " - ".join(["te"] + [f"rp{i} * x{i}" for i in range(q)])
         lines.append(f"th{mode} = ({acc}) / rk")
     else:
