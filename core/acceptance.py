@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from functools import cache, lru_cache
 from typing import Any
 
@@ -29,7 +29,7 @@ from scipy.stats import chi2
 from .errors import ConfigError
 
 
-class TestMode(str, Enum):
+class TestMode(StrEnum):
     """Which acceptance test a fitted window uses."""
 
     __test__ = False  # not a pytest test class despite its name

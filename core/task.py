@@ -9,13 +9,13 @@ by the subtask's contacts). A malformed file raises :class:`TaskFileError` namin
 from __future__ import annotations
 
 import json
+import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import jsonschema
-import tomllib
 
 from .errors import TaskFileError
 from .properties import Contact
