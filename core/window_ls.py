@@ -1,9 +1,10 @@
-"""Moving-window least squares τ = Φ θ, O(p²) per sample (paper §III-A steps 2–3, eq. 5–7).
+"""Moving-window least squares τ = Φ θ (paper §III-A steps 2–3, eq. 5–7), O(p²) add/drop.
 
 The segmenter fits every hypothesis over the last n samples at every 50 Hz step. Re-solving
 each window (``numpy.linalg.lstsq``, the paper's computation) costs O(n p²) plus numpy's
 per-call overhead; here the newest row is added to, and the oldest dropped from, running sums
-of a *centred, whitened* copy of the rows.
+of a *centred, whitened* copy of the rows in O(p²), then a p×p Cholesky factor (p³/6 flops,
+tiny for p ≤ 6) gives θ̂, R² and σ.
 
 Numerics (MODEL.md, "Segmentation tests"):
 
@@ -16,11 +17,11 @@ Numerics (MODEL.md, "Segmentation tests"):
 - Centred updates. The window-centred Gram matrix is updated directly (a sliding Welford
   formula) and the reference row follows the window mean, so no sum ever carries the mean.
 - Whitening. The fitted columns are used in coordinates z = (φ − φ̄) T with T upper
-  triangular and the centred Gram matrix of z ≈ I. At every step the Cholesky factor L of
-  the updated Gram matrix (I + a rank-2 change) gives the solution, and T ← T L⁻ᵀ makes it I
-  again, so the normal equations are always solved on a well-conditioned matrix (centred
-  sin θ and cos θ are themselves nearly collinear) and T never goes stale. Without a constant
-  column, T whitens the raw Gram matrix at each refactorisation and the uncentred equations
+  triangular and the centred Gram matrix C of z ≈ I, so the normal equations are solved on a
+  well-conditioned matrix (centred sin θ and cos θ are themselves nearly collinear). Each
+  step factors C = L Lᵀ for the solve; when C has drifted from I (a pivot of L outside
+  [1/2, 2]) T ← T L⁻ᵀ makes it I again, so T never goes stale. Without a constant column,
+  T whitens the raw Gram matrix at each refactorisation and the uncentred equations
   (conditioning of Φ itself, e.g. [cos θ, sin θ]) are solved by Cholesky.
 - SS_res is the Schur complement c_ττ − c_Jτᵀ C_JJ⁻¹ c_Jτ of the whitened, centred Gram
   matrix, never the raw τᵀτ − θᵀΦᵀτ: exact data gives SS_res ≈ 0 and R² = 1. Its relative
@@ -107,7 +108,7 @@ class WindowFit:
 
 
 class WindowedLS:
-    """Sliding-window least squares over the last ``window`` rows (φ, τ), O(p²) per step.
+    """Sliding-window least squares over the last ``window`` rows (φ, τ).
 
     ``update(phi, tau)`` adds the newest row and drops the oldest once the window is full;
     it returns a :class:`WindowFit` for every full window and None otherwise (still filling,
@@ -424,9 +425,9 @@ def _solve_lines(p: int, mode: int | None) -> list[str]:
     """Lines from the state (c, r, te, t) to the next state ``S2`` and the fit ``f``.
 
     With an intercept: C_JJ (fitted block of the whitened centred Gram matrix, ≈ I) = L Lᵀ;
-    y = L⁻¹ c_Jτ; SS_res = c_ττ − ‖y‖² (Schur complement). Re-whitening T ← T L⁻ᵀ makes
-    C_JJ = I again with c_Jτ ← y, so T never goes stale; the centred solution is x = y,
-    θ_J = T x and θ_k = (τ̄ − r̄ T x) / φ_k. Without one: (C + n r̄' r̄'ᵀ) x = c_Jτ + n τ̄ r̄'
+    y = L⁻¹ c_Jτ; SS_res = c_ττ − ‖y‖² (Schur complement); Lᵀ x = y; θ_J = T x and
+    θ_k = (τ̄ − r̄ T x) / φ_k. When a pivot leaves [1/2, 2], re-whitening T ← T L⁻ᵀ makes
+    C_JJ = I again with c_Jτ ← y (then x = y). Without one: (C + n r̄' r̄'ᵀ) x = c_Jτ + n τ̄ r̄'
     (r̄' = r̄ T) by Cholesky, T kept until the next refactorisation.
     """
     cols = _cols(p, mode)
