@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,6 +81,12 @@ __all__ = [
     "SegmenterState",
     "TestMode",
 ]
+
+
+#: Plausibility limits: positions (m) and angle (rad) beyond ±1 km / ±1000 rad, or a force
+#: beyond ±1 MN, are bad input (they would overflow squares downstream).
+_LIM = 1.0e3
+_FLIM = 1.0e6
 
 
 def _num(v: float) -> float | None:
@@ -460,7 +467,8 @@ class Segmenter:
         return self._cur + 1
 
     def update(self, sample: Any) -> SegmenterState:
-        """Process one 50 Hz sample (core/sample.py Sample or any object with its fields)."""
+        """Process one 50 Hz sample: a core/sample.py Sample, any object with its fields, or
+        a mapping with its field names (stamp_ns, x, y, theta, fy required; others 0)."""
         out = self._process(sample)
         if out.__class__ is str:
             return self._skipped(out)  # type: ignore[arg-type]
@@ -488,7 +496,19 @@ class Segmenter:
             fy = sample.fy
             vx, vy, om, fx, tq = sample.vx, sample.vy, sample.omega, sample.fx, sample.torque
         except AttributeError as exc:
-            return self._bad_input(f"missing field: {exc.name if hasattr(exc, 'name') else exc}")
+            if not isinstance(sample, Mapping):
+                return self._bad_input(f"missing field: {getattr(exc, 'name', exc)}")
+            try:  # a decoded message (dict with the Sample's field names)
+                stamp = sample["stamp_ns"]
+                x, y, th, fy = sample["x"], sample["y"], sample["theta"], sample["fy"]
+                vx, vy = sample.get("vx", 0.0), sample.get("vy", 0.0)
+                om, fx, tq = (
+                    sample.get("omega", 0.0),
+                    sample.get("fx", 0.0),
+                    sample.get("torque", 0.0),
+                )
+            except KeyError as key:
+                return self._bad_input(f"missing field: {key.args[0]}")
         if type(stamp) is not int:
             return self._bad_input("stamp_ns not an integer")
         try:
@@ -500,6 +520,10 @@ class Segmenter:
             return self._bad_input("non-numeric field")
         if not finite:
             return self._bad_input("non-finite field")
+        if not (
+            -_LIM < x < _LIM and -_LIM < y < _LIM and -_LIM < th < _LIM and -_FLIM < fy < _FLIM
+        ):
+            return self._bad_input("out-of-range field")
         last = self._last_stamp
         if last is not None and stamp <= last:
             return self._bad_input("repeated stamp" if stamp == last else "earlier stamp")

@@ -117,6 +117,7 @@ def test_bad_input_is_skipped_counted_and_never_raises() -> None:
         NoForce(),  # missing field
         dataclasses.replace(s0, theta="0.1"),  # type: ignore[arg-type]
         dataclasses.replace(s0, stamp_ns=float(s0.stamp_ns + 5)),  # type: ignore[arg-type]
+        dataclasses.replace(s0, stamp_ns=s0.stamp_ns + 7, x=1e200),
         None,
     ]
     seg = Segmenter()
@@ -137,10 +138,23 @@ def test_bad_input_is_skipped_counted_and_never_raises() -> None:
         "missing field: fy": 1,
         "non-numeric field": 1,
         "stamp_ns not an integer": 1,
+        "out-of-range field": 1,
         "missing field: stamp_ns": 1,
     }
     assert st.to_dict()["bad_input"]["last_reason"] == "missing field: stamp_ns"
     assert seg.estimates().to_dict() == clean  # skipped samples change nothing
+
+
+def test_mapping_samples_are_accepted() -> None:
+    tr = kinematic_trial(KinematicConfig(seed=13))
+    as_dicts = [dataclasses.asdict(s) for s in tr.samples]
+    a = _run(tr.samples)[0].estimates().to_dict()
+    seg = Segmenter()
+    for d in as_dicts:
+        seg.update(d)
+    assert seg.estimates().to_dict() == a
+    st = seg.update({"stamp_ns": 1, "x": 0.0})
+    assert st.skipped and st.skip_reason == "missing field: y"
 
 
 def test_retry_returns_to_carry_and_pools_consistent_attempts() -> None:
