@@ -343,12 +343,16 @@ class _Hypothesis:
         spread: Any,
         consistency: dict[str, float] | None = None,
         details: bool = True,
+        reuse: list[_ContactTest] | None = None,
     ) -> None:
         self.spec = spec
         self.known = dict(known)
-        self.tests = [
-            _ContactTest(c, c in spec.fitted, known, config, spread) for c in spec.contacts
-        ]
+        if reuse is not None:  # the same substituted values: keep the tests and their windows
+            self.tests = list(reuse)
+        else:
+            self.tests = [
+                _ContactTest(c, c in spec.fitted, known, config, spread) for c in spec.contacts
+            ]
         gated: set[str] = set()
         if consistency is not None:  # fitted contacts checked against their own estimate
             for c in spec.fitted:
@@ -740,11 +744,26 @@ class Segmenter:
         hc = self._hcur
         assert hc is not None
         known = self._known()
+        keep = [t for t in hc.tests if t.kind != "consistency"]
         hyp = _Hypothesis(
-            hc.spec, hc.known, self.config, self._spread2, consistency=known, details=self.details
+            hc.spec,
+            hc.known,
+            self.config,
+            self._spread2,
+            consistency=known,
+            details=self.details,
+            reuse=keep,
         )
         hyp.ready_n = self._n_committed()
-        self._replay(hyp)
+        # Only the new consistency tests need the buffered window (the kept tests' rows do
+        # not depend on this subtask's own estimate).
+        new = [t for t in hyp.tests if t.kind == "consistency"]
+        w = self.config.window
+        for j in range(max(0, self._k - w + 1), self._k + 1):
+            h = j % w
+            for t in new:
+                t.update(self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h])
+        hyp.accepted = all(t.ok for t in hyp.gates) and self._gated >= w
         self._hcur = hyp
 
     def _known(self) -> dict[str, float]:
