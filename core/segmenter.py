@@ -333,7 +333,17 @@ class _Hypothesis:
     acceptance, and not computed at all without details.
     """
 
-    __slots__ = ("spec", "tests", "gates", "advisory", "known", "accepted", "ready_n")
+    __slots__ = (
+        "spec",
+        "tests",
+        "gates",
+        "advisory",
+        "known",
+        "accepted",
+        "ready_n",
+        "_gated",
+        "_details",
+    )
 
     def __init__(
         self,
@@ -363,11 +373,17 @@ class _Hypothesis:
                     t.moving = MODELS[c].kind == "single"
                     self.tests.append(t)
                     gated.add(c.value)
-        # Tests that decide acceptance, and advisory fits (fed only for the record).
-        self.gates = [t for t in self.tests if t.res is not None or t.contact not in gated]
-        self.advisory = [t for t in self.tests if t not in self.gates] if details else []
+        self._gated = gated
+        self._details = details
+        self.index()
         self.accepted = False
         self.ready_n = 0
+
+    def index(self) -> None:
+        """Tests that decide acceptance, and advisory fits (fed only for the record)."""
+        gated = self._gated
+        self.gates = [t for t in self.tests if t.res is not None or t.contact not in gated]
+        self.advisory = [t for t in self.tests if t not in self.gates] if self._details else []
 
     def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
         ok = True
@@ -733,7 +749,20 @@ class Segmenter:
             return
         hyp = _Hypothesis(spec, known, self.config, self._spread2)
         hyp.ready_n = old.ready_n if reuse and old is not None else self._n_committed()
-        self._replay(hyp)
+        fresh = hyp.tests
+        if old is not None and not self._next_stale and old.spec is spec:
+            # refreshed values: tests whose substituted values did not change keep their window
+            for i, (nt, ot) in enumerate(zip(hyp.tests, old.tests, strict=True)):
+                if nt.kind == ot.kind and nt.q == ot.q:
+                    hyp.tests[i] = ot
+            hyp.index()
+            fresh = [t for t in hyp.tests if t not in old.tests]
+        w = self.config.window
+        for j in range(max(0, self._k - w + 1), self._k + 1):
+            h = j % w
+            for t in fresh:
+                t.update(self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h])
+        hyp.accepted = all(t.ok for t in hyp.gates) and self._gated >= w
         self._hnext = hyp
 
     def _rebuild_current(self) -> None:
