@@ -2,7 +2,7 @@
 
     python bench/accuracy.py --trials 50 --seed 0 [--workers 2] [--window 30] [--alpha-r 0.99]
         [--decimation filter|subsample] [--compliance auto|0|M_PER_N] [--no-chi2]
-        [--summary chained|refined|refined+comp]
+        [--summary chained|refined|refined+comp] [--seg KEY=VALUE ...]
 
 Each trial: ``SimulatedTrial(TrialConfig(seed=S+i, randomise=True))`` (geometry and operator
 drawn from their ranges, printed) → the streaming ``Decimator`` (default mode, what the live
@@ -88,7 +88,7 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
     presses = scoring.switch_presses(stamps, np.concatenate(sw_parts))
     true_props = geometry.as_properties()
     end_ns = int(stamps[-1])
-    seg = SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"])
+    seg = replace(SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"]), **opt["seg"])
     comp = opt["compliance"]
     out: dict[str, Any] = {"seed": seed, "n_samples": len(samples)}
     for mode in opt["modes"]:
@@ -176,6 +176,21 @@ def _delay_table(results: list[dict[str, Any]], mode: str) -> None:
           f"switch {np.nanmedian([r['switch_overlap'] for r in results]):.3f}")  # fmt: skip
 
 
+def _seg_overrides(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` → SegmenterConfig overrides, converted to the field's default's type."""
+    base = SegmenterConfig()
+    out: dict[str, Any] = {}
+    for item in items:
+        key, _, text = item.partition("=")
+        if not hasattr(base, key):
+            raise SystemExit(f"--seg: unknown SegmenterConfig key {key!r}")
+        default = getattr(base, key)
+        kind = type(default) if default is not None else float
+        out[key] = None if text == "None" else kind(text)
+    SegmenterConfig(**out)  # check
+    return out
+
+
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--trials", type=int, default=50)
@@ -196,6 +211,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default="chained",
         help="which estimates the last three lines summarise (R² test)",
     )
+    p.add_argument(
+        "--seg",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="another SegmenterConfig value, e.g. force_cutoff_hz=10 (repeatable)",
+    )
     p.add_argument("--no-chi2", action="store_true", help="skip the χ² comparison")
     return p.parse_args(argv)
 
@@ -210,11 +232,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         comp = (float(a.compliance), 1.0 / arm.angular_stiffness)
     modes = ["r2"] if a.no_chi2 else ["r2", "chi2"]
+    seg_over = _seg_overrides(a.seg)
     opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
-           "compliance": comp, "modes": modes}  # fmt: skip
+           "compliance": comp, "modes": modes, "seg": seg_over}  # fmt: skip
     print(f"accuracy study: {a.trials} trials, seeds {a.seed}..{a.seed + a.trials - 1}, "
           f"{a.workers} workers, window {a.window}, alpha_r {a.alpha_r}, decimator "
-          f"{a.decimation}, refine compliance {comp}")  # fmt: skip
+          f"{a.decimation}, refine compliance {comp}, segmenter overrides {seg_over}")  # fmt: skip
     print("geometry ranges (± around the reference rig, mm; slope ×1): " + ", ".join(
         f"{k} ±{v * _scale(k):g}" for k, v in RANDOM_RANGES.items()))  # fmt: skip
     op = OperatorConfig()
