@@ -120,9 +120,226 @@ register(
         flags=(Flag(("--decimation",), "decimator.mode", {"choices": ["filter", "subsample"]}),),
     )
 )
-# The lead registers here: segmenter, record (propid.services.recorder:main, section
-# "recorder", class "propid.services.recorder:Config"), replay, identify, recover (session=False),
-# query, status, up, demo.
+
+
+def _files_positional(p: argparse.ArgumentParser) -> None:
+    p.add_argument("files", nargs="*", metavar="FILE", help="MCAP files or folders of them")
+
+
+def _files_override(section: str) -> Callable[[argparse.Namespace], dict[str, Any]]:
+    def convert(args: argparse.Namespace) -> dict[str, Any]:
+        return {section: {"files": list(args.files)}} if args.files else {}
+
+    return convert
+
+
+def _query_positional(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "what",
+        nargs="?",
+        choices=["estimates", "state", "task"],
+        help="what to ask the segmenter (default: estimates)",
+    )
+
+
+def _recover_positional(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", nargs="?", metavar="FILE", help="the unfinished MCAP file")
+
+
+_JSON = {"action": "store_true", "default": None, "help": "one JSON object on stdout"}
+
+register(
+    Command(
+        name="segmenter",
+        help="50 Hz teleop/sample → ident/state, ident/estimates, ident/events; queryables",
+        section="segmenter",
+        config_cls="propid.services.segmenter:Config",
+        main="propid.services.segmenter:main",
+        flags=(
+            Flag(
+                ("--task-file",), "segmenter.task_file", {"help": "task TOML (default: packaged)"}
+            ),
+            Flag(
+                ("--test-mode",),
+                "segmenter.core",
+                {"choices": ["r2", "chi2"], "help": "window acceptance test"},
+                convert=lambda v: {"test_mode": v},
+            ),
+            Flag(
+                ("--trial-gap",),
+                "segmenter.trial_gap_s",
+                {"type": float, "help": "s of source time without samples that start a trial"},
+            ),
+        ),
+    )
+)
+register(
+    Command(
+        name="record",
+        help="archive everything under propid/<rig>/ to MCAP (SIGTERM finishes the file)",
+        section="recorder",
+        config_cls="propid.services.recorder:Config",
+        main="propid.services.recorder:main",
+        flags=(
+            Flag(("--out", "-o"), "recorder.out", {"help": "folder of the MCAP files"}),
+            Flag(
+                ("--include",),
+                "recorder.include",
+                {"action": "append", "help": "topic glob to record (repeatable)"},
+            ),
+            Flag(
+                ("--exclude",),
+                "recorder.exclude",
+                {"action": "append", "help": "topic glob not to record (repeatable)"},
+            ),
+        ),
+    )
+)
+register(
+    Command(
+        name="replay",
+        help="republish an archive with its original timing (or --speed K / max)",
+        section="replay",
+        config_cls="propid.services.replay:Config",
+        main="propid.services.replay:main",
+        flags=(
+            Flag(("--speed",), "replay.speed", {"type": _speed, "help": "K × real time or max"}),
+            Flag(("--to-rig",), "replay.rig", {"help": "republish under propid/<RIG>/"}),
+            Flag(
+                ("--include",),
+                "replay.include",
+                {"action": "append", "help": "topic glob to replay (repeatable)"},
+            ),
+            Flag(
+                ("--exclude",),
+                "replay.exclude",
+                {"action": "append", "help": "topic glob not to replay (repeatable)"},
+            ),
+        ),
+        positional=_files_positional,
+        positional_overrides=_files_override("replay"),
+    )
+)
+register(
+    Command(
+        name="identify",
+        help="identify the properties offline from an archive (per trial)",
+        section="identify",
+        config_cls="propid.services.identify_cmd:Config",
+        main="propid.services.identify_cmd:main",
+        session=False,
+        flags=(
+            Flag(("--json",), "identify.json", _JSON),
+            Flag(
+                ("--source",),
+                "identify.source",
+                {"choices": ["sample", "raw"], "help": "recorded samples or re-decimated raw"},
+            ),
+            Flag(("--only-rig",), "identify.rig", {"help": "only this rig's keys"}),
+            Flag(("--task-file",), "identify.task_file", {"help": "task TOML"}),
+            Flag(("--progress",), "identify.progress", {"choices": ["auto", "on", "off"]}),
+        ),
+        positional=_files_positional,
+        positional_overrides=_files_override("identify"),
+    )
+)
+register(
+    Command(
+        name="recover",
+        help="salvage an unfinished MCAP file into a valid indexed one",
+        section="recover",
+        config_cls="propid.services.recover:Config",
+        main="propid.services.recover:main",
+        session=False,
+        flags=(
+            Flag(("--out", "-o"), "recover.out", {"help": "output file"}),
+            Flag(("--json",), "recover.json", _JSON),
+        ),
+        positional=_recover_positional,
+        positional_overrides=lambda a: {"recover": {"file": a.file}} if a.file else {},
+    )
+)
+register(
+    Command(
+        name="query",
+        help="ask the segmenter for its current estimates, state or task (from any host)",
+        section="query",
+        config_cls="propid.services.query:Config",
+        main="propid.services.query:main",
+        flags=(
+            Flag(("--timeout",), "query.timeout_s", {"type": float, "help": "s to wait"}),
+            Flag(("--compact",), "query.compact", {"action": "store_true", "default": None}),
+        ),
+        positional=_query_positional,
+        positional_overrides=lambda a: {"query": {"what": a.what}} if a.what else {},
+    )
+)
+register(
+    Command(
+        name="status",
+        help="who is alive on the rig and their last health (counts, timing, errors)",
+        section="status",
+        config_cls="propid.services.status:Config",
+        main="propid.services.status:main",
+        flags=(
+            Flag(("--json",), "status.json", _JSON),
+            Flag(("--wait",), "status.wait_s", {"type": float, "help": "s to listen"}),
+        ),
+    )
+)
+register(
+    Command(
+        name="up",
+        help="start every process as its own OS process, supervised; Ctrl-C stops all",
+        section="up",
+        config_cls="propid.services.up:Config",
+        main="propid.services.up:main",
+        session=False,
+        flags=(
+            Flag(
+                ("--processes",),
+                "up.processes",
+                {"help": "comma-separated subset of recorder,decimator,segmenter,controller"},
+            ),
+            Flag(("--trials",), "up.trials", {"type": int, "help": "0 = forever"}),
+        ),
+    )
+)
+register(
+    Command(
+        name="demo",
+        help="one simulated trial end to end through the real processes; estimates vs truth",
+        section="demo",
+        config_cls="propid.services.demo:Config",
+        main="propid.services.demo:main",
+        session=False,
+        flags=(
+            Flag(("--json",), "demo.json", _JSON),
+            Flag(("--seed",), "demo.seed", {"type": int}),
+            Flag(("--speed",), "demo.speed", {"type": _speed, "help": "K × real time or max"}),
+            Flag(("--out",), "demo.out", {"help": "archive folder (default: a temp folder)"}),
+        ),
+    )
+)
+try:  # registered only when services/report.py provides Config and main(config)
+    import importlib.util as _ilu
+
+    if _ilu.find_spec("propid.services.report") is not None:
+        register(
+            Command(
+                name="report",
+                help="tables and figures of archived trials (markdown + html)",
+                section="report",
+                config_cls="propid.services.report:Config",
+                main="propid.services.report:main",
+                session=False,
+                flags=(Flag(("--out", "-o"), "report.out", {"help": "output folder"}),),
+                positional=_files_positional,
+                positional_overrides=_files_override("report"),
+            )
+        )
+except ImportError:  # pragma: no cover
+    pass
 
 
 def _split_list(values: list[str] | None) -> list[str] | None:
@@ -238,6 +455,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     common = getattr(config, "common", None) or cfgmod.load_common(args.config, sets=args.set)
     setup_logging(common.log_level, cmd.name)
     entry = _resolve(cmd.main)
+    if cmd.name == "up" and args.config:
+        import os
+        from pathlib import Path
+
+        os.environ[cfgmod.CONFIG_ENV] = str(Path(args.config).resolve())
     try:
         if not cmd.session:
             return int(entry(config))

@@ -30,10 +30,12 @@ lazy ``"module:Class"`` reference in ``SECTIONS``.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import importlib
 import math
 import os
 import re
+import tomllib
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -41,7 +43,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
-import tomllib
 from propid.core.errors import ConfigError
 
 T = TypeVar("T")
@@ -192,14 +193,14 @@ SECTIONS: dict[str, type | str | None] = {
     "common": CommonConfig,
     "controller": ControllerConfig,
     "decimator": DecimatorServiceConfig,
-    "segmenter": None,
+    "segmenter": "propid.services.segmenter:Config",
     "recorder": "propid.services.recorder:Config",
     "replay": "propid.services.replay:Config",
-    "identify": None,
-    "query": None,
-    "status": None,
-    "up": None,
-    "demo": None,
+    "identify": "propid.services.identify_cmd:Config",
+    "query": "propid.services.query:Config",
+    "status": "propid.services.status:Config",
+    "up": "propid.services.up:Config",
+    "demo": "propid.services.demo:Config",
 }
 
 
@@ -358,6 +359,8 @@ def _type_name(tp: Any) -> str:
         return "true or false"
     if tp is str:
         return "a string"
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return " or ".join(repr(m.value) for m in tp)
     return getattr(tp, "__name__", str(tp))
 
 
@@ -413,6 +416,13 @@ def _coerce(key: str, tp: Any, value: Any) -> Any:
         if isinstance(value, str):
             return value
         raise bad
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        if isinstance(value, tp):
+            return value
+        for member in tp:
+            if value == member.value or value == member.name:
+                return member
+        raise ConfigError(key, " or ".join(repr(m.value) for m in tp), value)
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value

@@ -35,7 +35,7 @@ TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
     ("teleop/sample", "sample"),
     ("sim/truth", "truth_block"),
     ("ident/state", "segmenter_state"),
-    ("ident/estimates", "estimates"),
+    ("ident/estimates", "estimates_message"),
     ("ident/events", "event"),
     ("health/*", "health"),
     ("health", "health"),

@@ -118,8 +118,11 @@ def test_bad_files(tmp_path: Path) -> None:
         cfg.load_common(_write(tmp_path, "rig = 1\n"), env={})
 
 
-def test_reserved_sections_pass_until_registered(tmp_path: Path) -> None:
-    p = _write(tmp_path, "[up]\nanything = 1\n")
+def test_reserved_sections_pass_until_registered(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(cfg.SECTIONS, "reserved_later", None)
+    p = _write(tmp_path, "[reserved_later]\nanything = 1\n")
     assert cfg.load_common(p, env={}) == CommonConfig()
 
 

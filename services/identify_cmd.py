@@ -1,0 +1,191 @@
+"""``propid identify FILE… [--json] [--source sample|raw]``: the identification core run
+in-process over an archive.
+
+The archive's 50 Hz samples (recorded, or the raw blocks re-decimated) are split into trials
+exactly as the live segmenter service splits them (core/trials.py, ``trial_gap_s``), and each
+trial is identified by ``core.identify.identify`` (the live service's own code), so the
+estimates equal the live run's. Output (``--json``: one JSON object)::
+
+    {"estimates": {KEY: {"value", "std", "n", "subtask", "attempts"}},   # last trial
+     "truth": {KEY: V},            # only when the archive has sim/truth
+     "files": [...], "n_samples": N, "bad_input": {...}, "n_trials": T,
+     "trials": [{"trial", "start_ns", "n_samples", "estimates", "bad_input"}, ...]}  # T > 1
+
+Without ``--json``: a table (mm, slope) of the last trial against the truth. A progress bar
+goes to stderr for long archives (total from ``archive.count_messages``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TextIO
+
+from propid.core.acceptance import SegmenterConfig
+from propid.core.errors import ConfigError
+from propid.core.identify import identify
+from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.task import load_task
+from propid.core.trials import split_trials
+
+from .config import register_section
+
+#: Archives with at least this many messages get a progress bar (unless ``progress`` is off).
+PROGRESS_MIN_MESSAGES = 20_000
+
+
+@dataclass
+class Config:
+    """``[identify]``: ``files`` (MCAP files or folders), ``json`` output, ``source``
+    "sample" (recorded samples) or "raw" (re-decimated raw blocks), ``rig`` (one rig's keys;
+    "" = any), ``trial_gap_s`` and ``task_file`` and ``core`` as the segmenter service's
+    (keep them equal to get the live results), ``progress`` "auto" | "on" | "off"."""
+
+    files: list[str] = field(default_factory=list)
+    json: bool = False
+    source: Literal["sample", "raw"] = "sample"
+    rig: str = ""
+    trial_gap_s: float = 0.5
+    task_file: str = ""
+    core: SegmenterConfig = field(default_factory=SegmenterConfig)
+    progress: Literal["auto", "on", "off"] = "auto"
+
+    def __post_init__(self) -> None:
+        if self.source not in ("sample", "raw"):
+            raise ConfigError("identify.source", "'sample' or 'raw'", self.source)
+        if not (
+            isinstance(self.trial_gap_s, int | float)
+            and math.isfinite(self.trial_gap_s)
+            and self.trial_gap_s > 0
+        ):
+            raise ConfigError("identify.trial_gap_s", "a positive number (s)", self.trial_gap_s)
+
+
+register_section("identify", Config)
+
+
+class _Progress:
+    """A one-line progress bar on ``stream`` (``\\r``-rewritten), shown only when enabled."""
+
+    def __init__(self, total: int | None, stream: TextIO, enabled: bool) -> None:
+        self.total = total
+        self.stream = stream
+        self.enabled = enabled
+        self._shown = -1
+
+    def __call__(self, n: int) -> None:
+        if not self.enabled:
+            return
+        if self.total:
+            pct = min(100, int(100 * n / self.total))
+            if pct == self._shown:
+                return
+            self._shown = pct
+            bar = "#" * (pct // 4)
+            self.stream.write(f"\ridentify [{bar:<25}] {pct:3d}% ({n}/{self.total} messages)")
+        else:
+            self.stream.write(f"\ridentify: {n} messages")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled and self._shown >= 0 or (self.enabled and not self.total):
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run_identify(
+    files: Iterable[str | Path],
+    *,
+    source: Literal["sample", "raw"] = "sample",
+    rig: str | None = None,
+    trial_gap_s: float = 0.5,
+    task_file: str = "",
+    core: SegmenterConfig | None = None,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """The output object (module docstring) for an archive; raises ArchiveError when it
+    cannot be read."""
+    from .replay import samples_from_archive, truth_from_archive
+
+    paths = [str(f) for f in files]
+    task = load_task(task_file or None)
+    errors: list[str] = []
+    samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)
+    trials: list[dict[str, Any]] = []
+    last = None
+    for k, chunk in enumerate(split_trials(samples, int(round(trial_gap_s * 1e9)))):
+        last = identify(chunk, task, core)
+        trials.append(
+            {
+                "trial": k,
+                "start_ns": chunk[0].stamp_ns,
+                "n_samples": last.n_samples,
+                "estimates": last.estimates,
+                "bad_input": dict(last.bad_counts),
+            }
+        )
+    out: dict[str, Any] = {"estimates": last.estimates if last is not None else {}}
+    truth = truth_from_archive(paths, rig=rig or None)
+    if truth is not None:
+        out["truth"] = truth.as_properties()
+    out["files"] = paths
+    out["n_samples"] = sum(t["n_samples"] for t in trials)
+    out["n_trials"] = len(trials)
+    out["bad_input"] = trials[-1]["bad_input"] if trials else {}
+    out["undecodable"] = len(errors)
+    if len(trials) > 1:
+        out["trials"] = trials
+    return out
+
+
+def format_table(estimates: dict[str, Any], truth: dict[str, float] | None) -> str:
+    """Estimates (± std) against the truth: lengths in mm, the slope as is."""
+    lines = [f"{'property':<16} {'estimate':>10} {'± std':>8} {'truth':>10} {'error':>8}  unit"]
+    for k in PROPERTY_KEYS:
+        e = estimates.get(k)
+        scale, unit = (1e3, "mm") if k in LENGTH_KEYS else (1.0, "")
+        t = truth.get(k) if truth else None
+        est = f"{e['value'] * scale:10.3f}" if e else f"{'—':>10}"
+        std = f"{e['std'] * scale:8.3f}" if e else f"{'':>8}"
+        tru = f"{t * scale:10.3f}" if t is not None else f"{'':>10}"
+        err = f"{(e['value'] - t) * scale:+8.3f}" if e and t is not None else f"{'':>8}"
+        lines.append(f"{k:<16} {est} {std} {tru} {err}  {unit}")
+    return "\n".join(lines)
+
+
+def main(config: Config) -> int:
+    """``propid identify``: 0 on success, 2 when no file is given or readable."""
+    from .archive import ArchiveError, count_messages
+
+    if not config.files:
+        print("propid identify: error: give at least one MCAP file or folder", file=sys.stderr)
+        return 2
+    try:
+        total = count_messages(config.files) if config.progress != "off" else None
+        enabled = config.progress == "on" or (
+            config.progress == "auto" and (total or 0) >= PROGRESS_MIN_MESSAGES
+        )
+        bar = _Progress(total, sys.stderr, enabled)
+        out = run_identify(
+            config.files,
+            source=config.source,
+            rig=config.rig,
+            trial_gap_s=config.trial_gap_s,
+            task_file=config.task_file,
+            core=config.core,
+            progress=bar,
+        )
+        bar.done()
+    except (ArchiveError, OSError) as e:
+        print(f"propid identify: error: {e}", file=sys.stderr)
+        return 2
+    if config.json:
+        print(json.dumps(out))
+    else:
+        print(f"{out['n_samples']} samples in {out['n_trials']} trial(s) from {out['files']}")
+        print(format_table(out["estimates"], out.get("truth")))
+    return 0

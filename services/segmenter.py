@@ -1,0 +1,305 @@
+"""Segmenter service: ``teleop/sample`` (50 Hz) → ``ident/state``, ``ident/estimates``,
+``ident/events``; queryables answering the current estimates, state and task.
+
+The Zenoh callback only enqueues (runtime.Inbox); a worker thread decodes each sample
+(``decode_sample_with_seq``: bad payloads are counted by kind, reported once, skipped; gaps
+and backward steps in ``seq`` are counted), splits trials (core/trials.py: a forward stamp
+jump of more than ``trial_gap_s`` starts a new trial, which resets the core Segmenter and
+emits a ``trial`` event), and steps the core Segmenter (core/segmenter.py):
+
+* ``ident/state``: ``SegmenterState.to_dict()`` of every sample, with ``seq`` (per
+  publisher), ``trial`` (index) and ``samples`` (sample payloads handled so far, bad ones
+  included), schemas/segmenter_state.schema.json;
+* ``ident/estimates``: on change, ``{"stamp_ns", "seq", "trial", "subtask", "estimates":
+  Estimates.to_dict()}`` (schemas/estimates_message.schema.json);
+* ``ident/events``: each ``Event.to_dict()`` with ``seq`` and ``trial``, and ``{"kind":
+  "trial", ...}`` at each trial start (schemas/event.schema.json).
+
+Queryables (session.Answerer, replying from our own thread): ``ident/estimates`` (the latest
+estimates message; before any sample: empty estimates, trial -1), ``ident/state`` (the
+latest state message), ``ident/task`` (``TaskDecomposition.to_dict()``). Memory is bounded
+over days: the core Segmenter is reset at each trial, the inbox is bounded.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+from propid.core.acceptance import SegmenterConfig
+from propid.core.errors import ConfigError, MessageError
+from propid.core.messages import decode_sample_with_seq, to_json
+from propid.core.segmenter import Segmenter
+from propid.core.task import TaskDecomposition, load_task
+from propid.core.trials import TrialSplitter
+
+from .config import CommonConfig, register_section
+from .health import Health, Snapshot
+from .runtime import BadInput, Inbox, LoopStats, Worker, install_stop_signals
+from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_publisher, key
+
+PROCESS = "segmenter"
+_log = logging.getLogger(f"propid.{PROCESS}")
+
+
+@dataclass
+class Config:
+    """``[segmenter]``: ``core`` is the core SegmenterConfig (``[segmenter.core]``, e.g.
+    ``--set segmenter.core.test_mode=chi2``); ``task_file`` a task TOML ("" = the packaged
+    peg-in-hole task); ``trial_gap_s`` the forward stamp jump (s of source time) that starts
+    a new trial (the controller leaves ≥ 1 s); ``queue_size`` bounds the callback → worker
+    queue (overflow counted as drops); ``details`` puts the per-hypothesis records in the
+    published states."""
+
+    common: CommonConfig = field(default_factory=CommonConfig)
+    core: SegmenterConfig = field(default_factory=SegmenterConfig)
+    task_file: str = ""
+    trial_gap_s: float = 0.5
+    queue_size: int = 10_000
+    health_period_s: float = 1.0
+    details: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.trial_gap_s, int | float) and math.isfinite(self.trial_gap_s)):
+            raise ConfigError("segmenter.trial_gap_s", "a positive number (s)", self.trial_gap_s)
+        if self.trial_gap_s <= 0:
+            raise ConfigError("segmenter.trial_gap_s", "a positive number (s)", self.trial_gap_s)
+        if not isinstance(self.queue_size, int) or self.queue_size < 1:
+            raise ConfigError("segmenter.queue_size", "an integer >= 1", self.queue_size)
+        if not (math.isfinite(self.health_period_s) and self.health_period_s > 0):
+            raise ConfigError(
+                "segmenter.health_period_s", "a positive number (s)", self.health_period_s
+            )
+        if self.task_file:
+            try:
+                load_task(self.task_file)
+            except Exception as e:  # noqa: BLE001 - named in the config error
+                raise ConfigError("segmenter.task_file", "a valid task TOML file", str(e)) from None
+
+    @property
+    def gap_ns(self) -> int:
+        return int(round(self.trial_gap_s * 1e9))
+
+    def task(self) -> TaskDecomposition:
+        return load_task(self.task_file or None)
+
+
+register_section("segmenter", Config)
+
+
+def estimates_message(
+    estimates: dict[str, Any], stamp_ns: int, seq: int, trial: int, subtask: int
+) -> dict[str, Any]:
+    """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json)."""
+    return {
+        "stamp_ns": stamp_ns,
+        "seq": seq,
+        "trial": trial,
+        "subtask": subtask,
+        "estimates": estimates,
+    }
+
+
+class SegmenterService:
+    """The wiring, separate from ``main`` so tests can drive it in-process (``handle``)."""
+
+    def __init__(self, config: Config, session: zenoh.Session) -> None:
+        self.config = config
+        self.session = session
+        self.task = config.task()
+        self.segmenter = Segmenter(self.task, config.core, details=config.details)
+        self.splitter = TrialSplitter(config.gap_ns)
+        self.inbox = Inbox(config.queue_size)
+        self.bad = BadInput(_log)
+        self.loop = LoopStats()
+        self.samples = 0  # payloads handled (bad ones included)
+        self.rejected = 0  # decoded samples the core skipped (bad input)
+        self.rejected_by_reason: dict[str, int] = {}
+        self.seq_gaps = 0
+        self.seq_backwards = 0
+        self.publish_errors = 0
+        self.published = {"state": 0, "estimates": 0, "events": 0}
+        self.trial = -1
+        self._last_seq: int | None = None
+        self._seq = {"state": 0, "estimates": 0, "events": 0}
+        rig = config.common.rig
+        self._pubs = {
+            "state": declare_publisher(session, key(rig, STATE)),
+            "estimates": declare_publisher(session, key(rig, ESTIMATES)),
+            "events": declare_publisher(session, key(rig, EVENTS)),
+        }
+        self._state_bytes: bytes | None = None
+        self._est_bytes: bytes = to_json(estimates_message({}, 0, 0, -1, 1))
+        self._task_bytes = to_json(self.task.to_dict())
+        self._answerers = [
+            Answerer(session, key(rig, ESTIMATES), lambda: self._est_bytes),
+            Answerer(session, key(rig, STATE), lambda: self._state_bytes),
+            Answerer(session, key(rig, TASK), lambda: self._task_bytes),
+        ]
+        self._sub: zenoh.Subscriber | None = session.declare_subscriber(
+            key(rig, SAMPLE), self.inbox
+        )
+
+    # -- per message ----------------------------------------------------------------------
+
+    def handle(self, payload: bytes) -> None:
+        """Decode one sample payload, step the segmenter, publish what it produced."""
+        t = time.perf_counter()
+        self.samples += 1
+        try:
+            sample, seq = decode_sample_with_seq(payload)
+        except MessageError as e:
+            self.bad.report("bad_sample", str(e))
+            return
+        self._count_seq(seq)
+        if self.splitter.update(sample):
+            self._new_trial(sample.stamp_ns)
+        state = self.segmenter.update(sample)
+        if state.skipped:
+            self.rejected += 1
+            reason = state.skip_reason or "?"
+            self.rejected_by_reason[reason] = self.rejected_by_reason.get(reason, 0) + 1
+            self.bad.report("rejected_sample", reason)
+        state.seq = self._seq["state"]
+        d = state.to_dict()
+        d["trial"] = self.trial
+        d["samples"] = self.samples
+        data = to_json(d)
+        self._state_bytes = data
+        self._put("state", data)
+        for ev in state.events:
+            self._event(ev.to_dict())
+        if state.estimates_changed:
+            msg = estimates_message(
+                self.segmenter.estimates().to_dict(),
+                state.stamp_ns,
+                self._seq["estimates"],
+                self.trial,
+                state.subtask,
+            )
+            data = to_json(msg)
+            self._est_bytes = data
+            self._put("estimates", data)
+        self.loop.add(time.perf_counter() - t)
+
+    def _count_seq(self, seq: int) -> None:
+        last = self._last_seq
+        if last is not None:
+            if seq > last + 1:
+                self.seq_gaps += seq - last - 1
+            elif seq <= last:
+                self.seq_backwards += 1
+        self._last_seq = seq
+
+    def _new_trial(self, stamp_ns: int) -> None:
+        if self.trial >= 0:
+            self.segmenter.reset()
+        self.trial += 1
+        first = self.task.subtasks[0]
+        self._est_bytes = to_json(estimates_message({}, stamp_ns, 0, self.trial, 1))
+        self._event(
+            {
+                "kind": "trial",
+                "subtask": first.index,
+                "name": first.name,
+                "stamp_ns": stamp_ns,
+                "detected_ns": stamp_ns,
+                "attempt": 1,
+                "reason": f"trial {self.trial} begins",
+            }
+        )
+        _log.info("trial %d begins at %.3f s", self.trial, stamp_ns * 1e-9)
+
+    def _event(self, d: dict[str, Any]) -> None:
+        d["seq"] = self._seq["events"]
+        d["trial"] = self.trial
+        self._put("events", to_json(d))
+
+    def _put(self, what: str, data: bytes) -> None:
+        self._seq[what] += 1
+        try:
+            self._pubs[what].put(data)
+            self.published[what] += 1
+        except zenoh.ZError as e:
+            self.publish_errors += 1
+            self.bad.report("publish", str(e))
+
+    # -- loop, health, shutdown -----------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Worker loop: drain the inbox until ``stop``; then what is still queued."""
+        while not stop.is_set():
+            item = self.inbox.get(timeout=0.1)
+            if item is not None:
+                self.handle(item.payload)
+        self._unsubscribe()
+        while (item := self.inbox.get(timeout=0)) is not None:
+            self.handle(item.payload)
+
+    def snapshot(self) -> Snapshot:
+        counts = {
+            "received": self.inbox.received,
+            "dropped": self.inbox.drops,
+            "queued": self.inbox.qsize(),
+            "samples": self.samples,
+            "trials": self.trial + 1,
+            "rejected": self.rejected,
+            "seq_gaps": self.seq_gaps,
+            "seq_backwards": self.seq_backwards,
+            "publish_errors": self.publish_errors,
+            **{f"published_{k}": v for k, v in self.published.items()},
+            **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
+            **self.bad.snapshot(),
+        }
+        return Snapshot(
+            counts=counts,
+            timing=self.loop.summary("sample"),
+            last_error=self.bad.last_error,
+            status="degraded" if self.inbox.drops or self.publish_errors else "ok",
+        )
+
+    def _unsubscribe(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+
+    def close(self) -> None:
+        self._unsubscribe()
+        for a in self._answerers:
+            a.stop()
+        for p in self._pubs.values():
+            p.undeclare()
+
+
+def main(config: Config, session: zenoh.Session, stop: threading.Event | None = None) -> int:
+    """``propid segmenter``: run until SIGINT/SIGTERM (or ``stop``). Prints one JSON line
+    ``{"segmenter": counts}``; returns 0, 1 if the worker crashed or samples were dropped."""
+    stop = stop or threading.Event()
+    restore = install_stop_signals(stop)
+    svc = SegmenterService(config, session)
+    worker = Worker("segmenter", svc.run, stop)
+    health = Health(session, config.common.rig, PROCESS, svc.snapshot, config.health_period_s)
+    try:
+        health.start()
+        worker.start()
+        _log.info(
+            "segmenting %s (task %s, %s mode)",
+            key(config.common.rig, SAMPLE),
+            svc.task.name,
+            config.core.test_mode.value,
+        )
+        stop.wait()
+        worker.join(timeout=10)
+    finally:
+        stop.set()
+        health.stop()
+        svc.close()
+        restore()
+    print(json.dumps({PROCESS: svc.snapshot().counts}), flush=True)
+    return 1 if worker.error is not None or svc.inbox.drops else 0
