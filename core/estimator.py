@@ -275,10 +275,12 @@ def pool(
 def combined_values(
     task: TaskDecomposition,
     accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
+    memo: dict[tuple[int, Contact], tuple[Any, tuple[float, ...] | None]] | None = None,
 ) -> dict[str, float]:
     """Property values only (no uncertainty), fast: each (subtask, contact) uses its latest
     attempt that can be solved (never a blind merge of attempts). For substitution during
-    segmentation; :func:`combine` gives the reported, consistency-pooled estimates."""
+    segmentation; :func:`combine` gives the reported, consistency-pooled estimates.
+    ``memo`` (a dict kept by the caller) skips re-solving unchanged accumulators."""
     val: dict[str, float] = {}
     for spec in task.subtasks:
         for c in spec.fitted:
@@ -287,11 +289,19 @@ def combined_values(
             if not accs or any(k not in val for k in model.needs):
                 continue
             q = tuple(val[k] for k in model.needs)
-            theta = None
-            for acc in reversed(accs):
-                theta = acc.theta(q)
-                if theta is not None:
-                    break
+            key = (spec.index, c)
+            stamp = (len(accs), accs[-1], accs[-1].n, q)  # the object itself: no id reuse
+            hit = memo.get(key) if memo is not None else None
+            if hit is not None and hit[0] == stamp:
+                theta = hit[1]
+            else:
+                theta = None
+                for acc in reversed(accs):
+                    theta = acc.theta(q)
+                    if theta is not None:
+                        break
+                if memo is not None:
+                    memo[key] = (stamp, theta)
             if theta is None:
                 continue
             assert model.to_props is not None

@@ -448,6 +448,7 @@ class Segmenter:
         self._retrying = False
         self._known_key: tuple[int, int, int] | None = None
         self._known_val: dict[str, float] = {}
+        self._memo: dict = {}
         self._acc: dict[tuple[int, Contact], list[LSAccumulator]] = {}
         self._cur_acc: list[tuple[ContactModel, LSAccumulator]] = []
         self._last_added = -1
@@ -800,7 +801,7 @@ class Segmenter:
         sample)."""
         key = (self._k, self._cur, self._attempt)
         if self._known_key != key:
-            self._known_val = combined_values(self.task, self._acc)
+            self._known_val = combined_values(self.task, self._acc, self._memo)
             self._known_key = key
         return self._known_val
 
