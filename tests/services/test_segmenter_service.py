@@ -1,0 +1,234 @@
+"""services/segmenter.py: the segmenter service in-process over a real Zenoh session.
+
+Every message it publishes is validated against its schema; its estimates equal the offline
+``identify`` of the same samples; trials reset it; malformed payloads are counted and leave the
+estimates unchanged; queryables answer estimates, state and task.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import jsonschema
+import pytest
+from propid.core.acceptance import SegmenterConfig, TestMode
+from propid.core.decimate import Decimator
+from propid.core.errors import ConfigError
+from propid.core.identify import identify
+from propid.core.messages import encode_sample, sample_to_dict
+from propid.core.sim.trial import TrialConfig, run_trial
+from propid.core.task import load_task
+from propid.schemas import load_schema
+from propid.services import config as cfgmod
+from propid.services.runtime import Worker
+from propid.services.segmenter import Config, SegmenterService
+from propid.services.session import key, query
+
+SCHEMAS = {
+    "ident/state": "segmenter_state",
+    "ident/estimates": "estimates_message",
+    "ident/events": "event",
+}
+
+
+@pytest.fixture(scope="module")
+def samples() -> list[Any]:
+    dec = Decimator()
+    out: list[Any] = []
+    for raw, _truth in run_trial(TrialConfig(seed=0)):
+        out.extend(dec.update(raw))
+    return out
+
+
+def assert_same_estimates(a: dict[str, Any], b: dict[str, Any], tol: float = 1e-9) -> None:
+    """Equal keys, counts and subtasks; values and stds equal to ``tol`` (the live service
+    builds full states, identify takes the fast path: same decisions, rounding may differ)."""
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert {f: a[k][f] for f in a[k] if f not in ("value", "std")} == {
+            f: b[k][f] for f in b[k] if f not in ("value", "std")
+        }, k
+        assert abs(a[k]["value"] - b[k]["value"]) <= tol, (k, a[k], b[k])
+        assert abs(a[k]["std"] - b[k]["std"]) <= tol, (k, a[k], b[k])
+
+
+def _payloads(samples: list[Any], seq0: int = 0) -> list[bytes]:
+    return [encode_sample(s, seq0 + i) for i, s in enumerate(samples)]
+
+
+def _validator(name: str) -> jsonschema.protocols.Validator:
+    schema = load_schema(name)
+    cls = jsonschema.validators.validator_for(schema)
+    return cls(schema)
+
+
+def _feed(svc: SegmenterService, payloads: list[bytes]) -> None:
+    for p in payloads:
+        svc.handle(p)
+
+
+def test_messages_match_schemas_and_estimates_equal_offline(
+    samples: list[Any], common_config, zsession, collect: Callable[..., Any]
+) -> None:
+    rig = common_config.rig
+    got = collect(zsession, key(rig, "ident/**"))
+    svc = SegmenterService(Config(common=common_config), zsession)
+    try:
+        _feed(svc, _payloads(samples))
+        total = sum(svc.published.values())
+        items = got.wait(total, timeout=30)
+        validators = {k: _validator(v) for k, v in SCHEMAS.items()}
+        by_topic: dict[str, list[dict[str, Any]]] = {k: [] for k in SCHEMAS}
+        for k, payload in items:
+            rel = k.split("/", 2)[2]
+            msg = json.loads(payload)
+            validators[rel].validate(msg)
+            by_topic[rel].append(msg)
+        assert len(by_topic["ident/state"]) == len(samples)
+        assert [m["seq"] for m in by_topic["ident/state"]] == list(range(len(samples)))
+        assert [m["stamp_ns"] for m in by_topic["ident/state"]] == [s.stamp_ns for s in samples]
+        assert by_topic["ident/events"][0]["kind"] == "trial"
+        assert all(m["trial"] == 0 for m in by_topic["ident/estimates"])
+        offline = identify(samples)
+        assert_same_estimates(by_topic["ident/estimates"][-1]["estimates"], offline.estimates)
+        live_events = [m for m in by_topic["ident/events"] if m["kind"] != "trial"]
+        assert [{k: v for k, v in m.items() if k not in ("seq", "trial")} for m in live_events] == [
+            e.to_dict() for e in offline.events
+        ]
+        # queryables: the current estimates, state and task
+        (_, est), *_ = query(zsession, key(rig, "ident/estimates"))
+        assert_same_estimates(json.loads(est)["estimates"], offline.estimates)
+        (_, st), *_ = query(zsession, key(rig, "ident/state"))
+        assert json.loads(st)["stamp_ns"] == samples[-1].stamp_ns
+        assert json.loads(st)["samples"] == len(samples)
+        (_, task), *_ = query(zsession, key(rig, "ident/task"))
+        assert json.loads(task) == load_task(None).to_dict()
+        jsonschema.validate(json.loads(task), load_schema("task"))
+        snap = svc.snapshot()
+        assert snap.counts["samples"] == len(samples) and snap.counts["trials"] == 1
+        assert snap.counts["seq_gaps"] == 0 and snap.counts["rejected"] == 0
+    finally:
+        svc.close()
+
+
+def test_each_trial_resets_and_memory_stays_bounded(
+    samples: list[Any], common_config, zsession
+) -> None:
+    svc = SegmenterService(Config(common=common_config), zsession)
+    try:
+        span = samples[-1].stamp_ns - samples[0].stamp_ns
+        one = identify(samples)
+        seq = 0
+        for k in range(3):  # three trials, each 1 s after the previous one's end
+            shift = k * (span + 1_000_000_000)
+            trial = [replace(s, stamp_ns=s.stamp_ns + shift) for s in samples]
+            _feed(svc, _payloads(trial, seq))
+            seq += len(trial)
+            assert svc.trial == k
+            assert_same_estimates(svc.segmenter.estimates().to_dict(), identify(trial).estimates)
+            assert len(svc.segmenter.intervals()) == len(one.intervals)
+        assert svc.snapshot().counts["trials"] == 3
+        assert svc.snapshot().counts["seq_gaps"] == 0
+    finally:
+        svc.close()
+
+
+def _malformed(samples: list[Any]) -> list[bytes]:
+    good = sample_to_dict(samples[10], 10)
+    nan = json.dumps(good).replace(str(good["fx"]), "NaN", 1).encode()
+    assert b"NaN" in nan
+    old = dict(good, stamp_ns=samples[0].stamp_ns, seq=11)  # out of order (earlier stamp)
+    dup = dict(good, seq=12)  # same stamp again
+    return [
+        b"\x00not json at all",
+        b'{"stamp_ns": 1, "seq": 0}',  # schema-invalid: fields missing
+        json.dumps(dict(good, x="left")).encode(),  # schema-invalid: wrong type
+        nan,
+        b'{"pad": "' + b"x" * (17 * 2**20) + b'"}',  # huge
+        b"[1, 2, 3]",
+        json.dumps(old).encode(),
+        json.dumps(dup).encode(),
+    ]
+
+
+def test_malformed_payloads_are_counted_and_change_nothing(
+    samples: list[Any], common_config, zsession
+) -> None:
+    svc = SegmenterService(Config(common=common_config), zsession)
+    try:
+        payloads = _payloads(samples)
+        bad = _malformed(samples)
+        mixed = payloads[:300] + bad + payloads[300:]
+        _feed(svc, mixed)
+        assert_same_estimates(svc.segmenter.estimates().to_dict(), identify(samples).estimates)
+        counts = svc.snapshot().counts
+        assert counts["bad_sample"] == 6  # not JSON, 2 schema-invalid, NaN, huge, not an object
+        assert counts["rejected"] == 2  # the out-of-order and the duplicated stamp
+        assert counts["samples"] == len(mixed)
+        assert counts["seq_backwards"] == 1  # seq 11 after 299 (then 12, then 300: a gap)
+        assert counts["seq_gaps"] == 300 - 12 - 1
+        assert svc.trial == 0
+    finally:
+        svc.close()
+
+
+def test_subscription_path_with_worker_thread(
+    samples: list[Any], common_config, zenoh_session_factory, wait_until
+) -> None:
+    """Samples published by another session go through the Inbox and the worker."""
+    pub_session = zenoh_session_factory()
+    svc_session = zenoh_session_factory()
+    svc = SegmenterService(Config(common=common_config), svc_session)
+    stop = threading.Event()
+    worker = Worker("seg", svc.run, stop)
+    worker.start()
+    pub = pub_session.declare_publisher(key(common_config.rig, "teleop/sample"))
+    try:
+        wait_until(lambda: pub.matching_status.matching, timeout=10, message="no subscriber")
+        for p in _payloads(samples[:200]):
+            pub.put(p)
+        pub.put(b"garbage")
+        wait_until(lambda: svc.samples == 201, timeout=20, message="not all handled")
+    finally:
+        stop.set()
+        worker.join(10)
+        pub.undeclare()
+        svc.close()
+    assert worker.error is None
+    assert svc.snapshot().counts["bad_sample"] == 1
+    assert_same_estimates(svc.segmenter.estimates().to_dict(), identify(samples[:200]).estimates)
+
+
+def test_config_nests_the_core_config_and_names_bad_keys(tmp_path) -> None:
+    c = cfgmod.load(
+        Config,
+        "segmenter",
+        env={},
+        sets=[
+            "segmenter.core.test_mode=chi2",
+            "segmenter.core.false_accept_prob=0.001",
+            "segmenter.core.commit_lag=none",
+            "segmenter.trial_gap_s=0.25",
+        ],
+    )
+    assert c.core.test_mode is TestMode.CHI2
+    assert c.core.false_accept_prob == 0.001 and c.core.commit_lag is None
+    assert c.gap_ns == 250_000_000
+    assert c.core == replace(SegmenterConfig(), test_mode=TestMode.CHI2, false_accept_prob=0.001)
+    env = {"PROPID_SEGMENTER_CORE_WINDOW": "40"}
+    assert cfgmod.load(Config, "segmenter", env=env).core.window == 40
+    with pytest.raises(ConfigError) as e:
+        cfgmod.load(Config, "segmenter", env={}, sets=["segmenter.core.test_mode=bogus"])
+    assert e.value.key == "segmenter.core.test_mode"
+    with pytest.raises(ConfigError) as e:
+        cfgmod.load(Config, "segmenter", env={}, sets=["segmenter.trial_gap_s=0"])
+    assert "trial_gap_s" in str(e.value)
+    with pytest.raises(ConfigError):
+        Config(trial_gap_s=math.inf)
+    with pytest.raises(ConfigError):
+        Config(task_file=str(tmp_path / "missing.toml"))
