@@ -1,0 +1,119 @@
+"""``propid identify``: archives → per-trial estimates equal to the core's identify."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+from propid.core.decimate import Decimator
+from propid.core.identify import identify
+from propid.core.messages import encode_raw_block, encode_sample, encode_truth_block
+from propid.core.sim.trial import TrialConfig, run_trial
+from propid.services import cli
+from propid.services.identify_cmd import run_identify
+from propid.services.recorder import ArchiveWriter
+
+RIG = "rigA"
+
+
+@pytest.fixture(scope="module")
+def trial() -> dict[str, Any]:
+    dec = Decimator()
+    raws, truths, samples = [], [], []
+    for raw, truth in run_trial(TrialConfig(seed=0)):
+        raws.append(raw)
+        truths.append(truth)
+        samples.extend(dec.update(raw))
+    return {"raw": raws, "truth": truths, "samples": samples}
+
+
+def _write(path: Path, messages: list[tuple[str, bytes, int]]) -> Path:
+    with ArchiveWriter(path, RIG, start_ns=0) as w:
+        for topic, data, t in messages:
+            w.write(f"propid/{RIG}/{topic}", data, t)
+    return path
+
+
+@pytest.fixture(scope="module")
+def one_trial_archive(trial: dict[str, Any], tmp_path_factory) -> Path:
+    msgs: list[tuple[str, bytes, int]] = []
+    for raw, truth in zip(trial["raw"], trial["truth"], strict=True):
+        msgs.append(("teleop/raw", encode_raw_block(raw), raw.stamp_ns))
+        msgs.append(("sim/truth", encode_truth_block(truth), raw.stamp_ns))
+    for i, s in enumerate(trial["samples"]):
+        msgs.append(("teleop/sample", encode_sample(s, i), s.stamp_ns + 1))
+    msgs.sort(key=lambda m: m[2])
+    return _write(tmp_path_factory.mktemp("one"), msgs)
+
+
+def _shifted(samples: list[Any], k: int) -> list[Any]:
+    span = samples[-1].stamp_ns - samples[0].stamp_ns
+    return [replace(s, stamp_ns=s.stamp_ns + k * (span + 1_000_000_000)) for s in samples]
+
+
+def _same(a: dict[str, Any], b: dict[str, Any]) -> None:
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert a[k]["n"] == b[k]["n"]
+        assert abs(a[k]["value"] - b[k]["value"]) <= 1e-9
+        assert abs(a[k]["std"] - b[k]["std"]) <= 1e-9
+
+
+def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    rc = cli.main(["identify", *args])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_json_output_contract_and_sources(
+    trial: dict[str, Any], one_trial_archive: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    expected = identify(trial["samples"]).estimates
+    rc, out, _ = _run(capsys, str(one_trial_archive), "--json", "--progress", "off")
+    assert rc == 0
+    d = json.loads(out)  # exactly one JSON object
+    assert d["estimates"] == expected
+    assert d["truth"] == trial["truth"][0].geometry.as_properties()
+    assert d["n_samples"] == len(trial["samples"]) and d["n_trials"] == 1
+    assert "trials" not in d
+    rc, out, _ = _run(capsys, str(one_trial_archive), "--json", "--source", "raw")
+    assert rc == 0
+    _same(json.loads(out)["estimates"], expected)
+
+
+def test_several_trials_give_per_trial_results(
+    trial: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    trials = [_shifted(trial["samples"], k) for k in range(2)]
+    msgs = [
+        ("teleop/sample", encode_sample(s, i), s.stamp_ns)
+        for i, s in enumerate(s for t in trials for s in t)
+    ]
+    path = _write(tmp_path, msgs)
+    rc, out, err = _run(capsys, str(path), "--json", "--progress", "on")
+    assert rc == 0
+    d = json.loads(out)
+    assert d["n_trials"] == 2 and len(d["trials"]) == 2
+    for t, samples in zip(d["trials"], trials, strict=True):
+        assert t["estimates"] == identify(samples).estimates
+        assert t["start_ns"] == samples[0].stamp_ns and t["n_samples"] == len(samples)
+    assert d["estimates"] == d["trials"][-1]["estimates"]
+    assert "truth" not in d  # none recorded
+    assert "identify [" in err and "100%" in err  # the progress bar
+    direct = run_identify([path])
+    assert direct["trials"] == d["trials"]
+
+
+def test_table_and_errors(
+    one_trial_archive: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc, out, _ = _run(capsys, str(one_trial_archive))
+    assert rc == 0
+    assert "peg_width" in out and "truth" in out and "mm" in out
+    rc, _, err = _run(capsys)
+    assert rc == 2 and "at least one" in err
+    rc, _, err = _run(capsys, str(tmp_path / "nothing.mcap"))
+    assert rc == 2 and "error" in err
