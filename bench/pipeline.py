@@ -15,14 +15,21 @@ Prints one ``name: value`` line per figure (or one JSON object with ``--json``):
   fast as possible (``speed = "max"``) over Zenoh on loopback into a subscriber in another
   session; archive span / wall time until the subscriber had every message.
 
-Each figure is a function (``bench_recorder``, ``bench_replay``) so more can be added
-(e.g. the raw-block → segmenter-state latency) and all printed from one run.
+* ``latency_ms_p50`` / ``latency_ms_p99`` (and ``_max``): real decimator and segmenter
+  *processes* on loopback; ``--latency-seconds`` of a simulated trial's raw blocks published
+  at the nominal rate (100 blocks/s, paced); for each ``ident/state`` the wall time from the
+  publication of the raw block holding its sample (decimator delay included) to the state's
+  arrival in the bench's own session (the same clock: perf_counter). Target p99 ≤ 5 ms.
+
+Each figure is a function (``bench_recorder``, ``bench_replay``, ``bench_latency``) and all
+are printed from one run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -287,10 +294,121 @@ def bench_replay(seconds: float = 30.0) -> dict:
     }
 
 
+# ---------------------------------------------------------------------------- latency
+
+
+def _wait_alive(session: Any, rig: str, names: list[str], timeout: float) -> None:
+    from propid.services.health import list_alive
+
+    deadline = time.monotonic() + timeout
+    while not set(names) <= set(list_alive(session, rig, timeout_s=0.5)):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{names} not alive after {timeout} s")
+
+
+def bench_latency(seconds: float = 10.0, seed: int = 0) -> dict[str, Any]:
+    """Raw block publication → segmenter state arrival over real processes (module doc)."""
+    from propid.core.decimate import Decimator
+    from propid.core.sim.trial import TrialConfig, run_trial
+
+    blocks = []
+    for raw, _truth in run_trial(TrialConfig(seed=seed)):
+        blocks.append(raw)
+        if len(blocks) * raw.n * raw.period_ns >= seconds * 1e9:
+            break
+    payloads = [codec.encode_raw_block(b) for b in blocks]
+    starts = np.array([b.stamp_ns for b in blocks], dtype=np.int64)
+    period_s = blocks[0].n * blocks[0].period_ns * 1e-9
+    delay_ns = Decimator().delay_ns
+    dec = Decimator()
+    n_expected = sum(len(dec.update(b)) for b in blocks)
+    port = free_port()
+    rig = "benchlat"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PROPID_")}
+    env |= {"PROPID_COMMON_RIG": rig, "PROPID_COMMON_PORT": str(port)}
+    procs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        logs = []
+        for name in ("decimator", "segmenter"):
+            log = open(Path(tmp) / f"{name}.log", "wb")  # noqa: SIM115 - closed below
+            logs.append(log)
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "propid.services.cli", name],
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            )
+        own = CommonConfig(rig=rig, connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"])
+        arrivals: list[tuple[int, bytes]] = []
+        done = threading.Condition()
+
+        def on_state(sample: Any) -> None:
+            t = time.perf_counter_ns()
+            with done:
+                arrivals.append((t, sample.payload.to_bytes()))
+                done.notify_all()
+
+        try:
+            with open_session(own) as s:
+                sub = s.declare_subscriber(key(rig, "ident/state"), on_state)
+                _wait_alive(s, rig, ["decimator", "segmenter"], 30.0)
+                pub = declare_publisher(s, key(rig, "teleop/raw"))
+                deadline = time.monotonic() + 30
+                while not pub.matching_status.matching and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                sent = np.zeros(len(payloads), dtype=np.int64)
+                t0 = time.perf_counter()
+                for k, p in enumerate(payloads):
+                    due = t0 + k * period_s
+                    while (now := time.perf_counter()) < due:
+                        time.sleep(min(due - now, 0.002))
+                    sent[k] = time.perf_counter_ns()
+                    pub.put(p)
+                with done:
+                    done.wait_for(lambda: len(arrivals) >= n_expected, timeout=30)
+                sub.undeclare()
+                pub.undeclare()
+        finally:
+            for p in procs:
+                p.send_signal(signal.SIGTERM)
+            for p in procs:
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(5)
+            for log in logs:
+                log.close()
+    lat = []
+    for t, payload in arrivals:
+        stamp = json.loads(payload)["stamp_ns"]
+        k = int(np.searchsorted(starts, stamp + delay_ns, side="right")) - 1
+        if 0 <= k < len(sent):
+            lat.append((t - sent[k]) * 1e-6)
+    a = np.array(lat) if lat else np.array([np.nan])
+    return {
+        "states": len(arrivals),
+        "expected": n_expected,
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+    }
+
+
 # ---------------------------------------------------------------------------- main
 
 
-def figures(seconds: float, replay_seconds: float) -> Iterator[tuple[str, Any]]:
+def figures(
+    seconds: float, replay_seconds: float, latency_seconds: float = 10.0
+) -> Iterator[tuple[str, Any]]:
+    lat = bench_latency(latency_seconds)
+    yield "latency_ms_p50", round(lat["p50_ms"], 3)
+    yield "latency_ms_p99", round(lat["p99_ms"], 3)
+    yield "latency_ms_max", round(lat["max_ms"], 3)
+    yield "latency_states", f"{lat['states']}/{lat['expected']}"
     rec = bench_recorder(seconds, 10.0, paced=True)
     yield "recorder_msgs_per_s", round(rec["msgs_per_s"], 1)
     yield "recorder_mb_per_s", round(rec["mb_per_s"], 2)
@@ -311,10 +429,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="recorder run (wall s)")
     ap.add_argument("--replay-seconds", type=float, default=30.0, help="archive span (s)")
+    ap.add_argument("--latency-seconds", type=float, default=10.0, help="trial s, paced")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     out = {}
-    for name, value in figures(a.seconds, a.replay_seconds):
+    for name, value in figures(a.seconds, a.replay_seconds, a.latency_seconds):
         out[name] = value
         if not a.json:
             print(f"{name}: {value}", flush=True)
