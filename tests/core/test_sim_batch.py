@@ -1,8 +1,8 @@
 """Acceptance: over a batch of seeds the truth labels pass through the seven subtasks in order.
 
-The full batch of 40 randomised-geometry trials takes about a minute of CPU (≈1.2 s a trial);
-by default 10 seeds run. ``PROPID_SIM_SEEDS=40 pytest tests/core/test_sim_batch.py -s`` runs
-the acceptance batch and prints the count (needs ≥ 38 of 40).
+The acceptance batch is 40 randomised-geometry trials (about a minute of CPU, ≈1.2 s a trial),
+run by default; it prints the count (needs ≥ 38 of 40). ``PROPID_SIM_SEEDS=N`` runs another
+batch size (the need scales as N − N // 20).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 from propid.core.sim.trial import SimulatedTrial, TrialConfig
 from propid.core.sim.truth import subtasks_in_order
 
-N_SEEDS = int(os.environ.get("PROPID_SIM_SEEDS", "10"))
+N_SEEDS = int(os.environ.get("PROPID_SIM_SEEDS", "40"))
 
 
 def _labels(seed: int) -> np.ndarray:
