@@ -32,6 +32,7 @@ demo: install
 bench: install
 	$(BIN)/python bench/segmenter.py
 	$(BIN)/python bench/controller.py
+	$(BIN)/python bench/pipeline.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
