@@ -71,7 +71,7 @@ def _load_schema_bytes(name: str) -> bytes | None:
 
 def utc_stamp(ns: int) -> str:
     """``20261213T120000Z`` for a UTC epoch time in ns."""
-    t = _dt.datetime.fromtimestamp(ns / 1e9, tz=_dt.timezone.utc)
+    t = _dt.datetime.fromtimestamp(ns / 1e9, tz=_dt.UTC)
     return t.strftime("%Y%m%dT%H%M%SZ")
 
 
