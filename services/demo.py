@@ -29,6 +29,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -295,6 +296,8 @@ def run_demo(config: Config) -> dict[str, Any]:
     failed = [n for n, rc in rcs.items() if rc != 0]
     if failed:
         raise DemoError(f"{failed} stopped with errors:\n" + procs[failed[0]].tail())
+    if not config.keep_logs:
+        shutil.rmtree(logdir, ignore_errors=True)
     return {
         "estimates": estimates,
         "truth": truth,
@@ -317,7 +320,7 @@ def run_demo(config: Config) -> dict[str, Any]:
             | {"published": seg_out},
             "recorder": {k: rec_sum.get(k, rec.get(k)) for k in ("written", "drops")},
         },
-        "logs": str(logdir),
+        "logs": str(logdir) if config.keep_logs else "",
     }
 
 
