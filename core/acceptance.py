@@ -9,7 +9,11 @@
   move (spread ≥ ``min_spread``) — a pause is constant in any single unknown.
 - χ² test (beyond the paper): SS_res ≤ σ_n² χ²_{n−p}(1 − p_reject), residuals against the
   sensor noise level; it does not reward large motion as R² does.
-- Excitation: the column-scaled condition number of the window's Φ ≤ ``max_cond``.
+- Excitation: the column-scaled condition number of the window's Φ ≤ ``max_cond``; and of
+  a whole attempt's accepted rows ≤ ``attempt_max_cond`` before that attempt may decide an
+  estimate (estimator.pool). A retry's straight slide passes the windows' consistency test
+  (its rows lie on the table) but does not determine w, L: on simulated trials (seeds 0–39,
+  default decimator) rocked slides measured 670–1600, straight retry slides 9·10⁴–4·10⁶.
 - Residual test for a fully known contact: RMS residual ≤ ``residual_tol`` (both modes: the
   residual carries the known properties' estimation error as well as sensor noise).
 """
@@ -49,6 +53,7 @@ class SegmenterConfig:
     force_threshold: float = -0.2
     force_cutoff_hz: float = 5.0
     max_cond: float = 1.0e5
+    attempt_max_cond: float = 1.0e4
     min_spread: float = 0.0005
     spread_lever: float = 0.05
     residual_tol: float = 0.0005
@@ -88,6 +93,8 @@ class SegmenterConfig:
             raise bad("min_spread", "a non-negative length (m)")
         if not (self.max_cond >= 1.0):
             raise bad("max_cond", "a condition number ≥ 1")
+        if not (self.attempt_max_cond >= 1.0):
+            raise bad("attempt_max_cond", "a condition number ≥ 1")
         if not math.isfinite(self.force_threshold) or self.force_threshold >= 0.0:
             raise bad("force_threshold", "a negative force (N)")
         if not isinstance(self.test_mode, TestMode):

@@ -157,6 +157,26 @@ class LSAccumulator:
             x[i] = (z[i] - sum(ri[j] * x[j] for j in range(i + 1, p))) / rii
         return tuple(x)
 
+    def cond(self) -> float:
+        """2-norm condition number of the column-scaled factor R (= of the column-scaled Φ
+        over all rows, the window excitation measure of acceptance.py applied to the whole
+        attempt); inf when n ≤ p or a column is zero."""
+        if self.n <= self.p:
+            return math.inf
+        r = np.array(self.r)
+        norms = np.sqrt((r * r).sum(axis=0))
+        if not np.all(norms > 0.0):
+            return math.inf
+        with np.errstate(all="ignore"):
+            c = float(np.linalg.cond(r / norms))
+        return c if math.isfinite(c) else math.inf
+
+    def excited(self, max_cond: float) -> bool:
+        """The attempt's rows determine every parameter: ``cond() ≤ max_cond``. A straight,
+        unrocked slide (the paper's accidental slide) is not: sin θ and cos θ are then
+        almost constant, collinear with the intercept."""
+        return self.p <= 1 or self.cond() <= max_cond
+
     def merged(self, others: Sequence[LSAccumulator], q: Sequence[float]) -> LSAccumulator:
         """One accumulator over self's and others' rows, all moved to properties q (exact
         stacked least squares when τ is linear in q)."""
@@ -237,12 +257,19 @@ def _jac(f: Any, x: np.ndarray, *args: Any) -> np.ndarray:
 
 
 def pool(
-    attempts: Sequence[LSAccumulator], q: Sequence[float], consistency_prob: float
+    attempts: Sequence[LSAccumulator],
+    q: Sequence[float],
+    consistency_prob: float,
+    max_cond: float = math.inf,
 ) -> tuple[LSAccumulator | None, int, int]:
-    """Pool the attempts' accumulators that agree with the latest solvable one.
+    """Pool the attempts' accumulators that agree with the latest excited one.
 
-    Working back from the latest attempt, an earlier attempt is merged when its estimate is
-    consistent (Mahalanobis d² ≤ χ²_p quantile at 1 − consistency_prob), else dropped.
+    The reference is the latest attempt that is solvable and excited (``cond() ≤
+    max_cond``): an unexcited attempt (a straight slide) never decides the estimate on its
+    own. Every other attempt, earlier or later, is merged when its estimate is consistent
+    with the pool so far (Mahalanobis d² ≤ χ²_p quantile at 1 − consistency_prob; an
+    unexcited attempt's large covariance restricts the test to the directions its rows
+    determine), else dropped. No excited attempt: (None, 0, 0) — not identified.
     Returns (pooled, attempts pooled, attempts dropped).
     """
     usable = []
@@ -251,14 +278,16 @@ def pool(
             usable.append((acc, acc.solve(q)))
         except ValueError:
             continue
-    if not usable:
+    ref = next((i for i in range(len(usable) - 1, -1, -1) if usable[i][0].excited(max_cond)), None)
+    if ref is None:
         return None, 0, 0
-    pooled, (t1, c1, _) = usable[-1]
+    pooled, (t1, c1, _) = usable[ref]
     if len(usable) == 1:
         return pooled, pooled.attempts, 0
     dropped = 0
     limit = _chi2_limit(consistency_prob, pooled.p)
-    for acc, (t2, c2, _) in reversed(usable[:-1]):
+    others = list(reversed(usable[:ref])) + usable[ref + 1 :]
+    for acc, (t2, c2, _) in others:
         d = t1 - t2
         try:
             d2 = float(d @ np.linalg.solve(c1 + c2, d))
@@ -276,10 +305,12 @@ def combined_values(
     task: TaskDecomposition,
     accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
     memo: dict[tuple[int, Contact], tuple[Any, tuple[float, ...] | None]] | None = None,
+    max_cond: float = math.inf,
 ) -> dict[str, float]:
     """Property values only (no uncertainty), fast: each (subtask, contact) uses its latest
-    attempt that can be solved (never a blind merge of attempts). For substitution during
-    segmentation; :func:`combine` gives the reported, consistency-pooled estimates.
+    attempt that can be solved and is excited (``cond() ≤ max_cond``; never a blind merge of
+    attempts, never an unexcited straight slide). For substitution during segmentation;
+    :func:`combine` gives the reported, consistency-pooled estimates.
     ``memo`` (a dict kept by the caller) skips re-solving unchanged accumulators."""
     val: dict[str, float] = {}
     for spec in task.subtasks:
@@ -298,8 +329,9 @@ def combined_values(
                 theta = None
                 for acc in reversed(accs):
                     theta = acc.theta(q)
-                    if theta is not None:
+                    if theta is not None and acc.excited(max_cond):
                         break
+                    theta = None
                 if memo is not None:
                     memo[key] = (stamp, theta)
             if theta is None:
@@ -318,9 +350,11 @@ def combine(
     task: TaskDecomposition,
     accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
     consistency_prob: float = 1e-3,
+    max_cond: float = math.inf,
 ) -> Estimates:
     """All properties from the subtasks' accumulators, in task order, with substitution and
-    first-order propagation of the earlier estimates' uncertainty (MODEL.md, step 6)."""
+    first-order propagation of the earlier estimates' uncertainty (MODEL.md, step 6).
+    Attempts are pooled by :func:`pool` (an unexcited attempt never decides alone)."""
     val: dict[str, float] = {}
     sens: dict[str, dict[tuple[int, Contact], np.ndarray]] = {}
     cov_src: dict[tuple[int, Contact], np.ndarray] = {}
@@ -332,7 +366,7 @@ def combine(
             if not accs or any(k not in val for k in model.needs):
                 continue
             q = tuple(val[k] for k in model.needs)
-            pooled, used, dropped = pool(accs, q, consistency_prob)
+            pooled, used, dropped = pool(accs, q, consistency_prob, max_cond)
             out.dropped_attempts += dropped
             if pooled is None:
                 continue

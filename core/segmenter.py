@@ -474,7 +474,8 @@ class Segmenter:
     def estimates(self) -> Estimates:
         """The combined property estimates (SI) with std, over all accepted samples."""
         if self._est is None:
-            self._est = combine(self.task, self._acc, self.config.consistency_prob)
+            cfg = self.config
+            self._est = combine(self.task, self._acc, cfg.consistency_prob, cfg.attempt_max_cond)
             self._est.dropped_attempts += self._dropped
         return self._est
 
@@ -801,7 +802,9 @@ class Segmenter:
         sample)."""
         key = (self._k, self._cur, self._attempt)
         if self._known_key != key:
-            self._known_val = combined_values(self.task, self._acc, self._memo)
+            self._known_val = combined_values(
+                self.task, self._acc, self._memo, self.config.attempt_max_cond
+            )
             self._known_key = key
         return self._known_val
 
@@ -823,7 +826,8 @@ class Segmenter:
             if any(k not in known for k in m.needs):
                 continue
             q = tuple(known[k] for k in m.needs)
-            pooled, _used, dropped = pool(accs, q, self.config.consistency_prob)
+            cfg = self.config
+            pooled, _used, dropped = pool(accs, q, cfg.consistency_prob, cfg.attempt_max_cond)
             self._dropped += dropped
             if pooled is not None:
                 self._acc[key] = [pooled]

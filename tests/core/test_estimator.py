@@ -149,3 +149,44 @@ def test_combine_substitutes_and_propagates_uncertainty() -> None:
         1
     ]
     assert est.properties["hole_corner_x"].std > np.sqrt(own[0, 0])
+
+
+def test_unexcited_latest_attempt_never_decides() -> None:
+    """A straight slide (θ almost constant: sin θ, cos θ collinear with the intercept) as the
+    latest attempt: the earlier excited attempt is the reference; the straight one is merged
+    only when consistent, and never used alone (pool and combined_values)."""
+    from propid.core.estimator import combined_values
+    from propid.core.regressors import MODELS
+
+    rng = np.random.default_rng(7)
+    m, b, a_, b_ = 0.02, -0.08, 0.006, -0.05
+
+    def attempt(th_amp: float, n: int, bias: float = 0.0) -> LSAccumulator:
+        x = rng.uniform(-0.03, 0.0, n)
+        th = 0.6 + th_amp * np.sin(np.linspace(0, 6, n)) + 1e-4 * rng.normal(size=n)
+        phi = np.c_[x, np.ones(n), -np.sin(th), -np.cos(th)]
+        y = phi @ [m, b + bias, a_, b_] + 2e-5 * rng.normal(size=n)
+        acc = LSAccumulator(4)
+        _fill(acc, phi, y)
+        return acc
+
+    rocked, straight = attempt(0.09, 150), attempt(0.0, 40)
+    assert rocked.cond() < 1e4 < straight.cond()
+    assert rocked.excited(1e4) and not straight.excited(1e4)
+    pooled, used, dropped = pool([rocked, straight], (), 1e-3, max_cond=1e4)
+    assert pooled is not None and (used, dropped) == (2, 0)
+    theta, cov, _ = pooled.solve()
+    assert np.all(np.abs(theta - [m, b, a_, b_]) <= 4 * np.sqrt(np.diag(cov)))
+    # inconsistent straight slide (off by 2 mm): dropped, the rocked attempt stands
+    off = attempt(0.0, 40, bias=0.002)
+    pooled, used, dropped = pool([rocked, off], (), 1e-3, max_cond=1e4)
+    assert (used, dropped) == (1, 1)
+    assert np.allclose(pooled.solve()[0], rocked.solve()[0], rtol=0, atol=0)
+    # only unexcited attempts: not identified
+    assert pool([straight], (), 1e-3, max_cond=1e4) == (None, 0, 0)
+    task = load_task(None)
+    key = (2, Contact.CORNER_ON_TABLE)
+    assert MODELS[key[1]].n_params == 4
+    vals = combined_values(task, {key: [rocked, straight]}, max_cond=1e4)
+    assert vals["table_offset"] == pytest.approx(rocked.theta()[1], abs=1e-15)
+    assert "table_offset" not in combined_values(task, {key: [straight]}, max_cond=1e4)
