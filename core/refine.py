@@ -38,8 +38,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .errors import ConfigError
-from .properties import Contact
-from .regressors import _lowest_corner, hole_width, rho_j
+from .properties import PROPERTY_KEYS, Contact
+from .regressors import hole_width, rho_j
 from .task import TaskDecomposition, load_task
 
 #: Parameter vector order (property keys).
@@ -75,7 +75,9 @@ class RefineConfig:
     segmenter's (samples); ``compliance`` (m/N) and ``angular_compliance`` (rad/(N·m)): arm
     compliance compensation, the tip taken at X − c·fx, Y − c·fy, θ − c_θ·τ (the encoders
     lag the tip by the contact force over the arm stiffness, and the controller output
-    balances the contact force); 0 = off."""
+    balances the contact force); 0 = off (the default: a lab sets its arm's calibrated
+    values; core/refiner.py ``sim_arm_compliance`` gives the simulated arm's);
+    ``max_samples``: the stepped recorder's bound (core/refiner.py; oldest dropped)."""
 
     # 3σ × 6 passes against 4σ × 3 on 30 simulated trials (seeds 0-29, compliance
     # compensated): ±2σ coverage ≥ 0.96 (was 0.88-0.97), p95 |error| ≤ 0.24 mm (was ≤ 0.81)
@@ -88,8 +90,11 @@ class RefineConfig:
     compliance: float = 0.0
     angular_compliance: float = 0.0
     std_floor: float = 1.0e-5
+    max_samples: int = 360_000  # 2 h at 50 Hz (core/refiner.py Refiner; ≈ 68 B/sample)
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.max_samples, int) and self.max_samples >= 1):
+            raise ConfigError("refine.max_samples", "an integer ≥ 1 (samples)", self.max_samples)
         for key in ("compliance", "angular_compliance", "std_floor"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -115,7 +120,9 @@ class RefineResult:
     """Refined ``estimates`` {KEY: {"value", "std", "n"}} (SI); ``counts`` accepted samples
     per contact used (after trimming); ``sigma`` per contact residual RMS (m);
     ``inflation`` f_c per contact; ``cost`` the final weighted cost; ``ok`` False when
-    there was nothing to refine (then estimates is empty)."""
+    there was nothing to refine (then estimates is empty), with the reason in ``message``;
+    ``n_samples`` good samples the recorder held and ``dropped`` the oldest it dropped
+    (core/refiner.py; 0 from :func:`refine`)."""
 
     estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
@@ -124,6 +131,59 @@ class RefineResult:
     cost: float = math.nan
     ok: bool = False
     message: str = ""
+    n_samples: int = 0
+    dropped: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: ``{"estimates": {KEY: {"value", "std", "n"}}`` (SI) and the status
+        fields ``ok``, ``message``, ``counts``, ``sigma`` (m), ``inflation``, ``cost`` (None
+        when not finite), ``n_samples``, ``dropped``."""
+        return {
+            "estimates": {k: dict(v) for k, v in self.estimates.items()},
+            "ok": self.ok,
+            "message": self.message,
+            "counts": dict(self.counts),
+            "sigma": dict(self.sigma),
+            "inflation": dict(self.inflation),
+            "cost": self.cost if math.isfinite(self.cost) else None,
+            "n_samples": self.n_samples,
+            "dropped": self.dropped,
+        }
+
+
+def final_estimates(
+    chained: Mapping[str, Mapping[str, Any]], refined: RefineResult
+) -> dict[str, dict[str, Any]]:
+    """The estimates the live system publishes: per key, the refined entry where the
+    refinement succeeded for it (``refined.ok`` and a finite value and std ≥ 0), else the
+    chained one (``IdentifyResult.estimates`` / ``Estimates.to_dict()``), so a key the
+    segmenter identified is never lost. Entries are ``{"value", "std", "n", "source"}``
+    (SI; source ``"refined"`` or ``"chained"``) plus the chained entry's other fields
+    (subtask, attempts); key order: PROPERTY_KEYS, then any others."""
+    out: dict[str, dict[str, Any]] = {}
+    ref = refined.estimates if refined.ok else {}
+    keys = [k for k in PROPERTY_KEYS if k in chained or k in ref]
+    keys += [k for k in (*chained, *ref) if k not in keys]
+    for k in dict.fromkeys(keys):
+        r = ref.get(k)
+        base = dict(chained.get(k, {}))
+        if r is not None and _finite_entry(r):
+            base.update(value=float(r["value"]), std=float(r["std"]), n=int(r["n"]))
+            base["source"] = "refined"
+        elif k in chained:
+            base["source"] = "chained"
+        else:
+            continue
+        out[k] = base
+    return out
+
+
+def _finite_entry(e: Mapping[str, Any]) -> bool:
+    v, s = e.get("value"), e.get("std")
+    try:
+        return math.isfinite(float(v)) and math.isfinite(float(s)) and float(s) >= 0.0  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
 
 
 # ----------------------------------------------------------------------- accepted samples
@@ -178,9 +238,22 @@ def _residuals(contact: Contact, p: Mapping[str, float], d: np.ndarray) -> np.nd
     if contact in (Contact.PEG_CORNER_ON_RIGHT_WALL, Contact.PEG_SIDE_ON_RIGHT_WALL):
         return rho_j(x, y, c, s, w, length, m) - p["hole_right_wall"]
     if contact is Contact.PEG_CORNER_ON_BOTTOM:
-        dj = np.array([_lowest_corner(*r[:4], w, length, m, b0)[0] for r in d])
-        return dj - p["hole_depth"]
+        return lowest_corner_depth(x, y, c, s, w, length, m, b0) - p["hole_depth"]
     raise ValueError(contact)
+
+
+def lowest_corner_depth(
+    x: np.ndarray, y: np.ndarray, c: np.ndarray, s: np.ndarray,
+    w: float, length: float, m: float, b0: float,
+) -> np.ndarray:  # fmt: skip
+    """D_j (m): depth below the table y = Mx + B of the deeper of the two peg corners
+    c_left/right = (X ∓ w/2 cos θ + L sin θ, Y ∓ w/2 sin θ − L cos θ) (MODEL.md, bottom
+    contact), elementwise over samples."""
+    k = math.sqrt(1.0 + m * m)
+    hw = 0.5 * w
+    xl, yl = x - hw * c + length * s, y - hw * s - length * c
+    xr, yr = x + hw * c + length * s, y + hw * s - length * c
+    return np.maximum((m * xl + b0 - yl) / k, (m * xr + b0 - yr) / k)
 
 
 def _init(data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
