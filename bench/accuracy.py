@@ -2,20 +2,25 @@
 
     python bench/accuracy.py --trials 50 --seed 0 [--workers 2] [--window 30] [--alpha-r 0.99]
         [--decimation filter|subsample] [--compliance auto|0|M_PER_N] [--no-chi2]
-        [--summary chained|refined|refined+comp] [--seg KEY=VALUE ...]
+        [--summary final|chained|refined|refined+comp] [--seg KEY=VALUE ...]
 
 Each trial: ``SimulatedTrial(TrialConfig(seed=S+i, randomise=True))`` (geometry and operator
 drawn from their ranges, printed) → the streaming ``Decimator`` (default mode, what the live
-decimator service runs) → ``identify`` (the live segmenter) → ``core.scoring`` against the
-truth. Also on the same samples: ``identify`` with the χ² test (``TestMode.CHI2``) and the
-joint refinement (``core.refine``) of both, without and with arm-compliance compensation
-(``--compliance auto`` = the simulated arm's 1/k and 1/k_θ, a rig calibration constant).
+decimator service runs) → the live segmenter (``Segmenter.update``) with the stepped joint
+refinement recorders (``core.refiner.Refiner``, what ``identify_refined`` runs) →
+``core.scoring`` against the truth. Variants per test mode (R², and χ² = ``TestMode.CHI2``):
+``chained`` (the segmenter's own estimates), ``refined`` (joint refinement, no compliance
+compensation), ``refined+comp`` (with ``--compliance auto`` = the simulated arm's 1/k and
+1/k_θ, ``core.refiner.sim_arm_compliance``: it stands for a calibrated rig's constants) and
+``final`` (``core.refine.final_estimates``: refined+comp where the refinement succeeded for
+the key, else chained — what the live system publishes).
 
 Prints per property the median / 95th-percentile absolute error (mm; slope ×1), the ±2 std
 coverage and the identified share, per boundary the median delay of the automatic and the
 switch segmentation against the true transition, the paper's Table 1 errors beside, and the
 elapsed time. Coverage is over the trials that identified the property. The last three lines
-summarise the live path (chained estimates, default R² test; ``--summary`` picks another):
+summarise the live system's final estimates (R² test; ``--summary`` picks another variant),
+after the same three figures of the chained estimates alone:
 ``worst_median_error_mm`` (largest median |error| over the length properties),
 ``worst_calibration`` (smallest ±2 std coverage) and ``identified_share`` (trials with
 every property identified).
@@ -36,12 +41,12 @@ import numpy as np
 from propid.core import scoring
 from propid.core.acceptance import SegmenterConfig, TestMode
 from propid.core.decimate import Decimator, DecimatorConfig
-from propid.core.identify import identify
 from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
-from propid.core.refine import RefineConfig, refine
+from propid.core.refine import RefineConfig, final_estimates
+from propid.core.refiner import Refiner, sim_arm_compliance
+from propid.core.segmenter import Segmenter
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial
-from propid.core.sim.world import ArmConfig
 
 #: The paper's Table 1 |estimate − direct measurement| (mm; slope dimensionless).
 PAPER_ERRORS_MM: dict[str, float] = scoring.paper_errors()
@@ -93,17 +98,28 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"seed": seed, "n_samples": len(samples)}
     for mode in opt["modes"]:
         cfg = replace(seg, test_mode=TestMode(mode))
-        res = identify(samples, config=cfg, keep_states=True)
-        auto = scoring.interval_runs(res.intervals, end_ns)
-        delays = scoring.boundary_delays(truth_runs, auto, presses)
+        # the live path: Segmenter.update + Refiner.update per sample (identify_refined)
+        sg = Segmenter(None, cfg, details=False)
         rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
-        out[f"{mode}/chained"] = _score(res.estimates, true_props)
-        out[f"{mode}/refined"] = _score(refine(samples, res, config=rc).estimates, true_props)
+        recs = {"refined": Refiner(sg.task, rc)}
         if comp is not None:
             rcc = replace(rc, compliance=comp[0], angular_compliance=comp[1])
-            out[f"{mode}/refined+comp"] = _score(
-                refine(samples, res, config=rcc).estimates, true_props
-            )
+            recs["refined+comp"] = Refiner(sg.task, rcc)
+        for smp in samples:
+            st = sg.update(smp)
+            for rec in recs.values():
+                rec.update(smp, st)
+        intervals = sg.intervals()
+        chained = sg.estimates().to_dict()
+        auto = scoring.interval_runs(intervals, end_ns)
+        delays = scoring.boundary_delays(truth_runs, auto, presses)
+        out[f"{mode}/chained"] = _score(chained, true_props)
+        refined = {}
+        for name, rec in recs.items():
+            refined[name] = rec.result(intervals)
+            out[f"{mode}/{name}"] = _score(refined[name].estimates, true_props)
+        live = refined["refined+comp" if comp is not None else "refined"]
+        out[f"{mode}/final"] = _score(final_estimates(chained, live), true_props)
         out[f"{mode}/delays"] = [
             (d.from_subtask, d.to_subtask, d.auto_delay_ns, d.switch_delay_ns) for d in delays
         ]
@@ -207,8 +223,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--compliance", default="auto", help="auto | 0 (off) | m/N")
     p.add_argument(
         "--summary",
-        choices=["chained", "refined", "refined+comp"],
-        default="chained",
+        choices=["final", "chained", "refined", "refined+comp"],
+        default="final",
         help="which estimates the last three lines summarise (R² test)",
     )
     p.add_argument(
@@ -224,13 +240,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     a = _parse(argv)
-    arm = ArmConfig()
+    arm = sim_arm_compliance(TrialConfig())
     if a.compliance == "auto":
-        comp: tuple[float, float] | None = (1.0 / arm.stiffness, 1.0 / arm.angular_stiffness)
+        comp: tuple[float, float] | None = arm
     elif float(a.compliance) == 0.0:
         comp = None
     else:
-        comp = (float(a.compliance), 1.0 / arm.angular_stiffness)
+        comp = (float(a.compliance), arm[1])
     modes = ["r2"] if a.no_chi2 else ["r2", "chi2"]
     seg_over = _seg_overrides(a.seg)
     opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
@@ -264,10 +280,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{v:<18} {_fmt(s['med'])} / {_fmt(s['cov'], 2)} / {_fmt(s['share'], 2)}")
     print(f"elapsed_s: {elapsed:.1f} ({elapsed / len(results):.2f} s/trial wall, "
           f"{np.mean([r['seconds'] for r in results]):.2f} s/trial cpu)")  # fmt: skip
+    ch = summ["r2/chained"]
+    print(f"chained estimates alone (r2/chained): worst_median_error_mm {ch['med']:.3f}, "
+          f"worst_calibration {ch['cov']:.2f}, identified_share {ch['share']:.2f}")  # fmt: skip
     live = summ[f"r2/{a.summary}"]
-    print(
-        f"summary of r2/{a.summary} ({'the live path' if a.summary == 'chained' else 'offline'}):"
-    )
+    if a.summary == "final":
+        src = "refined+comp" if comp is not None else "refined (no compliance compensation)"
+        what = (f"the live system's final estimates: {src} where the refinement succeeded for "
+                "the key, else chained")  # fmt: skip
+        if comp is not None and a.compliance == "auto":
+            what += (f"; compliance auto = the simulated arm's own {comp[0]:.3g} m/N, "
+                     f"{comp[1]:.3g} rad/(N·m), standing for a calibrated rig")  # fmt: skip
+    else:
+        what = "the chained estimates alone" if a.summary == "chained" else "offline variant"
+    print(f"summary of r2/{a.summary} ({what}):")
     print(f"worst_median_error_mm: {live['med']:.3f}")
     print(f"worst_calibration: {live['cov']:.2f}")
     print(f"identified_share: {live['share']:.2f}")
