@@ -28,7 +28,7 @@ PROPERTY_KEYS: tuple[str, ...] = (
 LENGTH_KEYS: tuple[str, ...] = tuple(k for k in PROPERTY_KEYS if k != "table_slope")
 
 
-class Contact(str, Enum):
+class Contact(str, Enum):  # noqa: UP042 - str() and format() behaviour kept as is
     """Primary contacts of the planar peg-in-hole (MODEL.md, 'Primary contacts')."""
 
     CORNER_ON_TABLE = "corner_on_table"
