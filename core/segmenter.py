@@ -24,7 +24,10 @@
    later (default 2 windows) to an exact recursive least squares estimator per (subtask,
    contact, attempt). Around a subtask boundary a guard band of ``boundary_guard`` samples
    (default half a window) on each side is left out of both subtasks' estimates: windows
-   straddling a contact change can pass a test with a few samples of the other state.
+   straddling a contact change can pass a test with a few samples of the other state. When
+   the current subtask's windows stop passing, the newest ``boundary_guard`` samples of the
+   last accepted window are dropped too (the change may be decided later than the commit
+   lag, e.g. while the force gate is off as the peg tips into the hole).
    :meth:`Segmenter.estimates` combines the estimators with uncertainty (core/estimator.py).
 
 Subtasks without contacts: the first (carry) ends when the force gate turns on (paper §IV-C)
@@ -683,6 +686,8 @@ class Segmenter:
             if ok:
                 self._mark(self._k - w + 1)
                 self._last_acc_k = self._k
+            elif self._last_acc_k == self._k - 1 and self._pending:
+                self._trim_run_end()
             if self._pending and self._pending[0][0] <= self._k - self._lag:
                 self._commit(self._k - self._lag)
                 changed = True
@@ -852,6 +857,18 @@ class Segmenter:
             h = j % w
             pend.append((j, self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h]))
         self._last_added = self._k
+
+    def _trim_run_end(self) -> None:
+        """The current subtask's windows just stopped passing: the newest ``boundary_guard``
+        samples of the last accepted window are dropped from the queue (never committed). A
+        window straddling the change can pass with a few samples of the other state (the
+        residual tests bound the window's sum, not each sample), and the transition itself may
+        be detected too late for the guard band at the boundary (e.g. the force drops as the
+        peg tips into the hole and the gate holds the next hypothesis for a window)."""
+        lo = self._last_acc_k - self._guard + 1
+        pend = self._pending
+        while pend and pend[-1][0] >= lo:
+            pend.pop()
 
     def _commit(self, upto: int) -> None:
         """Add queued samples with index ≤ ``upto`` to the current accumulators."""

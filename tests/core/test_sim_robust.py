@@ -1,8 +1,10 @@
-"""Regression on simulated slip trials (issue 5): the operator slips into the hole, backs out
-and re-slides in a straight line. The straight retry slide passes the windows' consistency
-test but does not determine w and L; it must never decide the slide estimate (before the
-fix: errors of metres). Seeds 3 and 39 slip (39's straight slide has cond ≈ 9·10⁴, between
-the window bound and the attempt bound). Each trial costs ~2 s."""
+"""Regressions on simulated trials (issue 5), default Decimator; ~2 s per trial.
+
+Slip trials: the operator slips into the hole, backs out and re-slides in a straight line.
+The straight retry slide passes the windows' consistency test but does not determine w and
+L; it must never decide the slide estimate (before the fix: errors of metres). Seeds 3 and
+39 slip (39's straight slide has cond ≈ 9·10⁴, between the window bound and the attempt
+bound)."""
 
 from __future__ import annotations
 
@@ -42,3 +44,15 @@ def test_slip_trial_identifies_every_property(seed: int) -> None:
     assert abs(err["table_slope"]) <= 0.003
     for k in LENGTH_KEYS:
         assert abs(err[k]) <= 1e-3, (k, err[k])
+
+
+def test_tip_in_samples_stay_out_of_the_slide_estimate() -> None:
+    """Seed 8 (no slip): as the peg tips into the hole the force drops, the gate holds the
+    next hypothesis for a window and the transition is decided late; the last accepted slide
+    window held a sample 2 mm off the table (the window's RMS test passes it). Before the
+    run-end trim: peg_width off by 7.1 mm, table_offset by 8.1 mm."""
+    samples, truth, _ = _trial(8)
+    est = identify(samples).estimates
+    for k in ("peg_width", "peg_length", "table_offset"):
+        assert abs(est[k]["value"] - truth[k]) <= 1e-3, (k, est[k]["value"] - truth[k])
+    assert abs(est["table_slope"]["value"] - truth["table_slope"]) <= 0.003
