@@ -321,25 +321,41 @@ register(
         ),
     )
 )
-try:  # registered only when services/report.py provides Config and main(config)
-    import importlib.util as _ilu
-
-    if _ilu.find_spec("propid.services.report") is not None:
-        register(
-            Command(
-                name="report",
-                help="tables and figures of archived trials (markdown + html)",
-                section="report",
-                config_cls="propid.services.report:Config",
-                main="propid.services.report:main",
-                session=False,
-                flags=(Flag(("--out", "-o"), "report.out", {"help": "output folder"}),),
-                positional=_files_positional,
-                positional_overrides=_files_override("report"),
-            )
-        )
-except ImportError:  # pragma: no cover
-    pass
+register(
+    Command(
+        name="report",
+        help="Table 1 and Figs. 5-8 of archived trials (report.md + self-contained report.html)",
+        section="report",
+        config_cls="propid.services.report:Config",
+        main="propid.services.report:main",
+        session=False,
+        flags=(
+            Flag(("--out", "-o"), "report.out", {"help": "output folder (default: report)"}),
+            Flag(
+                ("--source",),
+                "report.source",
+                {"choices": ["sample", "raw"], "help": "recorded samples, or re-decimated raw"},
+            ),
+            Flag(
+                ("--no-refine",),
+                "report.refine",
+                {"action": "store_false", "default": None, "help": "skip the joint refinement"},
+            ),
+            Flag(
+                ("--compliance",),
+                "report.compliance",
+                {"type": float, "help": "arm compliance (m/N) for the refinement, 0 = off"},
+            ),
+            Flag(
+                ("--angular-compliance",),
+                "report.angular_compliance",
+                {"type": float, "help": "arm angular compliance (rad/(N·m)), 0 = off"},
+            ),
+        ),
+        positional=_files_positional,
+        positional_overrides=_files_override("report"),
+    )
+)
 
 
 def _split_list(values: list[str] | None) -> list[str] | None:

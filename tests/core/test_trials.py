@@ -39,7 +39,7 @@ def test_gap_exactly_at_threshold_is_not_a_new_trial() -> None:
     ]
 
 
-def test_backward_and_bad_stamps_never_start_a_trial_nor_move_the_reference() -> None:
+def test_single_backward_and_bad_stamps_never_start_a_trial_nor_move_the_reference() -> None:
     sp = TrialSplitter(1000)
     assert sp.update(S(10_000))
     assert not sp.update(S(0))  # out of order by far more than the gap
@@ -47,6 +47,23 @@ def test_backward_and_bad_stamps_never_start_a_trial_nor_move_the_reference() ->
     assert not sp.update(S(True))  # type: ignore[arg-type]
     assert not sp.update(object())
     assert sp.update(S(12_000))
+
+
+def test_restarted_source_starts_a_trial_after_resync_contiguous_samples() -> None:
+    sp = TrialSplitter(500_000_000, resync=3)
+    first = _stamps((60_000, 10))  # a trial at 60 s of source time
+    restarted = _stamps((0, 5))  # the controller restarted: its clock begins at 0 again
+    flags = [sp.update(s) for s in first + restarted]
+    assert flags == [True] + [False] * 9 + [False, False, True, False, False]
+    assert sp.trial == 1
+
+
+def test_backward_samples_that_do_not_continue_one_another_never_resync() -> None:
+    sp = TrialSplitter(1000, resync=3)
+    assert sp.update(S(100_000))
+    # far behind, but scattered (each jump > gap) or repeated: out of order, not a restart
+    assert not any(sp.update(S(t)) for t in (0, 5_000, 10_000, 10_000, 10_000))
+    assert sp.trial == 0
 
 
 def test_split_trials_groups_in_order() -> None:
@@ -61,3 +78,5 @@ def test_gap_is_checked() -> None:
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ConfigError):
             TrialSplitter(bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError):
+        TrialSplitter(1000, resync=0)
