@@ -71,6 +71,7 @@ class Refiner:
         self.dropped = 0
         self.skipped = 0
         self.bad = 0
+        self._memo: tuple[tuple[Any, ...], RefineResult] | None = None
 
     def __len__(self) -> int:
         return len(self._st)
@@ -111,14 +112,22 @@ class Refiner:
         self._i.extend(meta)
 
     def result(self, intervals: Sequence[Any]) -> RefineResult:
-        """The joint refinement over the held samples (``Segmenter.intervals()``)."""
+        """The joint refinement over the held samples (``Segmenter.intervals()``); the same
+        object again while neither the samples nor the intervals changed. A numerical
+        failure gives ``ok`` False with the reason in ``message``, not an exception."""
         n = len(self._st)
         if n == 0:
             return RefineResult(message="no samples", dropped=self.dropped)
-        data = self._rows(intervals)
-        res = refine_data(data, self.config)
+        key = (n, self.dropped, tuple(_interval_key(iv) for iv in intervals))
+        if self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
+        try:
+            res = refine_data(self._rows(intervals), self.config)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            res = RefineResult(message=f"refinement failed: {exc}")
         res.n_samples = n
         res.dropped = self.dropped
+        self._memo = (key, res)
         return res
 
     # -- private -------------------------------------------------------------------------
@@ -186,6 +195,11 @@ class Refiner:
             for cc in contacts:
                 parts.setdefault(cc, []).append(block)
         return {cc: np.concatenate(b) for cc, b in parts.items()}
+
+
+def _interval_key(iv: Any) -> tuple[Any, ...]:
+    d = iv if isinstance(iv, Mapping) else iv.__dict__
+    return (d["subtask"], d["attempt"], d["start_ns"], d["end_ns"])
 
 
 def identify_refined(

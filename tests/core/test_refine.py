@@ -12,7 +12,13 @@ from propid.core.errors import ConfigError
 from propid.core.identify import identify
 from propid.core.kinematic import KinematicConfig, kinematic_trial
 from propid.core.properties import Contact, Geometry
-from propid.core.refine import RefineConfig, accepted_indices, refine, refine_data
+from propid.core.refine import (
+    RefineConfig,
+    accepted_indices,
+    lowest_corner_depth,
+    refine,
+    refine_data,
+)
 from propid.core.task import load_task
 
 GEOMETRY = Geometry(
@@ -122,3 +128,25 @@ def test_config_checks() -> None:
                 {"boundary_guard": -1}, {"std_floor": math.nan}):  # fmt: skip
         with pytest.raises(ConfigError):
             RefineConfig(**bad)
+
+
+def test_lowest_corner_depth() -> None:
+    w, length, b0 = 0.012, 0.05, -0.08
+    one = np.array([1.0])
+    # upright peg, level table: both corners at Y − L, depth B − (Y − L)
+    d = lowest_corner_depth(0.02 * one, -0.1 * one, one, 0 * one, w, length, 0.0, b0)
+    assert d[0] == pytest.approx(b0 - (-0.1 - length), abs=1e-15)
+    # tilted by θ: the right corner (x + w/2 cos θ + L sin θ, y + w/2 sin θ − L cos θ) is
+    # deeper for θ < 0, the left one for θ > 0; on a sloped table distances are perpendicular
+    th, m, x, y = 0.3, 0.05, 0.01, -0.12
+    c, s = math.cos(th), math.sin(th)
+    xl, yl = x - 0.5 * w * c + length * s, y - 0.5 * w * s - length * c
+    xr, yr = x + 0.5 * w * c + length * s, y + 0.5 * w * s - length * c
+    k = math.sqrt(1 + m * m)
+    want = max((m * xl + b0 - yl) / k, (m * xr + b0 - yr) / k)
+    assert (m * xl + b0 - yl) > (m * xr + b0 - yr)
+    got = lowest_corner_depth(x * one, y * one, c * one, s * one, w, length, m, b0)
+    assert got[0] == pytest.approx(want, abs=1e-15)
+    got = lowest_corner_depth(x * one, y * one, c * one, -s * one, w, length, m, b0)
+    xr2, yr2 = x + 0.5 * w * c - length * s, y - 0.5 * w * s - length * c
+    assert got[0] == pytest.approx((m * xr2 + b0 - yr2) / k, abs=1e-15)

@@ -59,6 +59,7 @@ def test_result_equals_batch_refine(which: str, compliance: bool, request) -> No
     rec = _fed(samples, ident.states, cfg)
     got = rec.result(ident.intervals)
     _same(batch, got)
+    assert rec.result(ident.intervals) is got  # unchanged input: the same result
     assert got.n_samples == len(rec) == len(samples) and got.dropped == 0
     assert set(got.estimates) >= {"peg_width", "table_offset", "hole_right_wall"}
     # the one-pass convenience (no kept states) gives the same identification and refinement
