@@ -61,6 +61,7 @@ class SegmenterConfig:
     noise_std: float = 5.0e-5
     chi2_reject_prob: float = 1.0e-3
     liftoff_samples: int = 25
+    liftoff_clearance: float = 0.002
     min_accepted: int = 30
     commit_lag: int | None = None
     boundary_guard: int | None = None
@@ -105,6 +106,8 @@ class SegmenterConfig:
         for key in ("chi2_reject_prob", "consistency_prob"):
             if not (0.0 < getattr(self, key) < 1.0):
                 raise bad(key, "a probability in (0, 1)")
+        if not (math.isfinite(self.liftoff_clearance) and self.liftoff_clearance >= 0.0):
+            raise bad("liftoff_clearance", "a non-negative height (m)")
         if not isinstance(self.liftoff_samples, int) or self.liftoff_samples < 1:
             raise bad("liftoff_samples", "an integer ≥ 1 (samples)")
         if self.commit_lag is not None and (

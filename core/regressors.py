@@ -149,6 +149,19 @@ def _lowest_corner(
     return dr, xr, yr, 1.0
 
 
+CLEARANCE_NEEDS = ("peg_width", "peg_length", "table_slope", "table_offset")
+
+
+def clearance(x: float, y: float, c: float, s: float, known: dict[str, float]) -> float | None:
+    """Height (m) of the peg's lowest corner above the table line y = Mx + B (negative: in
+    the hole); None while the table and peg are not known."""
+    try:
+        w, length, m, b0 = (known[k] for k in CLEARANCE_NEEDS)
+    except KeyError:
+        return None
+    return -_lowest_corner(x, y, c, s, w, length, m, b0)[0]
+
+
 def _bottom_row(x: float, y: float, c: float, s: float, th: float, q: tuple) -> Row:
     return (1.0,), _lowest_corner(x, y, c, s, q[0], q[1], q[2], q[3])[0]
 

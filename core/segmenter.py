@@ -38,7 +38,9 @@ a seat lifted away from counts too, with complete not recognised). A new contact
 release starts a new cycle at the first contact subtask.
 
 Retries: if the gate goes off for ``liftoff_samples`` in a contact subtask while it or a
-later contact subtask still has properties to estimate (the operator lifted the peg out),
+later contact subtask still has properties to estimate (the operator lifted the peg out:
+once the table and peg are known, the peg's lowest corner must also be
+``liftoff_clearance`` above the table — the force also drops as the peg tips into the hole),
 the attempt ends: events ``exit`` (reason ``lift_off``) and ``retry``, the segmenter
 returns to the first subtask (carry) and the attempt number increments; it never waits in a
 later subtask. In the new attempt the earlier estimates gate the windows from the start
@@ -73,7 +75,7 @@ from .acceptance import (
 from .acceptance import thresholds as make_thresholds
 from .estimator import Estimates, LSAccumulator, combine, combined_values, pool
 from .properties import Contact
-from .regressors import MODELS, ContactModel
+from .regressors import MODELS, ContactModel, clearance
 from .task import SubtaskSpec, TaskDecomposition, load_task
 from .window_ls import WindowedLS, WindowFit
 
@@ -615,8 +617,7 @@ class Segmenter:
             if self._gated:
                 self._leave_free(stamp)
                 changed = True
-        elif self._off >= self.config.liftoff_samples:
-            self._lift_off(stamp)
+        elif self._off >= self.config.liftoff_samples and self._lift_off(stamp, x, y, c, s):
             changed = True
         else:
             changed = self._contact_step(x, y, c, s, th, stamp)
@@ -956,18 +957,24 @@ class Segmenter:
             self._retrying = False
         self._enter(nxt, self._k, stamp, "force_gate")
 
-    def _lift_off(self, stamp: int) -> None:
+    def _lift_off(self, stamp: int, x: float, y: float, c: float, s: float) -> bool:
         """The gate has been off for ``liftoff_samples`` in a contact subtask: a release if
         no contact subtask before the next contact-free one has anything left to estimate
         (e.g. lifted away from seat: complete was not recognised, but the task is done),
-        otherwise a retry."""
+        otherwise a retry — but only once the peg is clear of the table: with the table and
+        peg known, its lowest corner at least ``liftoff_clearance`` above the table line (the
+        force can drop for a while as the peg tips into the hole, below the table). False:
+        not a lift-off (yet)."""
         start = self._k - self._off + 1
         nxt = self._cur + 1
         while nxt < len(self._subs) and self._contactful[nxt] and not self._subs[nxt].estimates:
             nxt += 1
         if nxt < len(self._subs) and not self._contactful[nxt] and self._ready():
             self._enter(nxt, start, stamp, "force_gate")
-            return
+            return True
+        h = clearance(x, y, c, s, self._known())
+        if h is not None and h < self.config.liftoff_clearance:
+            return False
         w = self.config.window
         self._emit(
             "retry", self._cur, self._rst[max(start, self._k - w + 1) % w], stamp, "lift_off"
@@ -976,3 +983,4 @@ class Segmenter:
         self._attempt += 1
         self._retrying = True
         self._intervals[-1].attempt = self._attempt
+        return True

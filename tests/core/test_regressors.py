@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from propid.core.properties import Contact, Geometry
-from propid.core.regressors import DERIVED, MODELS, hole_width, rho_j
+from propid.core.regressors import DERIVED, MODELS, clearance, hole_width, rho_j
 
 
 def _geom(m: float) -> Geometry:
@@ -123,3 +123,22 @@ def test_hole_width_matches_geometry() -> None:
         pytest.approx(g.hole_width)
     )
     assert DERIVED["hole_width"][1] is hole_width
+
+
+def test_clearance_of_the_lowest_corner() -> None:
+    """Height of the lowest peg corner above the table: 0 on the table, negative in the
+    hole, the lift when lifted; None while the table or peg is unknown."""
+    g = Geometry(table_slope=0.1)
+    known = g.as_properties()
+    th = 0.4
+    c, s = math.cos(th), math.sin(th)
+    w, ln, m, b = g.peg_width, g.peg_length, g.table_slope, g.table_offset
+    cx = 0.01  # c_left (the lowest corner at θ > 0) on the table at x = 10 mm
+    cy = m * cx + b
+    x = cx + 0.5 * w * c - ln * s
+    y = cy + 0.5 * w * s + ln * c
+    assert clearance(x, y, c, s, known) == pytest.approx(0.0, abs=1e-15)
+    k = math.sqrt(1 + m * m)
+    assert clearance(x, y + 0.01, c, s, known) == pytest.approx(0.01 / k, rel=1e-12)
+    assert clearance(x, y - 0.003, c, s, known) == pytest.approx(-0.003 / k, rel=1e-12)
+    assert clearance(x, y, c, s, {"peg_width": w}) is None

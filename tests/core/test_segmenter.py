@@ -193,11 +193,27 @@ def test_inconsistent_second_cycle_replaces_the_first() -> None:
 def test_liftoff_in_slide_is_a_retry_not_a_freeze() -> None:
     tr = kinematic_trial(KinematicConfig(seed=8))
     cut = [i for i, lab in enumerate(tr.subtask) if lab == 2][120]
-    lifted = [dataclasses.replace(s, fy=0.0) for s in tr.samples[cut : cut + 40]]
+    # lifted: no force, the peg 10 mm up (clear of the table)
+    lifted = [dataclasses.replace(s, fy=0.0, y=s.y + 0.01) for s in tr.samples[cut : cut + 40]]
     samples = tr.samples[:cut] + lifted + tr.samples[cut + 40 :]
     _, states = _run(samples)
     kinds = [(e.kind, e.subtask) for st in states for e in st.events]
     assert ("retry", 2) in kinds
+    assert states[-1].subtask == 7
+
+
+def test_force_drop_without_lifting_is_not_a_retry() -> None:
+    """The same 40 samples without force but the peg still on the table (as when the force
+    drops while the peg tips into the hole): not a lift-off, no retry; the gate holds the
+    windows meanwhile and the segmentation goes on."""
+    tr = kinematic_trial(KinematicConfig(seed=8))
+    cut = [i for i, lab in enumerate(tr.subtask) if lab == 2][120]
+    dropped = [dataclasses.replace(s, fy=0.0) for s in tr.samples[cut : cut + 40]]
+    samples = tr.samples[:cut] + dropped + tr.samples[cut + 40 :]
+    _, states = _run(samples)
+    kinds = [e.kind for st in states for e in st.events]
+    assert "retry" not in kinds
+    assert all(st.attempt == 1 for st in states)
     assert states[-1].subtask == 7
 
 

@@ -56,3 +56,16 @@ def test_tip_in_samples_stay_out_of_the_slide_estimate() -> None:
     for k in ("peg_width", "peg_length", "table_offset"):
         assert abs(est[k]["value"] - truth[k]) <= 1e-3, (k, est[k]["value"] - truth[k])
     assert abs(est["table_slope"]["value"] - truth["table_slope"]) <= 0.003
+
+
+def test_force_drop_at_tip_in_is_not_a_retry() -> None:
+    """Seed 37 (no slip): the force drops for more than ``liftoff_samples`` as the peg tips
+    into the hole. Before the clearance check this was a lift-off (retry from the slide at
+    sample 229); the peg is below the table, so it is not."""
+    samples, _, labels = _trial(37)
+    first3 = labels.index(3)
+    assert 2 not in labels[first3:], "seed now slips; pick another"
+    res = identify(samples)
+    retries = [e for e in res.events if e.kind == "retry"]
+    assert all(e.subtask >= 4 for e in retries), retries
+    assert [iv.subtask for iv in res.intervals][:4] == [1, 2, 3, 4]
