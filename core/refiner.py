@@ -16,6 +16,12 @@ interval that began before the oldest held sample starts at that sample without 
 
 ``identify_refined(samples)`` runs the segmenter once with a Refiner (no kept states): the
 offline path of ``propid identify`` and bench/accuracy.py.
+
+Live use: ``reset()`` with the segmenter (a new trial: the fit assumes one geometry),
+``update(sample, seg.update(sample))`` per sample (≈ 1.4 µs), and ``result(seg.intervals())``
+when the estimates are wanted (≈ 20 ms for a 15 s trial; memoised while nothing changed) —
+e.g. on a subtask exit or a query, not per sample; publish
+``final_estimates(chained, result)`` (core/refine.py).
 """
 
 from __future__ import annotations

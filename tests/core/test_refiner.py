@@ -112,6 +112,19 @@ def test_bounded_drops_oldest_and_counts(kin_samples: list) -> None:
     assert res.ok or res.message
 
 
+def test_drops_before_the_first_contact_change_nothing(kin_samples: list) -> None:
+    ident = identify(kin_samples, keep_states=True)
+    stamps = [s.stamp_ns for s in kin_samples]
+    first = min(iv.start_ns for iv in ident.intervals if iv.subtask > 1)
+    k0 = stamps.index(first)  # the carry (no contact) lasts k0 samples
+    cap = len(kin_samples) - k0 // 2  # drops come in cap // 64 chunks: all within the carry
+    rec = _fed(kin_samples, ident.states, RefineConfig(max_samples=cap))
+    assert 0 < rec.dropped < k0 and len(rec) <= cap
+    got = rec.result(ident.intervals)
+    _same(refine(kin_samples, ident), got)
+    assert got.dropped == rec.dropped
+
+
 def test_final_estimates_rule() -> None:
     chained = {
         "peg_width": {"value": 0.0125, "std": 1e-4, "n": 90, "subtask": "slide", "attempts": 1},
