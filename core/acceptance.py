@@ -14,6 +14,10 @@
   estimate (estimator.pool). A retry's straight slide passes the windows' consistency test
   (its rows lie on the table) but does not determine w, L: on simulated trials (seeds 0–39,
   default decimator) rocked slides measured 670–1600, straight retry slides 9·10⁴–4·10⁶.
+- Arm-compliance compensation (off by default): with the arm's calibrated stiffness
+  ``arm_stiffness_n_per_m`` k (and ``arm_stiffness_nm_per_rad`` k_θ) the segmenter takes the
+  tip at X − fx/k, Y − fy/k, θ − τ/k_θ: the encoders sit on the motor side and the contact
+  load ≈ −(controller output) deflects the arm (MODEL.md 'Sensing'; core/sim/world.py).
 - Residual test for a fully known contact: RMS residual ≤ ``residual_tol`` (both modes: the
   residual carries the known properties' estimation error as well as sensor noise).
 """
@@ -67,6 +71,8 @@ class SegmenterConfig:
     boundary_guard: int | None = None
     consistency_prob: float = 1.0e-3
     sample_period_s: float = 0.02
+    arm_stiffness_n_per_m: float | None = None
+    arm_stiffness_nm_per_rad: float | None = None
 
     def __post_init__(self) -> None:
         def bad(key: str, expected: str) -> ConfigError:
@@ -118,6 +124,14 @@ class SegmenterConfig:
             not isinstance(self.boundary_guard, int) or self.boundary_guard < 0
         ):
             raise bad("boundary_guard", "None (= window // 2) or an integer ≥ 0 (samples)")
+        for key in ("arm_stiffness_n_per_m", "arm_stiffness_nm_per_rad"):
+            v = getattr(self, key)
+            if v is not None and (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (v > 0.0 and math.isfinite(v))
+            ):
+                raise bad(key, "None (no compensation) or a positive finite stiffness (SI)")
         if not isinstance(self.min_accepted, int) or self.min_accepted < 1:
             raise bad("min_accepted", "an integer ≥ 1 (samples)")
 

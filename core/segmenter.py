@@ -4,6 +4,8 @@
 
 1. Bad input (a missing field, a non-numeric or non-finite field, a stamp not later than the
    last good one) is skipped and counted with its reason; ``update`` never raises on data.
+   With the arm's stiffness configured, the pose is corrected for the arm's deflection
+   (X − fx/k, Y − fy/k, θ − τ/k_θ; acceptance.py) before anything else.
 2. The vertical force estimate is low-pass filtered; windows are tested only when the gate
    (filtered fy < ``force_threshold``) has been on for a whole window.
 3. Only two hypotheses are tested: the current subtask's (its accepted windows feed the
@@ -434,6 +436,10 @@ class Segmenter:
 
     def reset(self) -> None:
         cfg = self.config
+        kx, kt = cfg.arm_stiffness_n_per_m, cfg.arm_stiffness_nm_per_rad
+        self._cx = 1.0 / kx if kx is not None else 0.0
+        self._ct = 1.0 / kt if kt is not None else 0.0
+        self._comp = kx is not None or kt is not None
         w = cfg.window
         self._gate = ForceGate(cfg.force_cutoff_hz, cfg.sample_period_s, cfg.force_threshold)
         self._rx = [0.0] * w
@@ -561,6 +567,10 @@ class Segmenter:
         x = float(x)
         y = float(y)
         th = float(th)
+        if self._comp:  # arm-compliance compensation: the tip, not the motor-side encoders
+            x -= self._cx * fx
+            y -= self._cx * fy
+            th -= self._ct * tq
         c = math.cos(th)
         s = math.sin(th)
         w = self.config.window

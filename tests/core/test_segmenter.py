@@ -11,6 +11,7 @@ import jsonschema
 import numpy as np
 import pytest
 from propid.core.acceptance import SegmenterConfig, TestMode
+from propid.core.errors import ConfigError
 from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
 from propid.core.properties import Geometry
 from propid.core.sample import Sample
@@ -307,3 +308,34 @@ def test_estimates_changed_flag() -> None:
     _, states = _run(tr.samples)
     flags = np.array([st.estimates_changed for st in states])
     assert 0 < flags.sum() < len(flags)
+
+
+def test_arm_compliance_compensation_recovers_the_tip() -> None:
+    """Exact data seen through a compliant arm (encoders on the motor side: measured =
+    true + F/k, F the controller output, as core/sim/world.py): with the arm's stiffness in
+    config the estimates are exact again; without, biased."""
+    k, kt = 5000.0, 20.0
+    tr = kinematic_trial(KinematicConfig(noise=False))
+    truth = tr.geometry.as_properties()
+    bent = []
+    for i, s in enumerate(tr.samples):
+        tq = -0.02 * math.sin(0.05 * i) if s.fy < -0.2 else 0.0
+        bent.append(
+            dataclasses.replace(
+                s, x=s.x + s.fx / k, y=s.y + s.fy / k, theta=s.theta + tq / kt, torque=tq
+            )
+        )
+    comp = SegmenterConfig(arm_stiffness_n_per_m=k, arm_stiffness_nm_per_rad=kt)
+    seg, _ = _run(bent, comp)
+    est = seg.estimates().to_dict()
+    assert set(est) == set(truth)
+    for key, e in est.items():
+        assert e["value"] == pytest.approx(truth[key], abs=1e-9), key
+    raw = _run(bent)[0].estimates().to_dict()
+    worst = max(abs(raw[key]["value"] - truth[key]) for key in raw if key != "table_slope")
+    assert worst > 1e-4
+    for bad in (0.0, -1.0, math.inf, True):
+        with pytest.raises(ConfigError):
+            SegmenterConfig(arm_stiffness_n_per_m=bad)
+        with pytest.raises(ConfigError):
+            SegmenterConfig(arm_stiffness_nm_per_rad=bad)
