@@ -184,16 +184,21 @@ def _bottom_residual(x: float, y: float, c: float, s: float, th: float, q: tuple
     return r * r
 
 
-# --- peg_side_on_right_wall (C, C'): c_right on the wall and θ = atan M; residual only ---
+# --- peg_side_on_right_wall (C, C'): the peg's right side against the wall; residual only ---
 
 
 def _side_residual(x: float, y: float, c: float, s: float, th: float, q: tuple) -> float:
-    """q = (peg_width, peg_length, table_slope, hole_right_wall): wall distance² plus the
-    angle error as an arc at the peg's length, (L sin(θ − atan M))², m²."""
-    w, length, m, rho = q
-    r1 = rho_j(x, y, c, s, w, length, m) - rho
-    r2 = length * math.sin(th - math.atan(m))
-    return r1 * r1 + r2 * r2
+    """q = (peg_width, table_slope, table_offset, hole_right_wall): the distance² (m²) of the
+    wall's top corner H_r (right wall x + M y = ρ meets the table y = M x + B) from the peg's
+    right side x_T = +w/2. Zero when the side is flush on the wall (θ = atan M, c_right on the
+    wall: MODEL.md's C) and also when the peg, pushed past flush, pivots on H_r (its lower
+    part then leaves the wall: the simulator's peg_side_on_right_wall, core/sim/contact.py).
+    In seat (θ > atan M, c_right on the wall at depth d) it is ≈ d·sin(θ − atan M)."""
+    w, m, b0, rho = q
+    hx = (rho - m * b0) / (1.0 + m * m)
+    hy = m * hx + b0
+    r = (hx - x) * c + (hy - y) * s - 0.5 * w
+    return r * r
 
 
 _G = ("peg_width", "peg_length", "table_slope")
@@ -256,7 +261,7 @@ MODELS: dict[Contact, ContactModel] = {
         (),
         (),
         (),
-        (*_G, "hole_right_wall"),
+        ("peg_width", "table_slope", "table_offset", "hole_right_wall"),
         None,
         None,
         None,

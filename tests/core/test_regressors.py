@@ -91,8 +91,26 @@ def test_rho_j_and_bottom_depth_and_side() -> None:
     th = math.atan(m)
     yw = -0.1
     x, y = _pose_from_corner(g.hole_right_wall - m * yw, yw, th, (g.peg_width / 2, -g.peg_length))
-    qs = (g.peg_width, g.peg_length, m, g.hole_right_wall)
+    qs = (g.peg_width, m, g.table_offset, g.hole_right_wall)
     assert side.residual(x, y, math.cos(th), math.sin(th), th, qs) < 1e-28
+    # pushed past flush by δ, pivoting on the wall's top corner H_r: still on the side
+    hx = (g.hole_right_wall - m * g.table_offset) / (1 + m * m)
+    hy = m * hx + g.table_offset
+    for d in (0.02, 0.06):
+        tp = th - d
+        cp, sp = math.cos(tp), math.sin(tp)
+        # the tip such that H_r is on the right side at 20 mm above c_right
+        x, y = _pose_from_corner(hx, hy, tp, (g.peg_width / 2, -g.peg_length + 0.02))
+        assert side.residual(x, y, cp, sp, tp, qs) < 1e-28
+    # seat: c_right on the wall at depth D, tilted δ above flush: ≈ (D·sin δ)²
+    k = math.sqrt(1 + m * m)
+    for d in (0.02, 0.1):
+        tp = th + d
+        wx = hx + m * g.hole_depth / k  # D below H_r along the wall, direction (−M, 1)/k
+        wy = hy - g.hole_depth / k
+        x, y = _pose_from_corner(wx, wy, tp, (g.peg_width / 2, -g.peg_length))
+        r = math.sqrt(side.residual(x, y, math.cos(tp), math.sin(tp), tp, qs))
+        assert r == pytest.approx(g.hole_depth * math.sin(d), rel=1e-9)
 
 
 @pytest.mark.parametrize("contact", [c for c in Contact if MODELS[c].dtau is not None])

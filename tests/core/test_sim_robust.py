@@ -52,7 +52,11 @@ def test_tip_in_samples_stay_out_of_the_slide_estimate() -> None:
     window held a sample 2 mm off the table (the window's RMS test passes it). Before the
     run-end trim: peg_width off by 7.1 mm, table_offset by 8.1 mm."""
     samples, truth, _ = _trial(8)
-    est = identify(samples).estimates
+    res = identify(samples)
+    est = res.estimates
+    # and all seven subtasks in order: complete (6) is recognised (the peg pushed past
+    # flush pivots on the wall's top corner; before: never recognised in seeds 0-39)
+    assert [iv.subtask for iv in res.intervals] == [1, 2, 3, 4, 5, 6, 7]
     for k in ("peg_width", "peg_length", "table_offset"):
         assert abs(est[k]["value"] - truth[k]) <= 1e-3, (k, est[k]["value"] - truth[k])
     assert abs(est["table_slope"]["value"] - truth["table_slope"]) <= 0.003
