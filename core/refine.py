@@ -9,7 +9,11 @@ one residual per active contact (MODEL.md constraints), and
 - corner_on_table: perpendicular distance of c_left to y = Mx + B,
   (Y − (M X + B − a sin θ − b cos θ))/√(1+M²) (eq. 15, a = c_x + M c_y, b = c_y − M c_x);
 - hole_corner_on_peg_side: X cos θ + Y sin θ − w/2 − (α cos θ + β sin θ) (eq. 16);
-- peg_corner_on_right_wall and peg_side_on_right_wall: ρ_j(w, L, M) − ρ (eq. 17);
+- peg_corner_on_right_wall: ρ_j(w, L, M) − ρ (eq. 17);
+- peg_side_on_right_wall: the distance of the wall's top corner H_r (x + M y = ρ meets
+  y = M x + B) from the peg's right side x_T = +w/2, (H_r − P)·(cos θ, sin θ) − w/2: zero
+  flush on the wall and when pivoting on H_r (as core/regressors.py's model, which the
+  segmenter tests this contact with);
 - peg_corner_on_bottom: D_j(w, L, M, B) − D (the lowest corner's depth).
 
 Each contact's residuals are weighted by 1/(σ_c √f_c): σ_c their RMS at the solution and
@@ -60,7 +64,7 @@ _USES: dict[Contact, tuple[str, ...]] = {
     Contact.CORNER_ON_TABLE: _TABLE,
     Contact.HOLE_CORNER_ON_PEG_SIDE: ("peg_width", "hole_corner_x", "hole_corner_y"),
     Contact.PEG_CORNER_ON_RIGHT_WALL: ("peg_width", "peg_length", "table_slope", "hole_right_wall"),
-    Contact.PEG_SIDE_ON_RIGHT_WALL: ("peg_width", "peg_length", "table_slope", "hole_right_wall"),
+    Contact.PEG_SIDE_ON_RIGHT_WALL: ("peg_width", "table_slope", "table_offset", "hole_right_wall"),
     Contact.PEG_CORNER_ON_BOTTOM: (*_TABLE, "hole_depth"),
 }
 
@@ -235,8 +239,12 @@ def _residuals(contact: Contact, p: Mapping[str, float], d: np.ndarray) -> np.nd
         return (y - (m * x + b0 - a * s - b * c)) / math.sqrt(1.0 + m * m)
     if contact is Contact.HOLE_CORNER_ON_PEG_SIDE:
         return x * c + y * s - 0.5 * w - (p["hole_corner_x"] * c + p["hole_corner_y"] * s)
-    if contact in (Contact.PEG_CORNER_ON_RIGHT_WALL, Contact.PEG_SIDE_ON_RIGHT_WALL):
+    if contact is Contact.PEG_CORNER_ON_RIGHT_WALL:
         return rho_j(x, y, c, s, w, length, m) - p["hole_right_wall"]
+    if contact is Contact.PEG_SIDE_ON_RIGHT_WALL:
+        hx = (p["hole_right_wall"] - m * b0) / (1.0 + m * m)
+        hy = m * hx + b0
+        return (hx - x) * c + (hy - y) * s - 0.5 * w
     if contact is Contact.PEG_CORNER_ON_BOTTOM:
         return lowest_corner_depth(x, y, c, s, w, length, m, b0) - p["hole_depth"]
     raise ValueError(contact)
@@ -275,10 +283,17 @@ def _init(data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
         rhs = h[:, 0] * h[:, 2] + h[:, 1] * h[:, 3] - 0.5 * p["peg_width"]
         (al, be), *_ = np.linalg.lstsq(h[:, 2:4], rhs, rcond=None)
         p["hole_corner_x"], p["hole_corner_y"] = float(al), float(be)
-    for cc in (Contact.PEG_CORNER_ON_RIGHT_WALL, Contact.PEG_SIDE_ON_RIGHT_WALL):
-        if cc in data and "hole_right_wall" not in p:
-            p["hole_right_wall"] = 0.0
-            p["hole_right_wall"] = float(np.median(_residuals(cc, p, data[cc])))
+    if Contact.PEG_CORNER_ON_RIGHT_WALL in data:
+        p["hole_right_wall"] = 0.0
+        r = _residuals(Contact.PEG_CORNER_ON_RIGHT_WALL, p, data[Contact.PEG_CORNER_ON_RIGHT_WALL])
+        p["hole_right_wall"] = float(np.median(r))
+    elif Contact.PEG_SIDE_ON_RIGHT_WALL in data:
+        # the side residual is r0 + ρ (cos θ + M sin θ)/(1 + M²): median of the zero crossings
+        sd = data[Contact.PEG_SIDE_ON_RIGHT_WALL]
+        p["hole_right_wall"] = 0.0
+        r0 = _residuals(Contact.PEG_SIDE_ON_RIGHT_WALL, p, sd)
+        g = (sd[:, 2] + p["table_slope"] * sd[:, 3]) / (1.0 + p["table_slope"] ** 2)
+        p["hole_right_wall"] = float(np.median(-r0 / g))
     if Contact.PEG_CORNER_ON_BOTTOM in data:
         p["hole_depth"] = 0.0
         p["hole_depth"] = float(
