@@ -150,3 +150,22 @@ def test_lowest_corner_depth() -> None:
     got = lowest_corner_depth(x * one, y * one, c * one, -s * one, w, length, m, b0)
     xr2, yr2 = x + 0.5 * w * c - length * s, y - 0.5 * w * s - length * c
     assert got[0] == pytest.approx((m * xr2 + b0 - yr2) / k, abs=1e-15)
+
+
+def test_side_on_wall_residual_is_zero_flush_and_pivoting_on_the_wall_top() -> None:
+    from propid.core.refine import _residuals
+
+    g = GEOMETRY
+    p = g.as_properties()
+    m, b0 = g.table_slope, g.table_offset
+    hx = (g.hole_right_wall - m * b0) / (1 + m * m)
+    hy = m * hx + b0
+    rows = []
+    for th in (math.atan(m), math.atan(m) - 0.02, math.atan(m) - 0.06):
+        c, s = math.cos(th), math.sin(th)
+        for v in (-0.03, -0.02):  # H_r on the right side, 20-30 mm above the tip's level
+            x = hx - 0.5 * g.peg_width * c + v * s
+            y = hy - 0.5 * g.peg_width * s - v * c
+            rows.append((x, y, c, s, th))
+    r = _residuals(Contact.PEG_SIDE_ON_RIGHT_WALL, p, np.array(rows))
+    assert np.max(np.abs(r)) < 1e-15
