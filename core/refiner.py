@@ -229,7 +229,14 @@ def identify_refined(
             events.extend(st.events)
     est = seg.estimates()
     intervals = seg.intervals()
-    res = IdentifyResult(est.to_dict(), intervals, events, n, seg.bad_counts, est, None)
+    res = IdentifyResult(
+        estimates=est.to_dict(),
+        intervals=intervals,
+        events=events,
+        n_samples=n,
+        bad_counts=seg.bad_counts,
+        final=est,
+    )
     return res, ref.result(intervals)
 
 
