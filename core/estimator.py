@@ -35,7 +35,19 @@ class LSAccumulator:
     read), which is the same exact least squares as a row-by-row Givens update, cheaper.
     """
 
-    __slots__ = ("p", "m", "q0", "_r", "_z", "_rss", "n", "attempts", "_pending", "block")
+    __slots__ = (
+        "p",
+        "m",
+        "q0",
+        "_r",
+        "_z",
+        "_rss",
+        "n",
+        "attempts",
+        "_pending",
+        "block",
+        "_cond_min",
+    )
 
     def __init__(self, p: int, q0: Sequence[float] = (), block: int = 64) -> None:
         self.p = p
@@ -48,6 +60,7 @@ class LSAccumulator:
         self.attempts = 1  # how many attempts' rows this holds (merged() sums them)
         self._pending: list[tuple[float, ...]] = []
         self.block = block
+        self._cond_min = math.inf  # smallest cond() seen (excited() is monotone)
 
     def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
         """Queue one row [φ | τ, ∂τ/∂q]; folded into the factor in blocks."""
@@ -172,10 +185,16 @@ class LSAccumulator:
         return c if math.isfinite(c) else math.inf
 
     def excited(self, max_cond: float) -> bool:
-        """The attempt's rows determine every parameter: ``cond() ≤ max_cond``. A straight,
-        unrocked slide (the paper's accidental slide) is not: sin θ and cos θ are then
-        almost constant, collinear with the intercept."""
-        return self.p <= 1 or self.cond() <= max_cond
+        """The attempt's rows determine every parameter: ``cond() ≤ max_cond`` now or at
+        any earlier read (rows only add information, so once excited it stays so; cond()
+        is then not recomputed). A straight, unrocked slide (the paper's accidental slide)
+        is not: sin θ and cos θ are then almost constant, collinear with the intercept."""
+        if self.p <= 1 or self._cond_min <= max_cond:
+            return True
+        c = self.cond()
+        if c < self._cond_min:
+            self._cond_min = c
+        return c <= max_cond
 
     def merged(self, others: Sequence[LSAccumulator], q: Sequence[float]) -> LSAccumulator:
         """One accumulator over self's and others' rows, all moved to properties q (exact
@@ -306,14 +325,19 @@ def combined_values(
     accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
     memo: dict[tuple[int, Contact], tuple[Any, tuple[float, ...] | None]] | None = None,
     max_cond: float = math.inf,
+    upto: int | None = None,
 ) -> dict[str, float]:
     """Property values only (no uncertainty), fast: each (subtask, contact) uses its latest
     attempt that can be solved and is excited (``cond() ≤ max_cond``; never a blind merge of
     attempts, never an unexcited straight slide). For substitution during segmentation;
     :func:`combine` gives the reported, consistency-pooled estimates.
-    ``memo`` (a dict kept by the caller) skips re-solving unchanged accumulators."""
+    ``memo`` (a dict kept by the caller) skips re-solving unchanged accumulators; ``upto``
+    (a 1-based subtask index) stops after that subtask (later values depend on earlier ones
+    only, so the values returned are the same)."""
     val: dict[str, float] = {}
     for spec in task.subtasks:
+        if upto is not None and spec.index > upto:
+            break
         for c in spec.fitted:
             model = MODELS[c]
             accs = accumulators.get((spec.index, c), ())

@@ -62,11 +62,13 @@ def identify(
                 events.extend(st.events)
             states.append(st)
     else:
-        step = seg.step  # same decisions as update(), without building each state
+        # Segmenter.step without its call frame: the same decisions as update(), without
+        # building each state; this sample's events are then in seg._events.
+        process = seg._process
         for sample in samples:
-            ev = step(sample)
+            process(sample)
             n += 1
-            if ev:
-                events.extend(ev)
+            if seg._events:
+                events.extend(seg._events)
     est = seg.estimates()
     return IdentifyResult(est.to_dict(), seg.intervals(), events, n, seg.bad_counts, est, states)

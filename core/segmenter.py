@@ -93,6 +93,8 @@ __all__ = [
 #: Plausibility limits: positions (m) and angle (rad) beyond ±1 km / ±1000 rad, or a force
 #: beyond ±1 MN, are bad input (they would overflow squares downstream).
 _LIM = 1.0e3
+_cos = math.cos
+_sin = math.sin
 _FLIM = 1.0e6
 
 
@@ -286,20 +288,26 @@ class _ContactTest:
 
     def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
         """Feed one sample; True when this contact's window passes (False while filling)."""
-        if self.res is not None:
-            r2 = self.res(x, y, c, s, th, self.q)
+        res = self.res
+        if res is not None:
+            r2 = res(x, y, c, s, th, self.q)
             w = self.window
+            ring = self.ring
             h = self.head
-            if self.n < w:
-                self.n += 1
-                self.ss += r2
+            n = self.n
+            if n < w:
+                self.n = n = n + 1
+                ss = self.ss + r2
             else:
-                self.ss += r2 - self.ring[h]
-            self.ring[h] = r2
-            self.head = h = h + 1 if h + 1 < w else 0
-            if h == 0:  # once per window: re-sum, no drift
-                self.ss = math.fsum(self.ring)
-            ok = self.n == w and accept_residual(self.ss, self.thr)
+                ss = self.ss + (r2 - ring[h])
+            ring[h] = r2
+            h += 1
+            if h == w:  # once per window: re-sum, no drift
+                h = 0
+                ss = math.fsum(ring)
+            self.head = h
+            self.ss = ss
+            ok = n == w and accept_residual(ss, self.thr)
             if ok and self.moving:
                 ok = self.spread() >= self.thr.min_spread2
             self.ok = ok
@@ -308,16 +316,17 @@ class _ContactTest:
         exc = self.exc
         if exc is not None:
             exc.push(phi, self.window)
-        fit = self.wls.update(phi, tau)  # type: ignore[union-attr]
+        fit = self.wls.update_row((*phi, tau))  # type: ignore[union-attr]
         self.fit = fit
-        self.cond = math.nan
         if fit is None:
+            self.cond = math.nan
             self.ok = False
             return False
         if exc is None:
             self.cond = 1.0
             ok = accept_single(fit.sigma, fit.ss_res, self.spread, self.thr)
         else:
+            self.cond = math.nan
             ok = accept_fit(fit.r2, fit.ss_res, self.thr)
             if ok:  # the excitation bound only when the fit passes (it costs a 4×4 det)
                 self.cond = cond = exc.bound()
@@ -397,8 +406,9 @@ class _Hypothesis:
         for t in self.gates:
             if not t.update(x, y, c, s, th):
                 ok = False
-        for t in self.advisory:
-            t.update(x, y, c, s, th)
+        if self.advisory:
+            for t in self.advisory:
+                t.update(x, y, c, s, th)
         self.accepted = ok
         return ok
 
@@ -442,14 +452,13 @@ class Segmenter:
         self._comp = kx is not None or kt is not None
         w = cfg.window
         self._gate = ForceGate(cfg.force_cutoff_hz, cfg.sample_period_s, cfg.force_threshold)
-        self._rx = [0.0] * w
-        self._ry = [0.0] * w
-        self._rth = [0.0] * w
-        self._rc = [0.0] * w
-        self._rs = [0.0] * w
-        self._rst = [0] * w
+        # ring of the window's samples: (x, y, cos θ, sin θ, θ, stamp_ns)
+        self._ring: list[tuple[float, float, float, float, float, int]] = [
+            (0.0, 0.0, 1.0, 0.0, 0.0, 0)
+        ] * w
+        self._w = w
         self._k = -1  # index of the latest good sample
-        self._sums = [0.0] * 6
+        self._sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._ref = (0.0, 0.0, 0.0)
         self._cur = 0
         self._attempt = 1
@@ -465,7 +474,7 @@ class Segmenter:
         self._last_added = -1
         self._last_acc_k = -1
         self._prev_n = 0
-        self._pending: deque[tuple[int, float, float, float, float, float]] = deque()
+        self._pending: deque[tuple[int, tuple[float, float, float, float, float, int]]] = deque()
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
         self._next_fail_n = 0
@@ -520,7 +529,8 @@ class Segmenter:
 
     def _process(self, sample: Any) -> bool | str:
         """One sample: True/False (estimates changed) or the reason it was skipped."""
-        self._events = []
+        if self._events:
+            self._events = []
         try:
             stamp = sample.stamp_ns
             x = sample.x
@@ -571,51 +581,52 @@ class Segmenter:
             x -= self._cx * fx
             y -= self._cx * fy
             th -= self._ct * tq
-        c = math.cos(th)
-        s = math.sin(th)
-        w = self.config.window
+        c = _cos(th)
+        s = _sin(th)
+        w = self._w
         k = self._k = self._k + 1
         h = k % w
+        ring = self._ring
         # Running shifted sums of the window's x, y, θ and their squares (for the spread).
         if h == 0:  # once per window: new reference, sums re-computed (no drift)
             self._ref = (x, y, th)
             sx = sy = st = sxx = syy = stt = 0.0
             if k:
-                rx, ry, rt = self._rx, self._ry, self._rth
                 for i in range(1, w):
-                    dx, dy, dt = rx[i] - x, ry[i] - y, rt[i] - th
+                    r = ring[i]
+                    dx, dy, dt = r[0] - x, r[1] - y, r[4] - th
                     sx += dx
                     sy += dy
                     st += dt
                     sxx += dx * dx
                     syy += dy * dy
                     stt += dt * dt
-            self._sums = [sx, sy, st, sxx, syy, stt]
+            self._sums = (sx, sy, st, sxx, syy, stt)
         else:
             x0, y0, t0 = self._ref
-            sm = self._sums
+            sx, sy, st, sxx, syy, stt = self._sums
             dx, dy, dt = x - x0, y - y0, th - t0
             if k >= w:
-                ox, oy, ot = self._rx[h] - x0, self._ry[h] - y0, self._rth[h] - t0
-                sm[0] += dx - ox
-                sm[1] += dy - oy
-                sm[2] += dt - ot
-                sm[3] += dx * dx - ox * ox
-                sm[4] += dy * dy - oy * oy
-                sm[5] += dt * dt - ot * ot
+                r = ring[h]
+                ox, oy, ot = r[0] - x0, r[1] - y0, r[4] - t0
+                self._sums = (
+                    sx + (dx - ox),
+                    sy + (dy - oy),
+                    st + (dt - ot),
+                    sxx + (dx * dx - ox * ox),
+                    syy + (dy * dy - oy * oy),
+                    stt + (dt * dt - ot * ot),
+                )
             else:
-                sm[0] += dx
-                sm[1] += dy
-                sm[2] += dt
-                sm[3] += dx * dx
-                sm[4] += dy * dy
-                sm[5] += dt * dt
-        self._rx[h] = x
-        self._ry[h] = y
-        self._rth[h] = th
-        self._rc[h] = c
-        self._rs[h] = s
-        self._rst[h] = stamp
+                self._sums = (
+                    sx + dx,
+                    sy + dy,
+                    st + dt,
+                    sxx + dx * dx,
+                    syy + dy * dy,
+                    stt + dt * dt,
+                )
+        ring[h] = (x, y, c, s, th, stamp)
         if self._gate.update(float(fy)):
             self._gated += 1
             self._off = 0
@@ -669,7 +680,7 @@ class Segmenter:
             self._gate.value,
             hc.accepted if hc is not None else False,
             tuple(tests),
-            self._events,
+            self._events if self._events else [],  # each state its own list
             changed,
             self._bad,
             self._bad_total,
@@ -687,30 +698,31 @@ class Segmenter:
         return v if v > 0.0 else 0.0
 
     def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:
-        cfg = self.config
-        w = cfg.window
+        w = self._w
+        k = self._k
         hc = self._hcur
         changed = False
         if hc is not None:
             ok = hc.update(x, y, c, s, th) and self._gated >= w
             hc.accepted = ok
             if ok:
-                self._mark(self._k - w + 1)
-                self._last_acc_k = self._k
-            elif self._last_acc_k == self._k - 1 and self._pending:
+                self._mark(k - w + 1)
+                self._last_acc_k = k
+            elif self._last_acc_k == k - 1 and self._pending:
                 self._trim_run_end()
-            if self._pending and self._pending[0][0] <= self._k - self._lag:
-                self._commit(self._k - self._lag)
+            pend = self._pending
+            if pend and pend[0][0] <= k - self._lag:
+                self._commit(k - self._lag)
                 changed = True
                 n = self._n_committed()
-                if self._cur_acc and n >= cfg.min_accepted and n >= 2 * hc.ready_n:
+                if self._cur_acc and n >= self.config.min_accepted and n >= 2 * hc.ready_n:
                     self._rebuild_current()
         # The next hypothesis matters only when its window cannot overlap the last accepted
         # current window (or when the next subtask only adds contacts): otherwise it is not
         # fed, and rebuilt from the buffered window when it matters again.
-        if not self._ready():
+        if self._cur_acc and not self._ready():
             return changed
-        if self._adds[self._cur] or self._k - w + 1 > self._last_acc_k:
+        if self._adds[self._cur] or k - w + 1 > self._last_acc_k:
             hn = self._hnext
             if hn is None or self._next_stale or self._needs_refresh():
                 self._build_next(reuse=hn is not None and not self._needs_refresh())
@@ -776,10 +788,11 @@ class Segmenter:
             hyp.index()
             fresh = [t for t in hyp.tests if t not in old.tests]
         w = self.config.window
+        ring = self._ring
         for j in range(max(0, self._k - w + 1), self._k + 1):
-            h = j % w
+            x, y, c, s, th, _ = ring[j % w]
             for t in fresh:
-                t.update(self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h])
+                t.update(x, y, c, s, th)
         hyp.accepted = all(t.ok for t in hyp.gates) and self._gated >= w
         self._hnext = hyp
 
@@ -806,20 +819,26 @@ class Segmenter:
         # not depend on this subtask's own estimate).
         new = [t for t in hyp.tests if t.kind == "consistency"]
         w = self.config.window
+        ring = self._ring
         for j in range(max(0, self._k - w + 1), self._k + 1):
-            h = j % w
+            x, y, c, s, th, _ = ring[j % w]
             for t in new:
-                t.update(self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h])
+                t.update(x, y, c, s, th)
         hyp.accepted = all(t.ok for t in hyp.gates) and self._gated >= w
         self._hcur = hyp
 
     def _known(self) -> dict[str, float]:
-        """Current property values for substitution (fast, no uncertainty; cached within a
-        sample)."""
+        """Property values for substitution (fast, no uncertainty; cached within a sample)
+        of the subtasks up to the next one — all that the current and next hypotheses use
+        (the subtasks after it may hold earlier attempts' or cycles' accumulators)."""
         key = (self._k, self._cur, self._attempt)
         if self._known_key != key:
             self._known_val = combined_values(
-                self.task, self._acc, self._memo, self.config.attempt_max_cond
+                self.task,
+                self._acc,
+                self._memo,
+                self.config.attempt_max_cond,
+                upto=self._subs[self._cur].index + 1,
             )
             self._known_key = key
         return self._known_val
@@ -853,9 +872,10 @@ class Segmenter:
         w = self.config.window
         k = self._k
         ok = False
+        ring = self._ring
         for j in range(max(0, k - w + 1), k + 1):
-            h = j % w
-            ok = hyp.update(self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h])
+            x, y, c, s, th, _ = ring[j % w]
+            ok = hyp.update(x, y, c, s, th)
         hyp.accepted = ok and self._gated >= w
 
     def _mark(self, first: int) -> None:
@@ -864,9 +884,9 @@ class Segmenter:
         w = self.config.window
         lo = max(first, self._last_added + 1, self._entry_k)
         pend = self._pending
+        ring = self._ring
         for j in range(lo, self._k + 1):
-            h = j % w
-            pend.append((j, self._rx[h], self._ry[h], self._rc[h], self._rs[h], self._rth[h]))
+            pend.append((j, ring[j % w]))
         self._last_added = self._k
 
     def _trim_run_end(self) -> None:
@@ -886,7 +906,7 @@ class Segmenter:
         pend = self._pending
         cur = self._cur_acc
         while pend and pend[0][0] <= upto:
-            _, x, y, c, s, th = pend.popleft()
+            _, (x, y, c, s, th, _) = pend.popleft()
             for m, acc in cur:
                 q = acc.q0
                 phi, tau = m.row(x, y, c, s, th, q)  # type: ignore[misc]
@@ -902,15 +922,17 @@ class Segmenter:
     # -- transitions ---------------------------------------------------------------------
 
     def _emit(self, kind: str, idx: int, stamp: int, detected: int, reason: str = "") -> None:
-        self._events.append(
-            Event(kind, idx + 1, self._subs[idx].name, stamp, detected, self._attempt, reason)
-        )
+        ev = Event(kind, idx + 1, self._subs[idx].name, stamp, detected, self._attempt, reason)
+        if self._events:
+            self._events.append(ev)
+        else:  # the empty list may be shared with earlier states: never mutate it
+            self._events = [ev]
 
     def _enter(self, new: int, start_k: int, detected: int, reason: str) -> None:
         """Leave the current subtask at sample ``start_k`` and enter ``new`` there."""
         w = self.config.window
         start_k = max(start_k, self._k - w + 1, 0)
-        boundary = self._rst[start_k % w]
+        boundary = self._ring[start_k % w][5]
         self._flush(start_k - self._guard)
         self._compact()
         self._emit("exit", self._cur, boundary, detected, reason)
@@ -987,7 +1009,7 @@ class Segmenter:
             return False
         w = self.config.window
         self._emit(
-            "retry", self._cur, self._rst[max(start, self._k - w + 1) % w], stamp, "lift_off"
+            "retry", self._cur, self._ring[max(start, self._k - w + 1) % w][5], stamp, "lift_off"
         )
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1

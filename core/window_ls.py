@@ -179,6 +179,11 @@ class WindowedLS:
             return self._reject("non-numeric row or tau")
         if len(row) != self._p + 1:
             return self._reject(f"row has {len(row) - 1} regressors, expected {self._p}")
+        return self.update_row(row)
+
+    def update_row(self, row: tuple[float, ...]) -> WindowFit | None:
+        """``update`` for a caller that already holds the row as a tuple (φ..., τ) of
+        ``n_params + 1`` floats (the segmenter); non-finite or huge values are still refused."""
         if not _hypot(*row) <= _BIG:  # NaN, ±inf or a huge value
             return self._reject("non-finite or out-of-range value (|x| > 1e100)")
         rows = self._rows
