@@ -25,8 +25,9 @@ Numerics (MODEL.md, "Segmentation tests"):
   (conditioning of Φ itself, e.g. [cos θ, sin θ]) are solved by Cholesky.
 - SS_res is the Schur complement c_ττ − c_Jτᵀ C_JJ⁻¹ c_Jτ of the whitened, centred Gram
   matrix, never the raw τᵀτ − θᵀΦᵀτ: exact data gives SS_res ≈ 0 and R² = 1. Its relative
-  error is ~1e-15/(1 − R²) (R² itself ~1e-15 absolute). Without a constant column SS_res =
-  (centred part) + n (τ̄ − φ̄ᵀθ)².
+  error is ~1e-15/(1 − R²) (R² itself ~1e-15 absolute), so when 1 − R² < 1e-5 it is summed
+  directly from the window's rows at θ̂ instead (O(n p), exact data and near-exact fits
+  only). Without a constant column SS_res = (centred part) + n (τ̄ − φ̄ᵀθ)².
 - Refactorisation. Every ``refactor_every`` samples (default window // 2) the means, T and
   the Gram matrix are recomputed from the ring buffer (numpy, O(n p²); the rows are whitened
   before their Gram matrix is formed), bounding the slow rounding drift of T and the sums
@@ -67,6 +68,9 @@ _PIVOT_TOL = 1e-10
 _WHITEN_TOL = 1e-14
 #: A fitted column with centred Σ d² below this fraction of n·mean² is numerically constant.
 _CONST_TOL = 1e-24
+#: Below this 1 − R² the Schur-complement SS_res loses more than ~1e-10 relative: it is then
+#: summed directly from the window's rows (``_direct_ss``).
+_CANCEL = 1e-5
 #: Singular-value ratio below which ``cond`` reports inf rather than a rounding artefact.
 _SV_TOL = 1e-15
 
@@ -209,6 +213,8 @@ class WindowedLS:
                 return _deficient(self._p, tuple(rows))
             return self._refactor()  # whitening failed: retry on the new window
         self._state, fit = self._step(self._state, row, old, self._ctx, tuple(rows))
+        if fit.ss_res < _CANCEL * fit.ss_tot:
+            _direct_ss(fit, self._n - self._p)
         return fit
 
     def _reject(self, reason: str) -> None:
@@ -272,6 +278,8 @@ class WindowedLS:
         self._ctx = tail
         self._step = step
         self._state, fit = solve(state, tail, rows)
+        if fit.ss_res < _CANCEL * fit.ss_tot:
+            _direct_ss(fit, n - p)
         return fit
 
 
@@ -296,6 +304,24 @@ def _layout(p: int, mode: int | None) -> tuple[list[int], list[tuple[int, int]],
 def _cols(p: int, mode: int | None) -> list[int]:
     """The fitted (non-constant) columns of a kernel mode."""
     return [j for j in range(p) if j != mode]
+
+
+def _direct_ss(fit: WindowFit, dof: int) -> None:
+    """Replace the Schur-complement SS_res (relative error ~1e-15/(1 − R²)) by the direct
+    sum of squared residuals of the window's rows at θ̂ (O(n p); SS_res is stationary in θ,
+    so θ̂'s own rounding enters only to second order), and R², σ with it. Used when
+    1 − R² < ``_CANCEL``."""
+    rows = fit._rows
+    th = fit.theta
+    if not rows:
+        return
+    ss = 0.0
+    for r in rows:
+        e = r[-1] - math.fsum([a * b for a, b in zip(r, th, strict=False)])
+        ss += e * e
+    _set_ss_res(fit, ss)
+    _set_r2(fit, 1.0 - ss / fit.ss_tot)
+    _set_sigma(fit, math.sqrt(ss / dof) if dof > 0 else 0.0)
 
 
 def _deficient(p: int, rows: tuple[tuple[float, ...], ...], ss_tot: float = _NAN) -> WindowFit:
@@ -552,6 +578,11 @@ def _kernels(p: int, mode: int | None) -> tuple[Callable[..., object], ...]:
         _compile(solve_src, "solve"),
         _compile(step_src, "step"),
     )
+
+
+_set_ss_res = WindowFit.ss_res.__set__  # type: ignore[attr-defined]
+_set_r2 = WindowFit.r2.__set__  # type: ignore[attr-defined]
+_set_sigma = WindowFit.sigma.__set__  # type: ignore[attr-defined]
 
 
 def _compile(src: str, name: str) -> Callable[..., object]:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from propid.core.errors import ConfigError
 from propid.core.window_ls import WindowedLS, WindowFit
@@ -34,7 +34,9 @@ def _rel(a: object, b: np.ndarray) -> float:
 def _check(fit: WindowFit, phi: np.ndarray, tau: np.ndarray, tol: float = TOL) -> None:
     theta, r2, sigma = _batch(phi, tau)
     assert _rel(fit.theta, theta) <= tol
-    assert abs(fit.r2 - r2) <= tol
+    # R² = 1 − SS_res/SS_tot: absolute within [−1, 1]; relative beyond (a window whose τ is
+    # almost constant can give R² = −229, whose 1e-9 absolute error is 4e-12 relative)
+    assert abs(fit.r2 - r2) <= tol * max(1.0, abs(r2))
     assert abs(fit.sigma - sigma) <= tol * sigma
     assert fit.n == len(tau)
 
@@ -120,6 +122,10 @@ def test_intercept_other_than_one_and_in_any_column() -> None:
     scale=st.floats(1e-4, 1e4),
     offset=st.floats(-3.0, 3.0),
 )
+# near-exact fit (1 − R² = 1.3e-7, 2 dof): the Schur-complement SS_res was 1.4e-9 off
+@example(p=6, extra=2, intercept=False, refactor=7, seed=3586, scale=1.0, offset=0.0)
+# almost constant τ: R² = −229
+@example(p=1, extra=2, intercept=False, refactor=1000, seed=423672800, scale=1.0, offset=0.0)
 def test_matches_batch_lstsq_on_random_data(
     p: int,
     extra: int,
