@@ -159,7 +159,11 @@ class LSAccumulator:
         if self.n <= p:
             return None
         r = self.r
-        big = max(abs(r[i][i]) for i in range(p))
+        big = 0.0
+        for i in range(p):
+            a = abs(r[i][i])
+            if a > big:
+                big = a
         z = self._z_at(q)
         x = [0.0] * p
         for i in range(p - 1, -1, -1):

@@ -881,13 +881,21 @@ class Segmenter:
     def _mark(self, first: int) -> None:
         """Queue the accepted window's new samples; they are committed ``commit_lag`` samples
         later, unless a transition or lift-off claims them first."""
-        w = self.config.window
-        lo = max(first, self._last_added + 1, self._entry_k)
-        pend = self._pending
-        ring = self._ring
-        for j in range(lo, self._k + 1):
-            pend.append((j, ring[j % w]))
-        self._last_added = self._k
+        w = self._w
+        k = self._k
+        lo = self._last_added + 1
+        if first > lo:
+            lo = first
+        if self._entry_k > lo:
+            lo = self._entry_k
+        if lo == k:  # the usual case: one new sample
+            self._pending.append((k, self._ring[k % w]))
+        else:
+            pend = self._pending
+            ring = self._ring
+            for j in range(lo, k + 1):
+                pend.append((j, ring[j % w]))
+        self._last_added = k
 
     def _trim_run_end(self) -> None:
         """The current subtask's windows just stopped passing: the newest ``boundary_guard``
