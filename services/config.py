@@ -74,6 +74,13 @@ class CommonConfig:
     (services/session.py explains why this survives any process restarting). "client" connects
     to the routers in ``connect`` (``tcp/127.0.0.1:<port>`` when empty).
     ``zenoh_config`` optionally names a Zenoh JSON5 file used as the base configuration.
+
+    ``arm_compliance`` (m/N) and ``arm_angular_compliance`` (rad/(N·m)) are the rig's
+    calibrated remote-arm compliance (1/stiffness): the encoders lag the tip by the contact
+    force over the stiffness, and the joint refinement compensates it (core/refine.py). None =
+    not calibrated (no compensation). They live here, beside the rig name, because they
+    describe the rig: the recorder stores them in every archive's metadata, so ``propid
+    identify`` of an archive compensates exactly as the live segmenter did.
     """
 
     rig: str = "rig1"
@@ -84,6 +91,8 @@ class CommonConfig:
     multicast_scouting: bool = False
     zenoh_config: str = ""
     log_level: str = "INFO"
+    arm_compliance: float | None = None
+    arm_angular_compliance: float | None = None
 
     def __post_init__(self) -> None:
         if not _RIG_RE.match(self.rig):
@@ -97,6 +106,17 @@ class CommonConfig:
         self.log_level = str(self.log_level).upper()
         if self.log_level not in _LOG_LEVELS:
             raise ConfigError("common.log_level", f"one of {_LOG_LEVELS}", self.log_level)
+        for name in ("arm_compliance", "arm_angular_compliance"):
+            v = getattr(self, name)
+            if v is not None and not (
+                isinstance(v, int | float)
+                and not isinstance(v, bool)
+                and math.isfinite(v)
+                and v >= 0
+            ):
+                raise ConfigError(
+                    f"common.{name}", "none or a finite number >= 0 (m/N, rad/(N·m))", v
+                )
         if self.zenoh_config and not Path(self.zenoh_config).is_file():
             raise ConfigError(
                 "common.zenoh_config", "an existing Zenoh JSON5 file", self.zenoh_config

@@ -194,8 +194,19 @@ def run_demo(config: Config) -> dict[str, Any]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("PROPID_")}
     if os.environ.get("PROPID_CONFIG"):
         env["PROPID_CONFIG"] = os.environ["PROPID_CONFIG"]
+    # the demo's rig is the simulator, whose arm compliance is known exactly: it stands for
+    # a calibrated rig's (unless the config gives the rig's own)
+    from propid.core.refiner import sim_arm_compliance
+
+    c_lin, c_ang = sim_arm_compliance()
+    if common.arm_compliance is not None:
+        c_lin = common.arm_compliance
+    if common.arm_angular_compliance is not None:
+        c_ang = common.arm_angular_compliance
     env.update(
         {
+            "PROPID_COMMON_ARM_COMPLIANCE": repr(c_lin),
+            "PROPID_COMMON_ARM_ANGULAR_COMPLIANCE": repr(c_ang),
             "PROPID_COMMON_RIG": rig,
             "PROPID_COMMON_PORT": str(port),
             "PROPID_COMMON_LOG_LEVEL": common.log_level,
@@ -270,10 +281,21 @@ def run_demo(config: Config) -> dict[str, Any]:
                 timeout,
                 services,
             )
+            # the joint refinement runs once the stream pauses: wait until it is done
+            seg = watch.wait(
+                "segmenter",
+                lambda c: (
+                    c.get("samples", 0) >= seg.get("samples", 0) and c.get("refine_pending", 0) == 0
+                ),
+                timeout,
+                services,
+            )
             state = ask(session, rig, "state", min(timeout, 10.0)) or {}
             reply = ask(session, rig, "estimates", min(timeout, 10.0))
             if reply is None:
                 raise DemoError("the segmenter did not answer the estimates query")
+            if reply.get("refining"):
+                raise DemoError(f"the segmenter's estimates are not final: {reply}")
             seg_out = sum(seg.get(f"published_{k}", 0) for k in ("state", "estimates", "events"))
             expected = blocks + truth_blocks + n_samples + seg_out
             rec = watch.wait(
@@ -302,6 +324,8 @@ def run_demo(config: Config) -> dict[str, Any]:
         "estimates": estimates,
         "truth": truth,
         "archive": str(out),
+        "chained": reply.get("chained", {}),
+        "compliance": {"m_per_n": c_lin, "rad_per_nm": c_ang},
         "files": rec_sum.get("files", []),
         "errors": errors,
         "within": within,

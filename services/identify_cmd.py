@@ -3,10 +3,15 @@ in-process over an archive.
 
 The archive's 50 Hz samples (recorded, or the raw blocks re-decimated) are split into trials
 exactly as the live segmenter service splits them (core/trials.py, ``trial_gap_s``), and each
-trial is identified by ``core.identify.identify`` (the live service's own code), so the
-estimates equal the live run's. Output (``--json``: one JSON object)::
+trial is identified by the live service's own code: the core Segmenter with the joint
+refinement recorder (core/refiner.py ``identify_refined``), the final estimates chosen by
+core/refine.py ``final_estimates`` — so the estimates equal the live run's. The arm compliance
+the refinement compensates is the rig's, read from the archive's metadata (what the recorder
+stored of ``[common]``), unless ``arm_compliance``/``arm_angular_compliance`` are given.
+Output (``--json``: one JSON object)::
 
-    {"estimates": {KEY: {"value", "std", "n", "subtask", "attempts"}},   # last trial
+    {"estimates": {KEY: {"value", "std", "n", "source", ...}},   # last trial, final
+     "chained": {...}, "refined": {...},                          # last trial
      "truth": {KEY: V},            # only when the archive has sim/truth
      "files": [...], "n_samples": N, "bad_input": {...}, "n_trials": T,
      "trials": [{"trial", "start_ns", "n_samples", "estimates", "bad_input"}, ...]}  # T > 1
@@ -27,8 +32,9 @@ from typing import Any, Literal, TextIO
 
 from propid.core.acceptance import SegmenterConfig
 from propid.core.errors import ConfigError
-from propid.core.identify import identify
 from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.refine import RefineConfig, final_estimates
+from propid.core.refiner import identify_refined
 from propid.core.task import load_task
 from propid.core.trials import split_trials
 
@@ -43,7 +49,10 @@ class Config:
     """``[identify]``: ``files`` (MCAP files or folders), ``json`` output, ``source``
     "sample" (recorded samples) or "raw" (re-decimated raw blocks), ``rig`` (one rig's keys;
     "" = any), ``trial_gap_s`` and ``task_file`` and ``core`` as the segmenter service's
-    (keep them equal to get the live results), ``progress`` "auto" | "on" | "off"."""
+    (keep them equal to get the live results), ``progress`` "auto" | "on" | "off";
+    ``refine`` the joint refinement's config and ``refine_enabled`` whether to run it;
+    ``arm_compliance`` (m/N) / ``arm_angular_compliance`` (rad/(N·m)): None = the rig's, from
+    the archive's metadata (no compensation when the archive has none)."""
 
     files: list[str] = field(default_factory=list)
     json: bool = False
@@ -53,6 +62,10 @@ class Config:
     task_file: str = ""
     core: SegmenterConfig = field(default_factory=SegmenterConfig)
     progress: Literal["auto", "on", "off"] = "auto"
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    refine_enabled: bool = True
+    arm_compliance: float | None = None
+    arm_angular_compliance: float | None = None
 
     def __post_init__(self) -> None:
         if self.source not in ("sample", "raw"):
@@ -106,29 +119,45 @@ def run_identify(
     task_file: str = "",
     core: SegmenterConfig | None = None,
     progress: Any = None,
+    refine: RefineConfig | None = None,
+    refine_enabled: bool = True,
+    arm_compliance: float | None = None,
+    arm_angular_compliance: float | None = None,
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read."""
     from .replay import samples_from_archive, truth_from_archive
+    from .segmenter import rig_refine_config
 
     paths = [str(f) for f in files]
     task = load_task(task_file or None)
+    rcfg = rig_refine_config(
+        refine or RefineConfig(), archived_common(paths), arm_compliance, arm_angular_compliance
+    )
     errors: list[str] = []
     samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)
     trials: list[dict[str, Any]] = []
-    last = None
     for k, chunk in enumerate(split_trials(samples, int(round(trial_gap_s * 1e9)))):
-        last = identify(chunk, task, core)
+        res, refined = identify_refined(chunk, task, core, rcfg)
+        final = final_estimates(res.estimates, refined) if refine_enabled else res.estimates
         trials.append(
             {
                 "trial": k,
                 "start_ns": chunk[0].stamp_ns,
-                "n_samples": last.n_samples,
-                "estimates": last.estimates,
-                "bad_input": dict(last.bad_counts),
+                "n_samples": res.n_samples,
+                "estimates": final,
+                "chained": res.estimates,
+                "refined": refined.to_dict() if refine_enabled else None,
+                "bad_input": dict(res.bad_counts),
             }
         )
-    out: dict[str, Any] = {"estimates": last.estimates if last is not None else {}}
+    last = trials[-1] if trials else {}
+    out: dict[str, Any] = {
+        "estimates": last.get("estimates", {}),
+        "chained": last.get("chained", {}),
+        "refined": last.get("refined"),
+        "compliance": {"m_per_n": rcfg.compliance, "rad_per_nm": rcfg.angular_compliance},
+    }
     truth = truth_from_archive(paths, rig=rig or None)
     if truth is not None:
         out["truth"] = truth.as_properties()
@@ -140,6 +169,24 @@ def run_identify(
     if len(trials) > 1:
         out["trials"] = trials
     return out
+
+
+def archived_common(paths: Iterable[str | Path]) -> dict[str, Any]:
+    """The ``[common]`` section the recorder stored in the archive's metadata (the first
+    file's that has one), or {} when there is none."""
+    from .archive import read_metadata
+
+    for meta in read_metadata(paths):
+        text = meta.data.get("config")
+        if meta.name != "propid" or not text:
+            continue
+        try:
+            common = json.loads(text).get("common")
+        except (ValueError, AttributeError):
+            continue
+        if isinstance(common, dict):
+            return common
+    return {}
 
 
 def format_table(estimates: dict[str, Any], truth: dict[str, float] | None) -> str:
@@ -178,6 +225,10 @@ def main(config: Config) -> int:
             task_file=config.task_file,
             core=config.core,
             progress=bar,
+            refine=config.refine,
+            refine_enabled=config.refine_enabled,
+            arm_compliance=config.arm_compliance,
+            arm_angular_compliance=config.arm_angular_compliance,
         )
         bar.done()
     except (ArchiveError, OSError) as e:

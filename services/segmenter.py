@@ -10,8 +10,14 @@ emits a ``trial`` event), and steps the core Segmenter (core/segmenter.py):
 * ``ident/state``: ``SegmenterState.to_dict()`` of every sample, with ``seq`` (per
   publisher), ``trial`` (index) and ``samples`` (sample payloads handled so far, bad ones
   included), schemas/segmenter_state.schema.json;
-* ``ident/estimates``: on change, ``{"stamp_ns", "seq", "trial", "subtask", "estimates":
-  Estimates.to_dict()}`` (schemas/estimates_message.schema.json);
+* ``ident/estimates``: on change, ``{"stamp_ns", "seq", "trial", "subtask", "estimates",
+  "chained", "refined", "samples", "refined_samples"}`` (schemas/estimates_message.schema.json):
+  ``chained`` is the core Segmenter's per-subtask estimates, ``refined`` the joint refinement
+  over every accepted sample of the trial (core/refiner.py; at most once per
+  ``refine_period_s`` while samples stream, and at once when the stream pauses for 0.1 s or
+  a trial ends), ``estimates`` the final ones (core/refine.py ``final_estimates``: refined
+  where the refinement succeeded for a key, else chained). The refinement compensates the
+  rig's arm compliance when ``common.arm_compliance`` is set;
 * ``ident/events``: each ``Event.to_dict()`` with ``seq`` and ``trial``, and ``{"kind":
   "trial", ...}`` at each trial start (schemas/event.schema.json).
 
@@ -23,6 +29,7 @@ over days: the core Segmenter is reset at each trial, the inbox is bounded.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -35,6 +42,8 @@ import zenoh
 from propid.core.acceptance import SegmenterConfig
 from propid.core.errors import ConfigError, MessageError
 from propid.core.messages import decode_sample_with_seq, to_json
+from propid.core.refine import RefineConfig, RefineResult, final_estimates
+from propid.core.refiner import Refiner
 from propid.core.segmenter import Segmenter
 from propid.core.task import TaskDecomposition, load_task
 from propid.core.trials import TrialSplitter
@@ -55,7 +64,10 @@ class Config:
     peg-in-hole task); ``trial_gap_s`` the forward stamp jump (s of source time) that starts
     a new trial (the controller leaves ≥ 1 s); ``queue_size`` bounds the callback → worker
     queue (overflow counted as drops); ``details`` puts the per-hypothesis records in the
-    published states."""
+    published states. ``refine`` is the joint refinement's RefineConfig
+    (``[segmenter.refine]``; its compliance is taken from ``common.arm_compliance`` and
+    ``common.arm_angular_compliance`` when those are set), ``refine_enabled`` turns it off,
+    ``refine_period_s`` bounds how often it runs while samples stream."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
     core: SegmenterConfig = field(default_factory=SegmenterConfig)
@@ -64,8 +76,15 @@ class Config:
     queue_size: int = 10_000
     health_period_s: float = 1.0
     details: bool = True
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    refine_enabled: bool = True
+    refine_period_s: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.refine_period_s) and self.refine_period_s > 0):
+            raise ConfigError(
+                "segmenter.refine_period_s", "a positive number (s)", self.refine_period_s
+            )
         if not (isinstance(self.trial_gap_s, int | float) and math.isfinite(self.trial_gap_s)):
             raise ConfigError("segmenter.trial_gap_s", "a positive number (s)", self.trial_gap_s)
         if self.trial_gap_s <= 0:
@@ -89,12 +108,46 @@ class Config:
     def task(self) -> TaskDecomposition:
         return load_task(self.task_file or None)
 
+    def refine_config(self) -> RefineConfig:
+        """``refine`` with the rig's calibrated arm compliance (common) where set."""
+        return rig_refine_config(self.refine, self.common)
+
 
 register_section("segmenter", Config)
 
 
+def rig_refine_config(
+    refine: RefineConfig,
+    common: Any,
+    compliance: float | None = None,
+    angular_compliance: float | None = None,
+) -> RefineConfig:
+    """``refine`` with the compliance of the rig: ``compliance``/``angular_compliance`` when
+    given, else ``common.arm_compliance``/``arm_angular_compliance`` when set (common may be a
+    CommonConfig or its dict form, e.g. from an archive's metadata), else as it is."""
+    get = common.get if isinstance(common, dict) else lambda k: getattr(common, k, None)
+    c = compliance if compliance is not None else get("arm_compliance")
+    a = angular_compliance if angular_compliance is not None else get("arm_angular_compliance")
+    changes = {}
+    if c is not None:
+        changes["compliance"] = float(c)
+    if a is not None:
+        changes["angular_compliance"] = float(a)
+    return dataclasses.replace(refine, **changes) if changes else refine
+
+
 def estimates_message(
-    estimates: dict[str, Any], stamp_ns: int, seq: int, trial: int, subtask: int
+    estimates: dict[str, Any],
+    stamp_ns: int,
+    seq: int,
+    trial: int,
+    subtask: int,
+    *,
+    chained: dict[str, Any] | None = None,
+    refined: RefineResult | None = None,
+    samples: int = 0,
+    refined_samples: int = -1,
+    refining: bool = False,
 ) -> dict[str, Any]:
     """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json)."""
     return {
@@ -103,6 +156,11 @@ def estimates_message(
         "trial": trial,
         "subtask": subtask,
         "estimates": estimates,
+        "chained": estimates if chained is None else chained,
+        "refined": refined.to_dict() if refined is not None else None,
+        "samples": samples,
+        "refined_samples": refined_samples,
+        "refining": refining,
     }
 
 
@@ -114,6 +172,21 @@ class SegmenterService:
         self.session = session
         self.task = config.task()
         self.segmenter = Segmenter(self.task, config.core, details=config.details)
+        seg_cfg = self.segmenter.config
+        self.refiner = (
+            Refiner(self.task, config.refine_config(), seg_cfg.window, seg_cfg.boundary_guard)
+            if config.refine_enabled
+            else None
+        )
+        self.refinements = 0
+        self._chained: dict[str, Any] = {}
+        self._refined: RefineResult | None = None
+        self._refined_at = -1  # self.samples when the refinement was last computed
+        self._refine_stale = False
+        self._publishing = False
+        self._refine_due = 0.0  # monotonic time before which no periodic refinement runs
+        self._last_stamp = 0
+        self._last_subtask = 1
         self.splitter = TrialSplitter(config.gap_ns)
         self.inbox = Inbox(config.queue_size)
         self.bad = BadInput(_log)
@@ -138,7 +211,7 @@ class SegmenterService:
         self._est_bytes: bytes = to_json(estimates_message({}, 0, 0, -1, 1))
         self._task_bytes = to_json(self.task.to_dict())
         self._answerers = [
-            Answerer(session, key(rig, ESTIMATES), lambda: self._est_bytes),
+            Answerer(session, key(rig, ESTIMATES), self.estimates_reply),
             Answerer(session, key(rig, STATE), lambda: self._state_bytes),
             Answerer(session, key(rig, TASK), lambda: self._task_bytes),
         ]
@@ -161,6 +234,8 @@ class SegmenterService:
         if self.splitter.update(sample):
             self._new_trial(sample.stamp_ns)
         state = self.segmenter.update(sample)
+        if self.refiner is not None:
+            self.refiner.update(sample, state)
         if state.skipped:
             self.rejected += 1
             reason = state.skip_reason or "?"
@@ -175,17 +250,61 @@ class SegmenterService:
         self._put("state", data)
         for ev in state.events:
             self._event(ev.to_dict())
+        if not state.skipped:
+            self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
+        if state.events or state.estimates_changed:
+            self._refine_stale = self.refiner is not None
         if state.estimates_changed:
-            msg = estimates_message(
-                self.segmenter.estimates().to_dict(),
-                state.stamp_ns,
-                self._seq["estimates"],
-                self.trial,
-                state.subtask,
-            )
-            data = to_json(msg)
-            self._est_bytes = data
-            self._put("estimates", data)
+            self._chained = self.segmenter.estimates().to_dict()
+            self._publish_estimates()
+        self.loop.add(time.perf_counter() - t)
+
+    def _estimates_bytes(self, seq: int) -> bytes:
+        chained = self._chained
+        refined = self._refined
+        final = final_estimates(chained, refined) if refined is not None else chained
+        msg = estimates_message(
+            final,
+            self._last_stamp,
+            seq,
+            self.trial,
+            self._last_subtask,
+            chained=chained,
+            refined=refined,
+            samples=self.samples,
+            refined_samples=self._refined_at,
+            refining=self._refine_stale,
+        )
+        return to_json(msg)
+
+    def _publish_estimates(self) -> None:
+        self._put("estimates", self._estimates_bytes(self._seq["estimates"]))
+
+    def estimates_reply(self) -> bytes:
+        """The answer to an ``ident/estimates`` query: the estimates message built now (from
+        the Answerer's thread: it only reads attributes the worker replaces whole)."""
+        if self.trial < 0:
+            return self._est_bytes
+        return self._estimates_bytes(max(self._seq["estimates"] - 1, 0))
+
+    def refresh_refined(self) -> None:
+        """Run the joint refinement over the trial so far and publish the estimates (the
+        worker calls this; tests may too)."""
+        if self.refiner is None or not self._refine_stale:
+            return
+        t = time.perf_counter()
+        try:
+            self._refined = self.refiner.result(self.segmenter.intervals())
+        except Exception as e:  # noqa: BLE001 - a numerical failure must not stop the service
+            self.bad.report("refine", f"joint refinement failed: {e}")
+            self._refined = None
+        self.refinements += 1
+        self._refined_at = self.samples
+        self._refine_due = time.monotonic() + self.config.refine_period_s
+        self._publishing = True  # health reports pending until the message is out
+        self._refine_stale = False
+        self._publish_estimates()
+        self._publishing = False
         self.loop.add(time.perf_counter() - t)
 
     def _count_seq(self, seq: int) -> None:
@@ -199,10 +318,18 @@ class SegmenterService:
 
     def _new_trial(self, stamp_ns: int) -> None:
         if self.trial >= 0:
+            self.refresh_refined()  # the previous trial's last estimates are its final ones
             self.segmenter.reset()
+            if self.refiner is not None:
+                self.refiner.reset()
         self.trial += 1
+        self._chained, self._refined, self._refined_at = {}, None, -1
+        self._refine_stale = False
+        self._last_stamp, self._last_subtask = stamp_ns, 1
         first = self.task.subtasks[0]
-        self._est_bytes = to_json(estimates_message({}, stamp_ns, 0, self.trial, 1))
+        self._est_bytes = to_json(
+            estimates_message({}, stamp_ns, 0, self.trial, 1, samples=self.samples)
+        )
         self._event(
             {
                 "kind": "trial",
@@ -238,9 +365,12 @@ class SegmenterService:
             item = self.inbox.get(timeout=0.1)
             if item is not None:
                 self.handle(item.payload)
+            if self._refine_stale and (item is None or time.monotonic() >= self._refine_due):
+                self.refresh_refined()
         self._unsubscribe()
         while (item := self.inbox.get(timeout=0)) is not None:
             self.handle(item.payload)
+        self.refresh_refined()
 
     def snapshot(self) -> Snapshot:
         counts = {
@@ -249,6 +379,8 @@ class SegmenterService:
             "queued": self.inbox.qsize(),
             "samples": self.samples,
             "trials": self.trial + 1,
+            "refinements": self.refinements,
+            "refine_pending": int(self._refine_stale or self._publishing),
             "rejected": self.rejected,
             "seq_gaps": self.seq_gaps,
             "seq_backwards": self.seq_backwards,

@@ -156,3 +156,23 @@ def test_as_dict_round_trip() -> None:
     d = cfg.as_dict(c)
     assert d["seed"] == 3 and d["common"]["rig"] == "rig1"
     assert cfg.build(ControllerConfig, {**d, "common": d["common"]}) == c
+
+
+def test_arm_compliance_is_a_checked_rig_setting() -> None:
+    from propid.core.errors import ConfigError
+    from propid.core.refine import RefineConfig
+    from propid.services.config import CommonConfig
+    from propid.services.segmenter import rig_refine_config
+
+    assert CommonConfig().arm_compliance is None
+    for bad in (-1e-4, float("nan"), True, "stiff"):
+        with pytest.raises(ConfigError, match="common.arm_compliance"):
+            CommonConfig(arm_compliance=bad)  # type: ignore[arg-type]
+    base = RefineConfig()
+    assert rig_refine_config(base, CommonConfig()) is base  # uncalibrated: unchanged
+    rig = CommonConfig(arm_compliance=2e-4, arm_angular_compliance=0.05)
+    got = rig_refine_config(base, rig)
+    assert (got.compliance, got.angular_compliance) == (2e-4, 0.05)
+    # an archive's stored [common] (dict form) and an explicit value, which wins
+    got = rig_refine_config(base, {"arm_compliance": 1e-4}, angular_compliance=0.01)
+    assert (got.compliance, got.angular_compliance) == (1e-4, 0.01)

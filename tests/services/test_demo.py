@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +105,10 @@ def test_archive_messages_match_their_schemas(result: dict[str, Any]) -> None:
 def test_identify_of_the_archive_equals_the_live_run(result: dict[str, Any]) -> None:
     offline = run_identify([result["archive"]])
     _close(offline["estimates"], result["estimates"])
+    _close(offline["chained"], result["chained"])
+    assert all(v["source"] == "refined" for v in result["estimates"].values())
+    # the rig's arm compliance came from the archive's metadata, as the live run used it
+    assert offline["compliance"] == result["compliance"]
     assert offline["truth"] == result["truth"]
     assert offline["n_samples"] == result["samples"] and offline["n_trials"] == 1
 
@@ -111,7 +116,11 @@ def test_identify_of_the_archive_equals_the_live_run(result: dict[str, Any]) -> 
 def test_replay_into_a_fresh_segmenter_gives_them_again(
     result: dict[str, Any], common_config, zsession, start_service, wait_until
 ) -> None:
-    svc = SegmenterService(SegConfig(common=common_config), zsession)
+    comp = result["compliance"]  # the rig's calibration, as the live segmenter had it
+    common = replace(
+        common_config, arm_compliance=comp["m_per_n"], arm_angular_compliance=comp["rad_per_nm"]
+    )
+    svc = SegmenterService(SegConfig(common=common), zsession)
     stop = threading.Event()
     worker = Worker("seg", svc.run, stop)
     worker.start()
@@ -133,10 +142,13 @@ def test_replay_into_a_fresh_segmenter_gives_them_again(
         wait_until(lambda: svc.samples >= result["samples"], timeout=60, message="not replayed")
     finally:
         stop.set()
-        worker.join(10)
+        worker.join(10)  # the worker refines once more after its last sample
         svc.close()
     assert svc.samples == result["samples"] and svc.trial == 0
-    _close(svc.segmenter.estimates().to_dict(), result["estimates"])
+    reply = json.loads(svc.estimates_reply())
+    assert reply["refining"] is False and reply["samples"] == result["samples"]
+    _close(reply["estimates"], result["estimates"])
+    _close(svc.segmenter.estimates().to_dict(), result["chained"])
 
 
 def test_sigkill_of_the_recorder_mid_trial_keeps_what_was_flushed(

@@ -11,6 +11,8 @@ import pytest
 from propid.core.decimate import Decimator
 from propid.core.identify import identify
 from propid.core.messages import encode_raw_block, encode_sample, encode_truth_block
+from propid.core.refine import final_estimates
+from propid.core.refiner import identify_refined
 from propid.core.sim.trial import TrialConfig, run_trial
 from propid.services import cli
 from propid.services.identify_cmd import run_identify
@@ -71,11 +73,16 @@ def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]
 def test_json_output_contract_and_sources(
     trial: dict[str, Any], one_trial_archive: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    expected = identify(trial["samples"]).estimates
+    chained, refined = identify_refined(trial["samples"])
+    expected = final_estimates(chained.estimates, refined)
+    assert chained.estimates == identify(trial["samples"]).estimates
     rc, out, _ = _run(capsys, str(one_trial_archive), "--json", "--progress", "off")
     assert rc == 0
     d = json.loads(out)  # exactly one JSON object
     assert d["estimates"] == expected
+    assert d["chained"] == chained.estimates
+    assert d["refined"] == refined.to_dict()
+    assert d["compliance"] == {"m_per_n": 0.0, "rad_per_nm": 0.0}  # none in the archive
     assert d["truth"] == trial["truth"][0].geometry.as_properties()
     assert d["n_samples"] == len(trial["samples"]) and d["n_trials"] == 1
     assert "trials" not in d
@@ -98,7 +105,9 @@ def test_several_trials_give_per_trial_results(
     d = json.loads(out)
     assert d["n_trials"] == 2 and len(d["trials"]) == 2
     for t, samples in zip(d["trials"], trials, strict=True):
-        assert t["estimates"] == identify(samples).estimates
+        chained, refined = identify_refined(samples)
+        assert t["estimates"] == final_estimates(chained.estimates, refined)
+        assert t["chained"] == identify(samples).estimates
         assert t["start_ns"] == samples[0].stamp_ns and t["n_samples"] == len(samples)
     assert d["estimates"] == d["trials"][-1]["estimates"]
     assert "truth" not in d  # none recorded

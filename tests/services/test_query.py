@@ -12,6 +12,8 @@ import pytest
 from propid.core.decimate import Decimator
 from propid.core.identify import identify
 from propid.core.messages import encode_raw_block, raw_block_to_dict, sample_to_dict
+from propid.core.refine import final_estimates
+from propid.core.refiner import identify_refined
 from propid.core.sim.trial import TrialConfig, run_trial
 from propid.services.archive import iter_messages
 from propid.services.query import ask
@@ -101,15 +103,27 @@ def test_live_pipeline_survives_malformed_and_query_returns_live_estimates(
         total = len(trial["samples"]) + len(bad_samples)
         wait_until(lambda: handled() >= total, timeout=60, message="not every sample handled")
 
-        q = start_service("query", "estimates", "--compact", "--timeout", "20", name="query")
-        assert q.wait(60) == 0, q.output()
-        live = _last_json(q.output())
-        offline = identify(trial["samples"]).estimates
-        assert sorted(live["estimates"]) == sorted(offline)
-        for k, v in offline.items():
-            assert live["estimates"][k]["n"] == v["n"]
-            assert math.isclose(live["estimates"][k]["value"], v["value"], abs_tol=1e-9)
-            assert math.isclose(live["estimates"][k]["std"], v["std"], abs_tol=1e-9)
+        # the joint refinement runs once the stream pauses: ask until it is done
+        for attempt in range(20):
+            q = start_service(
+                "query", "estimates", "--compact", "--timeout", "20", name=f"q{attempt}"
+            )
+            assert q.wait(60) == 0, q.output()
+            live = _last_json(q.output())
+            if not live["refining"]:
+                break
+        assert not live["refining"], "the refinement never finished"
+        chained, refined = identify_refined(trial["samples"])
+        assert chained.estimates == identify(trial["samples"]).estimates
+        for got, want in (
+            (live["chained"], chained.estimates),
+            (live["estimates"], final_estimates(chained.estimates, refined)),
+        ):
+            assert sorted(got) == sorted(want)
+            for k, v in want.items():
+                assert got[k]["n"] == v["n"]
+                assert math.isclose(got[k]["value"], v["value"], abs_tol=1e-9)
+                assert math.isclose(got[k]["std"], v["std"], abs_tol=1e-9)
         assert live["trial"] == 0
 
         st = start_service("status", "--json", "--wait", "2.5", name="status")
