@@ -41,6 +41,11 @@ def test_defaults_are_the_papers() -> None:
         ({"liftoff_samples": 0}, "segmenter.liftoff_samples"),
         ({"commit_lag": -1}, "segmenter.commit_lag"),
         ({"boundary_guard": 1.5}, "segmenter.boundary_guard"),
+        ({"attempt_max_cond": 0.5}, "segmenter.attempt_max_cond"),
+        ({"liftoff_clearance": -0.001}, "segmenter.liftoff_clearance"),
+        ({"liftoff_clearance": math.inf}, "segmenter.liftoff_clearance"),
+        ({"arm_stiffness_n_per_m": 0.0}, "segmenter.arm_stiffness_n_per_m"),
+        ({"arm_stiffness_nm_per_rad": -20.0}, "segmenter.arm_stiffness_nm_per_rad"),
     ],
 )
 def test_config_refuses_bad_values(kw: dict, key: str) -> None:
