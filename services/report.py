@@ -48,15 +48,16 @@ class Config:
     """``files``: MCAP files or folders; ``out``: output folder (created); ``source``:
     "sample" (the recorded 50 Hz samples) or "raw" (re-decimated); ``rig``: one rig's keys
     (None = any); ``refine``: add the joint refinement; ``compliance`` (m/N) and
-    ``angular_compliance`` (rad/(N·m)): the arm's, for the refinement (0 = off)."""
+    ``angular_compliance`` (rad/(N·m)): the arm's, for the refinement (None = the rig's,
+    from the archive's metadata, as ``propid identify`` takes it; 0 = off)."""
 
     files: list[str] = field(default_factory=list)
     out: str = "report"
     source: str = "sample"
     rig: str | None = None
     refine: bool = True
-    compliance: float = 0.0
-    angular_compliance: float = 0.0
+    compliance: float | None = None
+    angular_compliance: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.files, list) or not all(
@@ -67,7 +68,9 @@ class Config:
             raise ConfigError("report.out", "an output folder path", self.out)
         if self.source not in ("sample", "raw"):
             raise ConfigError("report.source", "'sample' or 'raw'", self.source)
-        RefineConfig(compliance=self.compliance, angular_compliance=self.angular_compliance)
+        RefineConfig(
+            compliance=self.compliance or 0.0, angular_compliance=self.angular_compliance or 0.0
+        )
 
 
 register_section("report", Config)
@@ -129,11 +132,14 @@ def analyse(config: Config) -> ReportData:
     result = identify(samples, config=seg, keep_states=True)
     refined: dict[str, dict[str, Any]] = {}
     if config.refine and samples:
-        rc = RefineConfig(
-            window=seg.window,
-            boundary_guard=seg.boundary_guard,
-            compliance=config.compliance,
-            angular_compliance=config.angular_compliance,
+        from .identify_cmd import archived_common
+        from .segmenter import rig_refine_config
+
+        rc = rig_refine_config(
+            RefineConfig(window=seg.window, boundary_guard=seg.boundary_guard),
+            archived_common(config.files),
+            config.compliance,
+            config.angular_compliance,
         )
         refined = refine(samples, result, config=rc).estimates
     truth = truth_from_archive(config.files, rig=config.rig)
@@ -405,8 +411,11 @@ def build(data: ReportData) -> tuple[str, str, dict[str, bytes], list[dict[str, 
         "",
         table1_markdown(rows),
         "",
-        "Chained: the live segmenter's estimates (paper §III-A, identical to `propid identify "
-        "--json`). Refined: joint least squares over all accepted samples (core/refine.py).",
+        "Chained: the segmenter's per-subtask estimates (paper §III-A). Refined: joint least "
+        "squares over all accepted samples of all subtasks (core/refine.py), compensating the "
+        "rig's arm compliance where the archive records it. The live system and `propid "
+        "identify --json` report the refined value where the refinement succeeded, else the "
+        "chained one.",
         "",
     ]
     if delays:
