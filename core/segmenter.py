@@ -357,6 +357,7 @@ class _Hypothesis:
         "known",
         "accepted",
         "ready_n",
+        "one",
         "_gated",
         "_details",
     )
@@ -400,6 +401,8 @@ class _Hypothesis:
         gated = self._gated
         self.gates = [t for t in self.tests if t.res is not None or t.contact not in gated]
         self.advisory = [t for t in self.tests if t not in self.gates] if self._details else []
+        #: the only test to feed (one gate, no advisory fit): callers may feed it directly
+        self.one = self.gates[0] if len(self.gates) == 1 and not self.advisory else None
 
     def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
         ok = True
@@ -703,7 +706,10 @@ class Segmenter:
         hc = self._hcur
         changed = False
         if hc is not None:
-            ok = hc.update(x, y, c, s, th) and self._gated >= w
+            one = hc.one
+            ok = (
+                one.update(x, y, c, s, th) if one is not None else hc.update(x, y, c, s, th)
+            ) and (self._gated >= w)
             hc.accepted = ok
             if ok:
                 self._mark(k - w + 1)
@@ -730,7 +736,12 @@ class Segmenter:
                 hn = self._hnext
                 ok = hn is not None and hn.accepted
             else:
-                ok = hn.update(x, y, c, s, th) and self._gated >= w
+                one = hn.one
+                if one is not None:
+                    hn.accepted = ok = one.update(x, y, c, s, th)
+                else:
+                    ok = hn.update(x, y, c, s, th)
+                ok = ok and self._gated >= w
             if ok and hn is not None:
                 start = max(self._k - w + 1, self._entry_k + 1)
                 self._enter(hn.spec.index - 1, start, stamp, "accepted")
