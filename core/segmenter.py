@@ -47,10 +47,14 @@ the attempt ends: events ``exit`` (reason ``lift_off``) and ``retry``, the segme
 returns to the first subtask (carry) and the attempt number increments; it never waits in a
 later subtask. In the new attempt the earlier estimates gate the windows from the start
 (consistency test). Each attempt keeps its own accumulators; at each subtask exit its
-attempts are pooled: earlier ones statistically consistent with the latest (Mahalanobis
-test, ``consistency_prob``) are merged, inconsistent ones dropped and counted
+attempts are pooled: the others statistically consistent with the latest *excited* attempt
+(Mahalanobis test, ``consistency_prob``) are merged, inconsistent ones dropped and counted
 (``Estimates.dropped_attempts``) — two attempts are never averaged blindly, and the latest
-wins a disagreement. Subtasks not reached again keep their earlier estimates. The same
+excited attempt wins a disagreement. An attempt whose accepted rows do not determine its
+parameters (column-scaled cond > ``attempt_max_cond``: the paper's accidental straight
+slide, which passes the consistency test) never decides an estimate, neither for the
+reported estimates nor for substitution. Subtasks not reached again keep their earlier
+estimates. The same
 pooling applies across cycles (a new task after release), whose geometry may differ.
 
 ``details=False`` (used by ``identify`` when no states are kept) leaves the per-hypothesis
