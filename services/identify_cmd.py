@@ -127,12 +127,16 @@ def run_identify(
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read."""
     from .replay import samples_from_archive, truth_from_archive
-    from .segmenter import rig_refine_config
+    from .rig import rig_refine_config, rig_segmenter_config
 
     paths = [str(f) for f in files]
     task = load_task(task_file or None)
+    rig_common = archived_common(paths)
     rcfg = rig_refine_config(
-        refine or RefineConfig(), archived_common(paths), arm_compliance, arm_angular_compliance
+        refine or RefineConfig(), rig_common, arm_compliance, arm_angular_compliance
+    )
+    core = rig_segmenter_config(
+        core or SegmenterConfig(), rig_common, arm_compliance, arm_angular_compliance
     )
     errors: list[str] = []
     samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)

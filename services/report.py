@@ -125,19 +125,21 @@ def truth_labels(paths: list[Any], rig: str | None = None) -> tuple[np.ndarray, 
 
 def analyse(config: Config) -> ReportData:
     """Identify (same path as ``propid identify --json``), refine, read truth and switch."""
+    from .identify_cmd import archived_common
     from .replay import samples_from_archive, truth_from_archive
+    from .rig import rig_refine_config, rig_segmenter_config
 
     samples = list(samples_from_archive(config.files, config.source, rig=config.rig))
-    seg = SegmenterConfig()
+    rig_common = archived_common(config.files)
+    seg = rig_segmenter_config(
+        SegmenterConfig(), rig_common, config.compliance, config.angular_compliance
+    )
     result = identify(samples, config=seg, keep_states=True)
     refined: dict[str, dict[str, Any]] = {}
     if config.refine and samples:
-        from .identify_cmd import archived_common
-        from .segmenter import rig_refine_config
-
         rc = rig_refine_config(
             RefineConfig(window=seg.window, boundary_guard=seg.boundary_guard),
-            archived_common(config.files),
+            rig_common,
             config.compliance,
             config.angular_compliance,
         )

@@ -29,7 +29,6 @@ over days: the core Segmenter is reset at each trial, the inbox is bounded.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import math
@@ -50,6 +49,7 @@ from propid.core.trials import TrialSplitter
 
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot
+from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, LoopStats, Worker, install_stop_signals
 from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_publisher, key
 
@@ -112,28 +112,12 @@ class Config:
         """``refine`` with the rig's calibrated arm compliance (common) where set."""
         return rig_refine_config(self.refine, self.common)
 
+    def core_config(self) -> SegmenterConfig:
+        """``core`` with the rig's arm stiffness (1/compliance, common) where set."""
+        return rig_segmenter_config(self.core, self.common)
+
 
 register_section("segmenter", Config)
-
-
-def rig_refine_config(
-    refine: RefineConfig,
-    common: Any,
-    compliance: float | None = None,
-    angular_compliance: float | None = None,
-) -> RefineConfig:
-    """``refine`` with the compliance of the rig: ``compliance``/``angular_compliance`` when
-    given, else ``common.arm_compliance``/``arm_angular_compliance`` when set (common may be a
-    CommonConfig or its dict form, e.g. from an archive's metadata), else as it is."""
-    get = common.get if isinstance(common, dict) else lambda k: getattr(common, k, None)
-    c = compliance if compliance is not None else get("arm_compliance")
-    a = angular_compliance if angular_compliance is not None else get("arm_angular_compliance")
-    changes = {}
-    if c is not None:
-        changes["compliance"] = float(c)
-    if a is not None:
-        changes["angular_compliance"] = float(a)
-    return dataclasses.replace(refine, **changes) if changes else refine
 
 
 def estimates_message(
@@ -171,7 +155,7 @@ class SegmenterService:
         self.config = config
         self.session = session
         self.task = config.task()
-        self.segmenter = Segmenter(self.task, config.core, details=config.details)
+        self.segmenter = Segmenter(self.task, config.core_config(), details=config.details)
         seg_cfg = self.segmenter.config
         self.refiner = (
             Refiner(self.task, config.refine_config(), seg_cfg.window, seg_cfg.boundary_guard)
@@ -424,7 +408,7 @@ def main(config: Config, session: zenoh.Session, stop: threading.Event | None = 
             "segmenting %s (task %s, %s mode)",
             key(config.common.rig, SAMPLE),
             svc.task.name,
-            config.core.test_mode.value,
+            svc.segmenter.config.test_mode.value,
         )
         stop.wait()
         worker.join(timeout=10)

@@ -159,10 +159,11 @@ def test_as_dict_round_trip() -> None:
 
 
 def test_arm_compliance_is_a_checked_rig_setting() -> None:
+    from propid.core.acceptance import SegmenterConfig
     from propid.core.errors import ConfigError
     from propid.core.refine import RefineConfig
     from propid.services.config import CommonConfig
-    from propid.services.segmenter import rig_refine_config
+    from propid.services.rig import rig_refine_config, rig_segmenter_config
 
     assert CommonConfig().arm_compliance is None
     for bad in (-1e-4, float("nan"), True, "stiff"):
@@ -176,3 +177,10 @@ def test_arm_compliance_is_a_checked_rig_setting() -> None:
     # an archive's stored [common] (dict form) and an explicit value, which wins
     got = rig_refine_config(base, {"arm_compliance": 1e-4}, angular_compliance=0.01)
     assert (got.compliance, got.angular_compliance) == (1e-4, 0.01)
+    # the segmenter gets the stiffness (1/compliance); 0 = rigid; explicit stiffness kept
+    seg = rig_segmenter_config(SegmenterConfig(), rig)
+    assert (seg.arm_stiffness_n_per_m, seg.arm_stiffness_nm_per_rad) == (5000.0, 20.0)
+    rigid = rig_segmenter_config(SegmenterConfig(), {"arm_compliance": 0.0})
+    assert rigid.arm_stiffness_n_per_m is None
+    own = SegmenterConfig(arm_stiffness_n_per_m=3000.0)
+    assert rig_segmenter_config(own, rig).arm_stiffness_n_per_m == 3000.0
