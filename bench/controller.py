@@ -95,8 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_cost:
         for k, v in step_cost(args.steps).items():
             print(f"{k} {v:.2f}")
+    runs: dict[str, dict] = {}
     for mode in args.modes.split(","):
-        s = paced(mode, args.seconds, rt_priority=args.rt_priority, spin_ns=args.spin_us * 1000)
+        s = runs[mode] = paced(
+            mode, args.seconds, rt_priority=args.rt_priority, spin_ns=args.spin_us * 1000
+        )
         print(f"# pacing={mode} ({'sleep-then-spin' if mode == 'spin' else 'time.sleep'})")
         print(f"{mode}_rate_hz {s['rate_hz']:.2f}")
         print(f"{mode}_rate_error_pct {100 * (s['rate_hz'] / 10_000 - 1):+.4f}")
@@ -105,6 +108,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{mode}_overruns {int(s['overruns'])}")
         print(f"{mode}_realtime {s['realtime']}")
     print(f"load_after {os.getloadavg()}")
+    if "spin" in runs:  # the figures of the issue, for the pacing scheme the controller uses
+        s = runs["spin"]
+        print("# summary: sleep-then-spin pacing (the controller's), ratios against time.sleep")
+        print(f"rate_hz: {s['rate_hz']:.2f}")
+        print(f"lateness_us_p99: {s['lateness_us_p99']:.1f}")
+        print(f"lateness_us_max: {s['lateness_us_max']:.1f}")
+        if "sleep" in runs and s["lateness_us_p99"] > 0:
+            b = runs["sleep"]
+            print(f"lateness_p99_vs_sleep: {b['lateness_us_p99'] / s['lateness_us_p99']:.1f}x")
     return 0
 
 
