@@ -129,7 +129,9 @@ class ControllerConfig:
 
     ``speed`` is the simulated-time rate relative to wall time (2.0 = twice real time) or
     "max" (as fast as subscribers take the data: reliable + BLOCK publishers); ``pacing`` is
-    services/pacing.py's mode for the per-block deadlines. ``trials`` runs
+    services/pacing.py's mode for the per-block deadlines, ``rt_priority`` its SCHED_FIFO
+    priority (0 = normal scheduling; 10 is what bench/controller.py measures; needs
+    CAP_SYS_NICE, refused with a warning otherwise). ``trials`` runs
     that many trials one after another (0 = forever), ``pause_s`` of wall time apart; trial k
     uses seed ``seed + k``. ``block`` is the number of 10 kHz steps per raw block;
     ``max_trial_s`` caps a trial's simulated time. ``wait_for`` names processes (e.g.
@@ -142,6 +144,7 @@ class ControllerConfig:
     randomise: bool = False
     speed: float | Literal["max"] = 1.0
     pacing: Literal["spin", "sleep"] = "spin"
+    rt_priority: int = 0
     block: int = 100
     trials: int = 1
     pause_s: float = 1.0
@@ -159,6 +162,10 @@ class ControllerConfig:
         if not 1 <= self.block <= 100_000:
             raise ConfigError(
                 "controller.block", "an integer 1..100000 (steps per block)", self.block
+            )
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError(
+                "controller.rt_priority", "an integer 0..99 (0 = off)", self.rt_priority
             )
         if self.trials < 0:
             raise ConfigError("controller.trials", "an integer >= 0 (0 = forever)", self.trials)

@@ -115,6 +115,7 @@ class ControllerService:
                 mode="max" if max_mode else config.pacing,
                 period_ns=config.block * CONTROL_PERIOD_NS,
                 speed=1.0 if max_mode else float(config.speed),
+                rt_priority=0 if max_mode else config.rt_priority,
             )
         )
         self._overruns = 0
@@ -148,6 +149,8 @@ class ControllerService:
             self.c.trials_started += 1
             _log.info("trial %d (seed %d) starts at source %.3f s", k, rec.seed, offset * 1e-9)
             self.pacer.start()
+            if k == 0 and self.pacer.realtime_report:
+                _log.info("pacing: %s", ", ".join(self.pacer.realtime_report))
             end = offset
             while not trial.done and not stop.is_set():
                 self.pacer.wait()  # block k is due k block periods / speed after the start
@@ -213,6 +216,7 @@ class ControllerService:
         }
 
     def close(self) -> None:
+        self.pacer.close()  # leaves SCHED_FIFO if it was entered
         self._raw.undeclare()
         if self._truth is not None:
             self._truth.undeclare()
