@@ -52,18 +52,9 @@ from .errors import ConfigError
 from .raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock
 from .sample import Sample
 
-#: Raw column feeding each Sample float field (in the order of sample.FLOAT_FIELDS).
-SAMPLE_SOURCES: tuple[str, ...] = (
-    "remote_x",
-    "remote_y",
-    "remote_theta",
-    "remote_vx",
-    "remote_vy",
-    "remote_omega",
-    "fx",
-    "fy",
-    "torque",
-)
+#: Raw column feeding each Sample float field (in the order of sample.FLOAT_FIELDS): the
+#: remote tip's pose, velocities and the force estimate, i.e. the raw columns after the master's.
+SAMPLE_SOURCES: tuple[str, ...] = RAW_FIELDS[3:]
 
 OUTPUT_PERIOD_NS = 20_000_000  # 50 Hz
 MODES = ("filter", "subsample")

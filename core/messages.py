@@ -19,6 +19,7 @@ Wire forms (all SI units):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Mapping
@@ -39,16 +40,7 @@ MAX_BLOCK_STEPS = 100_000
 #: Largest valid contact mask (five primary contacts, core/raw.CONTACT_BITS).
 MAX_CONTACT_MASK = 31
 
-_GEOMETRY_FIELDS = (
-    "peg_width",
-    "peg_length",
-    "table_slope",
-    "table_offset",
-    "hole_corner_x",
-    "hole_corner_y",
-    "hole_right_wall",
-    "hole_depth",
-)
+_GEOMETRY_FIELDS = tuple(f.name for f in dataclasses.fields(Geometry))
 _NUMBER = (int, float)
 
 
