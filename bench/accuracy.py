@@ -47,6 +47,7 @@ from propid.core.refiner import Refiner, sim_arm_compliance
 from propid.core.segmenter import Segmenter
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial
+from propid.services.rig import rig_refine_config, rig_segmenter_config
 
 #: The paper's Table 1 |estimate − direct measurement| (mm; slope dimensionless).
 PAPER_ERRORS_MM: dict[str, float] = scoring.paper_errors()
@@ -119,6 +120,21 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
             refined[name] = rec.result(intervals)
             out[f"{mode}/{name}"] = _score(refined[name].estimates, true_props)
         live = refined["refined+comp" if comp is not None else "refined"]
+        if comp is not None:
+            # the live system with a calibrated rig (services/rig.py): the segmenter also
+            # corrects each sample by the arm's compliance, and the refinement compensates it
+            rig = {"arm_compliance": comp[0], "arm_angular_compliance": comp[1]}
+            lcfg = rig_segmenter_config(cfg, rig)
+            sg = Segmenter(None, lcfg, details=False)
+            rec = Refiner(sg.task, rig_refine_config(rc, rig))
+            for smp in samples:
+                rec.update(smp, sg.update(smp))
+            intervals = sg.intervals()
+            chained = sg.estimates().to_dict()
+            live = rec.result(intervals)
+            auto = scoring.interval_runs(intervals, end_ns)
+            delays = scoring.boundary_delays(truth_runs, auto, presses)
+            out[f"{mode}/chained+comp"] = _score(chained, true_props)
         out[f"{mode}/final"] = _score(final_estimates(chained, live), true_props)
         out[f"{mode}/delays"] = [
             (d.from_subtask, d.to_subtask, d.auto_delay_ns, d.switch_delay_ns) for d in delays
@@ -285,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
           f"worst_calibration {ch['cov']:.2f}, identified_share {ch['share']:.2f}")  # fmt: skip
     live = summ[f"r2/{a.summary}"]
     if a.summary == "final":
-        src = "refined+comp" if comp is not None else "refined (no compliance compensation)"
+        src = ("refined+comp over the compensated segmenter (services/rig.py)" if comp is not None
+               else "refined (no compliance compensation)")  # fmt: skip
         what = (f"the live system's final estimates: {src} where the refinement succeeded for "
                 "the key, else chained")  # fmt: skip
         if comp is not None and a.compliance == "auto":
