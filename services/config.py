@@ -473,7 +473,13 @@ def build(cls: type[T], table: Mapping[str, Any], prefix: str = "") -> T:
         kwargs[k] = _coerce(full, fields_[k], v)
     try:
         return cls(**kwargs)
-    except ConfigError:
+    except ConfigError as e:
+        # a core dataclass names its keys by its usual section (e.g. "segmenter.window");
+        # nested elsewhere (``segmenter.core``, ``identify.core``) the message names the path
+        if prefix and not e.key.startswith(prefix + ".") and e.key != prefix:
+            raise ConfigError(
+                f"{prefix}.{e.key.rsplit('.', 1)[-1]}", e.expected, e.actual
+            ) from None
         raise
     except (TypeError, ValueError) as e:
         raise ConfigError(prefix or cls.__name__, f"valid values ({e})", dict(table)) from None

@@ -184,3 +184,13 @@ def test_arm_compliance_is_a_checked_rig_setting() -> None:
     assert rigid.arm_stiffness_n_per_m is None
     own = SegmenterConfig(arm_stiffness_n_per_m=3000.0)
     assert rig_segmenter_config(own, rig).arm_stiffness_n_per_m == 3000.0
+
+
+def test_nested_core_config_errors_name_the_full_key() -> None:
+    from propid.core.errors import ConfigError
+    from propid.services.config import load
+    from propid.services.segmenter import Config as SegConfig
+
+    with pytest.raises(ConfigError) as e:
+        load(SegConfig, "segmenter", env={}, sets=["segmenter.core.window=2"])
+    assert e.value.key == "segmenter.core.window"
