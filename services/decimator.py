@@ -18,14 +18,14 @@ from propid.core.messages import MessageError, decode_raw_block, encode_sample
 
 from .config import DecimatorServiceConfig
 from .health import Health, Snapshot
-from .runtime import BadInput, Inbox, LoopStats, Worker, install_stop_signals
+from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
 from .session import RAW, SAMPLE, declare_publisher, key
 
 PROCESS = "decimator"
 _log = logging.getLogger(f"propid.{PROCESS}")
 
 
-class DecimatorService:
+class DecimatorService(InboxService):
     """The wiring, separate from ``main`` so tests can drive it in-process."""
 
     def __init__(self, config: DecimatorServiceConfig, session: zenoh.Session) -> None:
@@ -65,22 +65,10 @@ class DecimatorService:
                 self.bad.report("publish", str(e))
         self.loop.add(time.perf_counter() - t)
 
-    def run(self, stop: threading.Event) -> None:
-        """Worker loop: drain the inbox until ``stop``; then what is still queued."""
-        while not stop.is_set():
-            item = self.inbox.get(timeout=0.1)
-            if item is not None:
-                self.handle(item.payload)
-        self._unsubscribe()
-        while (item := self.inbox.get(timeout=0)) is not None:
-            self.handle(item.payload)
-
     def snapshot(self) -> Snapshot:
         d = self.decimator.counts
         counts = {
-            "received": self.inbox.received,
-            "dropped": self.inbox.drops,
-            "queued": self.inbox.qsize(),
+            **self.inbox_counts(),
             "published": self.published,
             "publish_errors": self.publish_errors,
             **{f"raw_{k}": v for k, v in d.items()},
@@ -92,11 +80,6 @@ class DecimatorService:
             last_error=self.bad.last_error,
             status="degraded" if self.inbox.drops or self.publish_errors else "ok",
         )
-
-    def _unsubscribe(self) -> None:
-        if self._sub is not None:
-            self._sub.undeclare()
-            self._sub = None
 
     def close(self) -> None:
         self._unsubscribe()

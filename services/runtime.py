@@ -321,3 +321,48 @@ class Supervisor:
         for c in self.children:
             if c.proc is not None and c.last_rc is None:
                 c.last_rc = c.proc.poll()
+
+
+class InboxService:
+    """The shared shape of a service fed by one subscription through an :class:`Inbox`:
+    subclasses set ``self.inbox`` and ``self._sub`` (the subscriber) and define
+    ``handle(payload)``; ``after(item)`` runs after each wait (``item`` None after an idle
+    0.1 s) and ``finish()`` once the queue is drained at stop."""
+
+    inbox: Inbox
+    _sub: Any
+
+    def handle(self, payload: bytes) -> None:  # pragma: no cover - subclasses define it
+        raise NotImplementedError
+
+    def after(self, item: Received | None) -> None:
+        """Hook after each inbox wait (nothing by default)."""
+
+    def finish(self) -> None:
+        """Hook once the queue is drained at stop (nothing by default)."""
+
+    def run(self, stop: threading.Event) -> None:
+        """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
+        still queued, so nothing received is lost."""
+        while not stop.is_set():
+            item = self.inbox.get(timeout=0.1)
+            if item is not None:
+                self.handle(item.payload)
+            self.after(item)
+        self._unsubscribe()
+        while (item := self.inbox.get(timeout=0)) is not None:
+            self.handle(item.payload)
+        self.finish()
+
+    def inbox_counts(self) -> dict[str, int]:
+        """``received``, ``dropped`` and ``queued`` of the inbox, for health."""
+        return {
+            "received": self.inbox.received,
+            "dropped": self.inbox.drops,
+            "queued": self.inbox.qsize(),
+        }
+
+    def _unsubscribe(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None

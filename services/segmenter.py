@@ -50,7 +50,7 @@ from propid.core.trials import TrialSplitter
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot
 from .rig import rig_refine_config, rig_segmenter_config
-from .runtime import BadInput, Inbox, LoopStats, Worker, install_stop_signals
+from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
 from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_publisher, key
 
 PROCESS = "segmenter"
@@ -148,7 +148,7 @@ def estimates_message(
     }
 
 
-class SegmenterService:
+class SegmenterService(InboxService):
     """The wiring, separate from ``main`` so tests can drive it in-process (``handle``)."""
 
     def __init__(self, config: Config, session: zenoh.Session) -> None:
@@ -343,24 +343,17 @@ class SegmenterService:
 
     # -- loop, health, shutdown -----------------------------------------------------------
 
-    def run(self, stop: threading.Event) -> None:
-        """Worker loop: drain the inbox until ``stop``; then what is still queued."""
-        while not stop.is_set():
-            item = self.inbox.get(timeout=0.1)
-            if item is not None:
-                self.handle(item.payload)
-            if self._refine_stale and (item is None or time.monotonic() >= self._refine_due):
-                self.refresh_refined()
-        self._unsubscribe()
-        while (item := self.inbox.get(timeout=0)) is not None:
-            self.handle(item.payload)
+    def after(self, item: Any) -> None:
+        """Refine when the stream paused (``item`` None) or the refine period passed."""
+        if self._refine_stale and (item is None or time.monotonic() >= self._refine_due):
+            self.refresh_refined()
+
+    def finish(self) -> None:
         self.refresh_refined()
 
     def snapshot(self) -> Snapshot:
         counts = {
-            "received": self.inbox.received,
-            "dropped": self.inbox.drops,
-            "queued": self.inbox.qsize(),
+            **self.inbox_counts(),
             "samples": self.samples,
             "trials": self.trial + 1,
             "refinements": self.refinements,
@@ -379,11 +372,6 @@ class SegmenterService:
             last_error=self.bad.last_error,
             status="degraded" if self.inbox.drops or self.publish_errors else "ok",
         )
-
-    def _unsubscribe(self) -> None:
-        if self._sub is not None:
-            self._sub.undeclare()
-            self._sub = None
 
     def close(self) -> None:
         self._unsubscribe()
