@@ -473,7 +473,7 @@ class Segmenter:
         self._hnext: _Hypothesis | None = None
         self._next_stale = False
         self._retrying = False
-        self._known_key: tuple[int, int, int] | None = None
+        self._known_key: tuple[int, int] | None = None
         self._known_val: dict[str, float] = {}
         self._memo: dict = {}
         self._acc: dict[tuple[int, Contact], list[LSAccumulator]] = {}
@@ -843,10 +843,11 @@ class Segmenter:
         self._hcur = hyp
 
     def _known(self) -> dict[str, float]:
-        """Property values for substitution (fast, no uncertainty; cached within a sample)
-        of the subtasks up to the next one — all that the current and next hypotheses use
-        (the subtasks after it may hold earlier attempts' or cycles' accumulators)."""
-        key = (self._k, self._cur, self._attempt)
+        """Property values for substitution (fast, no uncertainty; cached until a commit or a
+        pooling changes them) of the subtasks up to the next one — all that the current and
+        next hypotheses use (the subtasks after it may hold earlier attempts' or cycles'
+        accumulators)."""
+        key = (self._cur, self._attempt)  # _commit and _compact invalidate it
         if self._known_key != key:
             self._known_val = combined_values(
                 self.task,
@@ -881,6 +882,7 @@ class Segmenter:
             self._dropped += dropped
             if pooled is not None:
                 self._acc[key] = [pooled]
+                self._known_key = None
 
     def _replay(self, hyp: _Hypothesis) -> None:
         """Feed the buffered window (oldest first) to a fresh hypothesis."""
