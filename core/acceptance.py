@@ -73,6 +73,10 @@ class SegmenterConfig:
     sample_period_s: float = 0.02
     arm_stiffness_n_per_m: float | None = None
     arm_stiffness_nm_per_rad: float | None = None
+    locate_sigma: float = 3.0
+    locate_floor: float = 2.0e-5
+    locate_force: float = 0.5
+    locate_history: int | None = None
 
     def __post_init__(self) -> None:
         def bad(key: str, expected: str) -> ConfigError:
@@ -134,6 +138,18 @@ class SegmenterConfig:
                 raise bad(key, "None (no compensation) or a positive finite stiffness (SI)")
         if not isinstance(self.min_accepted, int) or self.min_accepted < 1:
             raise bad("min_accepted", "an integer ≥ 1 (samples)")
+        for key in ("locate_sigma", "locate_floor", "locate_force"):
+            v = getattr(self, key)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (v >= 0.0 and math.isfinite(v))
+            ):
+                raise bad(key, "a non-negative finite number (0 = boundary location off)")
+        if self.locate_history is not None and (
+            not isinstance(self.locate_history, int) or self.locate_history < self.window
+        ):
+            raise bad("locate_history", "None (= 4 × window) or an integer ≥ window (samples)")
 
 
 def alpha_from_false_accept(prob: float, n: int, k: int) -> float:

@@ -193,12 +193,19 @@ def _finite_entry(e: Mapping[str, Any]) -> bool:
 # ----------------------------------------------------------------------- accepted samples
 
 
+def data_end(d: Mapping[str, Any]) -> int | None:
+    """Where an interval's own accepted samples end (``Interval.data_end_ns``, else its end;
+    intervals archived before boundary location have no ``data_end_ns``)."""
+    v = d.get("data_end_ns")
+    return d["end_ns"] if v is None else v
+
+
 def accepted_indices(
     states: Sequence[Any], intervals: Sequence[Any], window: int, guard: int
 ) -> dict[tuple[int, int], list[int]]:
     """(subtask, attempt) → sorted indices (into ``states``) of the samples the segmenter
     accepted there: every accepted state's window of ``window`` good samples, clipped to
-    its interval less ``guard`` good samples at each end."""
+    its interval less ``guard`` good samples at each end (its end: :func:`data_end`)."""
     good = [i for i, s in enumerate(states) if not getattr(s, "skipped", False)]
     pos = {i: j for j, i in enumerate(good)}
     stamps = [states[i].stamp_ns for i in good]
@@ -206,7 +213,7 @@ def accepted_indices(
     for iv in intervals:
         d = iv if isinstance(iv, Mapping) else iv.__dict__
         lo = int(np.searchsorted(stamps, d["start_ns"], side="left")) + guard
-        end = d["end_ns"]
+        end = data_end(d)
         hi = int(np.searchsorted(stamps, end, side="left")) if end is not None else len(good)
         bounds.setdefault((int(d["subtask"]), int(d["attempt"])), []).append((lo, hi - guard))
     marks: dict[tuple[int, int], set[int]] = {}

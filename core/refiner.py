@@ -35,7 +35,7 @@ import numpy as np
 
 from .identify import IdentifyResult
 from .properties import Contact
-from .refine import RefineConfig, RefineResult, refine_data
+from .refine import RefineConfig, RefineResult, data_end, refine_data
 from .segmenter import Event, Segmenter, SegmenterConfig
 from .task import TaskDecomposition, load_task
 
@@ -147,7 +147,7 @@ class Refiner:
         bounds: dict[tuple[int, int], list[tuple[int, int]]] = {}
         for iv in intervals:
             d = iv if isinstance(iv, Mapping) else iv.__dict__
-            start, end = d["start_ns"], d["end_ns"]
+            start, end = d["start_ns"], data_end(d)
             if self.dropped and start < stamps[0]:
                 lo = 0  # began before the oldest held sample: no front guard
             else:
@@ -205,7 +205,7 @@ class Refiner:
 
 def _interval_key(iv: Any) -> tuple[Any, ...]:
     d = iv if isinstance(iv, Mapping) else iv.__dict__
-    return (d["subtask"], d["attempt"], d["start_ns"], d["end_ns"])
+    return (d["subtask"], d["attempt"], d["start_ns"], d["end_ns"], d.get("data_end_ns"))
 
 
 def identify_refined(

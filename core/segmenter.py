@@ -79,6 +79,7 @@ from .acceptance import (
     accept_single,
 )
 from .acceptance import thresholds as make_thresholds
+from .boundary import force_start, residual_check, walk_back
 from .estimator import Estimates, LSAccumulator, combine, combined_values, pool
 from .properties import Contact
 from .regressors import MODELS, ContactModel, clearance
@@ -208,13 +209,18 @@ class SegmenterState:
 
 @dataclass
 class Interval:
-    """A subtask's run: [start_ns, end_ns] (end None while current)."""
+    """A subtask's run: [start_ns, end_ns] (end None while current), its boundaries located
+    in hindsight (core/boundary.py). ``data_end_ns``: the subtask's own accepted samples
+    count up to here, less the guard (the decided boundary — the next subtask's first
+    accepted window or the gate's switch — where its tests stopped passing; it can be later
+    than ``end_ns`` when both subtasks' contacts held for a while); None: ``end_ns``."""
 
     subtask: int
     name: str
     start_ns: int
     end_ns: int | None
     attempt: int
+    data_end_ns: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -223,6 +229,7 @@ class Interval:
             "start_ns": self.start_ns,
             "end_ns": self.end_ns,
             "attempt": self.attempt,
+            "data_end_ns": self.data_end_ns,
         }
 
 
@@ -464,6 +471,12 @@ class Segmenter:
             (0.0, 0.0, 1.0, 0.0, 0.0, 0)
         ] * w
         self._w = w
+        hl = cfg.locate_history if cfg.locate_history is not None else 4 * w
+        # the last ``hl`` good samples (ring tuples) and their raw vertical force: boundary
+        # location in hindsight (core/boundary.py)
+        self._hist: deque[tuple[float, float, float, float, float, int]] = deque(maxlen=hl)
+        self._hfy: deque[float] = deque(maxlen=hl)
+        self._start_k = 0  # index of the current subtask's first sample
         self._k = -1  # index of the latest good sample
         self._sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._ref = (0.0, 0.0, 0.0)
@@ -633,8 +646,11 @@ class Segmenter:
                     syy + dy * dy,
                     stt + dt * dt,
                 )
-        ring[h] = (x, y, c, s, th, stamp)
-        if self._gate.update(float(fy)):
+        ring[h] = held = (x, y, c, s, th, stamp)
+        self._hist.append(held)
+        fy = float(fy)
+        self._hfy.append(fy)
+        if self._gate.update(fy):
             self._gated += 1
             self._off = 0
         else:
@@ -953,16 +969,56 @@ class Segmenter:
         else:  # the empty list may be shared with earlier states: never mutate it
             self._events = [ev]
 
+    def _located(self, new: int, start_k: int, reason: str) -> int:
+        """Where the boundary found at ``start_k`` lies (core/boundary.py): for an
+        ``accepted`` transition, the earliest held sample from which the new subtask's tests
+        explain every sample; for a force-gated one, where the raw force crossed. Never
+        before the current subtask's first sample, nor before the held history."""
+        cfg = self.config
+        hist = self._hist
+        base = self._k - len(hist) + 1  # sample index of hist[0]
+        oldest = max(self._start_k + 1, base, 0)
+        if reason == "accepted":
+            hn = self._hnext
+            if cfg.locate_sigma <= 0.0 or hn is None:
+                return start_k
+            # only the contacts the new subtask adds mark where it begins (one that goes on
+            # from the current subtask says nothing about the boundary, and its residual
+            # level may drift through both)
+            old = {c.value for c in self._subs[self._cur].contacts}
+            tests = [t for t in hn.gates if t.contact not in old] or hn.gates
+            ok = residual_check(tests, hist, cfg.locate_sigma, cfg.locate_floor, self._w // 2)
+            if ok is None:
+                return start_k
+            oldest = max(oldest, self._entry_k + 1)
+            return base + walk_back(ok, self._k - base, oldest - base)
+        if cfg.locate_force <= 0.0 or start_k <= oldest:
+            return start_k
+        on = self._contactful[new]
+        j = force_start(
+            self._hfy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
+        )
+        return base + j
+
     def _enter(self, new: int, start_k: int, detected: int, reason: str) -> None:
-        """Leave the current subtask at sample ``start_k`` and enter ``new`` there."""
-        w = self.config.window
-        start_k = max(start_k, self._k - w + 1, 0)
-        boundary = self._ring[start_k % w][5]
-        self._flush(start_k - self._guard)
+        """Leave the current subtask at sample ``start_k`` (an ``accepted`` transition:
+        located first, :meth:`_located`) and enter ``new`` there."""
+        hist = self._hist
+        base = self._k - len(hist) + 1
+        # the decided boundary (the new subtask's first window start, or the gate's switch):
+        # the old subtask's own samples count up to it (less the guard), as its tests held
+        data_k = max(start_k, self._k - self._w + 1, 0)
+        if reason == "accepted":
+            start_k = self._located(new, start_k, reason)
+        start_k = max(start_k, base, 0)
+        boundary = hist[start_k - base][5]
+        self._start_k = start_k
+        self._flush(data_k - self._guard)
         self._compact()
         self._emit("exit", self._cur, boundary, detected, reason)
         if self._intervals:
             self._intervals[-1].end_ns = boundary
+            self._intervals[-1].data_end_ns = hist[data_k - base][5]
         self._cur = new
         spec = self._subs[new]
         self._emit("enter", new, boundary, detected, reason)
@@ -999,7 +1055,7 @@ class Segmenter:
         self._replay(hyp)
         self._hcur = hyp
         if hyp.accepted:
-            self._mark(self._k - w + 1)
+            self._mark(self._k - self._w + 1)
         self._est = None
 
     def _leave_free(self, stamp: int) -> None:
@@ -1007,12 +1063,13 @@ class Segmenter:
         nxt = self._cur + 1
         while nxt < len(self._subs) and not self._subs[nxt].has_contact:
             nxt += 1
+        start = self._located(nxt, self._k, "force_gate")
         if nxt >= len(self._subs):  # after release: a new cycle
             self._attempt += 1
             nxt = next(i for i, sp in enumerate(self._subs) if sp.has_contact)
             self._emit("cycle", self._cur, stamp, stamp, "contact after release")
             self._retrying = False
-        self._enter(nxt, self._k, stamp, "force_gate")
+        self._enter(nxt, start, stamp, "force_gate")
 
     def _lift_off(self, stamp: int, x: float, y: float, c: float, s: float) -> bool:
         """The gate has been off for ``liftoff_samples`` in a contact subtask: a release if
@@ -1027,15 +1084,14 @@ class Segmenter:
         while nxt < len(self._subs) and self._contactful[nxt] and not self._subs[nxt].estimates:
             nxt += 1
         if nxt < len(self._subs) and not self._contactful[nxt] and self._ready():
-            self._enter(nxt, start, stamp, "force_gate")
+            self._enter(nxt, self._located(nxt, start, "force_gate"), stamp, "force_gate")
             return True
         h = clearance(x, y, c, s, self._known())
         if h is not None and h < self.config.liftoff_clearance:
             return False
-        w = self.config.window
-        self._emit(
-            "retry", self._cur, self._ring[max(start, self._k - w + 1) % w][5], stamp, "lift_off"
-        )
+        start = self._located(0, start, "lift_off")
+        hist = self._hist
+        self._emit("retry", self._cur, hist[start - self._k + len(hist) - 1][5], stamp, "lift_off")
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
         self._retrying = True

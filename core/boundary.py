@@ -1,0 +1,121 @@
+"""Locating a detected subtask boundary in hindsight (issue 5: boundary delay).
+
+The segmenter *decides* a transition late: the next subtask's first window must pass its
+test, and while the current subtask's windows still pass (both constraints explain the data,
+e.g. the hole corner still touching the peg as its corner reaches the bottom) the next one is
+not taken. Where the boundary *lies* is a separate question, answered once the transition is
+decided, from the samples held since (paper §III-A leaves it at the first accepted window):
+
+- contact → contact (``accepted``): with the new subtask's window fit (or its known
+  properties), walk back from the newest sample while every contact's residual stays within
+  ``sigma`` robust standard deviations (at least ``floor``, the sensor noise) of its level
+  over the newest samples; the boundary is the earliest sample of that run. An isolated
+  outlier is tolerated; ``run`` consecutive misses end it.
+- force-gated (carry → contact, contact → release or retry): the gate filters the vertical
+  force (core/acceptance.py ForceGate), which delays it by its time constant; walk back from
+  the gate's switch while the raw force is already on the new side of ``share`` × the
+  threshold.
+
+All functions take the held samples as a sequence, oldest first, and return an index into it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+__all__ = ["force_start", "residual_check", "walk_back"]
+
+#: A held sample: (x, y, cos θ, sin θ, θ, stamp_ns) as the segmenter's ring holds it.
+Held = tuple[float, float, float, float, float, int]
+
+
+def walk_back(ok: Callable[[int], bool], newest: int, oldest: int, run: int = 3) -> int:
+    """Earliest index j in [oldest, newest] such that samples j..newest pass ``ok`` with no
+    ``run`` consecutive failures, and j itself passes; ``newest`` if none passes."""
+    best = newest
+    misses = 0
+    for j in range(newest, oldest - 1, -1):
+        if ok(j):
+            best = j
+            misses = 0
+        else:
+            misses += 1
+            if misses >= run:
+                break
+    return best
+
+
+def residual_check(
+    tests: Sequence[Any], held: Sequence[Held], sigma: float, floor: float, newest: int
+) -> Callable[[int], bool] | None:
+    """``ok(j)``: the held sample j is explained by every test of the new subtask.
+
+    Each test is a core/segmenter.py ``_ContactTest`` after its window passed: a residual test
+    (``res``, ``q``: r², so its magnitude |r| is used) or a window fit (``row``, ``q``,
+    ``fit.theta``: the signed residual τ − φ·θ̂). Its in-contact level is taken, robustly,
+    from the ``newest`` held samples (the end of the accepted window, past the boundary when
+    the decision came late): centre c = median, scale s = 1.4826·MAD. A sample passes when
+    |v − c| ≤ sigma·max(s, floor) (m) for every test. None when a test has no fit."""
+    n = len(held)
+    tail = [held[j] for j in range(max(0, n - newest), n)]
+    checks: list[Callable[[Held], bool]] = []
+    for t in tests:
+        if t.res is not None:
+            fn = _magnitude(t.res, t.q)
+        elif t.fit is not None:
+            fn = _signed(t.row, t.q, t.fit.theta)
+        else:
+            return None
+        v = sorted(fn(smp) for smp in tail)
+        c = _median(v)
+        s = 1.4826 * _median(sorted(abs(x - c) for x in v))
+        lim = sigma * max(s, floor)
+        checks.append(_within(fn, c, lim))
+
+    def ok(j: int) -> bool:
+        smp = held[j]
+        return all(chk(smp) for chk in checks)
+
+    return ok
+
+
+def _median(v: Sequence[float]) -> float:
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+def _within(fn: Callable[[Held], float], c: float, lim: float) -> Callable[[Held], bool]:
+    def chk(smp: Held) -> bool:
+        return abs(fn(smp) - c) <= lim
+
+    return chk
+
+
+def _magnitude(res: Callable[..., float], q: tuple) -> Callable[[Held], float]:
+    def fn(smp: Held) -> float:
+        return math.sqrt(res(smp[0], smp[1], smp[2], smp[3], smp[4], q))
+
+    return fn
+
+
+def _signed(row: Callable[..., Any], q: tuple, theta: tuple[float, ...]) -> Callable[[Held], float]:
+    def fn(smp: Held) -> float:
+        phi, tau = row(smp[0], smp[1], smp[2], smp[3], smp[4], q)
+        return tau - math.fsum(p * t for p, t in zip(phi, theta, strict=True))
+
+    return fn
+
+
+def force_start(
+    fy: Sequence[float], switch: int, oldest: int, threshold: float, share: float, on: bool
+) -> int:
+    """Index where the contact force changed, walking back from the gate's ``switch`` (the
+    first sample on the new side of the filtered gate): while the raw vertical force is below
+    ``share × threshold`` (``on``: contact began) or above it (contact ended)."""
+    lim = share * threshold
+    j = switch
+    while j > oldest and ((fy[j - 1] < lim) if on else (fy[j - 1] > lim)):
+        j -= 1
+    return j
