@@ -20,6 +20,13 @@
   load ≈ −(controller output) deflects the arm (MODEL.md 'Sensing'; core/sim/world.py).
 - Residual test for a fully known contact: RMS residual ≤ ``residual_tol`` (both modes: the
   residual carries the known properties' estimation error as well as sensor noise).
+- Boundary location (beyond the paper; core/boundary.py): ``locate_sigma`` (robust std per
+  sample, 0 = off), ``locate_floor`` (m, the smallest scale: the encoders' 0.03 mm step
+  has std 0.009 mm), ``locate_force`` (share of ``force_threshold``, 0 = off) and
+  ``locate_history`` (samples held, None = 4 windows). On 150 simulated trials (seeds
+  0–149, live path) floors of 1, 2, 3, 5·10⁻⁵ m put the contact boundaries' medians within
+  8, 11, 29, 128 ms of the truth, their worst p95 |error| at 244, 142, 172, 233 ms:
+  2·10⁻⁵ is the default.
 """
 
 from __future__ import annotations

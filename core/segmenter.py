@@ -31,6 +31,17 @@
    last accepted window are dropped too (the change may be decided later than the commit
    lag, e.g. while the force gate is off as the peg tips into the hole).
    :meth:`Segmenter.estimates` combines the estimators with uncertainty (core/estimator.py).
+5. Boundaries are located in hindsight once a transition is decided (core/boundary.py): an
+   accepted transition walks back through the last ``locate_history`` samples (default 4
+   windows) while the contacts the new subtask adds explain each sample (within
+   ``locate_sigma`` robust std of their level at the end of the window, at least
+   ``locate_floor``); a force-gated one walks back from the filtered gate's switch to where
+   the raw force crossed ``locate_force`` × the threshold. Intervals and events carry the
+   located boundary (events also the decision's stamp, ``detected_ns``); the new subtask's
+   samples count from it plus the guard, the old subtask's up to the decided boundary (the
+   next subtask's first window start) less the guard, as its tests held until then
+   (``Interval.data_end_ns``). ``locate_sigma = 0`` / ``locate_force = 0`` turn it off (the
+   boundary is then the decided one, the paper's).
 
 Subtasks without contacts: the first (carry) ends when the force gate turns on (paper §IV-C)
 and the next contact subtask begins there; a contact-free subtask after the last contact
@@ -969,7 +980,7 @@ class Segmenter:
         else:  # the empty list may be shared with earlier states: never mutate it
             self._events = [ev]
 
-    def _located(self, new: int, start_k: int, reason: str) -> int:
+    def _located(self, start_k: int, reason: str, on: bool = True) -> int:
         """Where the boundary found at ``start_k`` lies (core/boundary.py): for an
         ``accepted`` transition, the earliest held sample from which the new subtask's tests
         explain every sample; for a force-gated one, where the raw force crossed. Never
@@ -978,6 +989,7 @@ class Segmenter:
         hist = self._hist
         base = self._k - len(hist) + 1  # sample index of hist[0]
         oldest = max(self._start_k + 1, base, 0)
+        start_k = max(start_k, base, 0)
         if reason == "accepted":
             hn = self._hnext
             if cfg.locate_sigma <= 0.0 or hn is None:
@@ -994,7 +1006,6 @@ class Segmenter:
             return base + walk_back(ok, self._k - base, oldest - base)
         if cfg.locate_force <= 0.0 or start_k <= oldest:
             return start_k
-        on = self._contactful[new]
         j = force_start(
             self._hfy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
         )
@@ -1009,7 +1020,7 @@ class Segmenter:
         # the old subtask's own samples count up to it (less the guard), as its tests held
         data_k = max(start_k, self._k - self._w + 1, 0)
         if reason == "accepted":
-            start_k = self._located(new, start_k, reason)
+            start_k = self._located(start_k, reason)
         start_k = max(start_k, base, 0)
         boundary = hist[start_k - base][5]
         self._start_k = start_k
@@ -1063,7 +1074,7 @@ class Segmenter:
         nxt = self._cur + 1
         while nxt < len(self._subs) and not self._subs[nxt].has_contact:
             nxt += 1
-        start = self._located(nxt, self._k, "force_gate")
+        start = self._located(self._k, "force_gate", on=True)
         if nxt >= len(self._subs):  # after release: a new cycle
             self._attempt += 1
             nxt = next(i for i, sp in enumerate(self._subs) if sp.has_contact)
@@ -1084,12 +1095,12 @@ class Segmenter:
         while nxt < len(self._subs) and self._contactful[nxt] and not self._subs[nxt].estimates:
             nxt += 1
         if nxt < len(self._subs) and not self._contactful[nxt] and self._ready():
-            self._enter(nxt, self._located(nxt, start, "force_gate"), stamp, "force_gate")
+            self._enter(nxt, self._located(start, "force_gate", on=False), stamp, "force_gate")
             return True
         h = clearance(x, y, c, s, self._known())
         if h is not None and h < self.config.liftoff_clearance:
             return False
-        start = self._located(0, start, "lift_off")
+        start = self._located(start, "lift_off", on=False)
         hist = self._hist
         self._emit("retry", self._cur, hist[start - self._k + len(hist) - 1][5], stamp, "lift_off")
         self._enter(0, start, stamp, "lift_off")
