@@ -101,6 +101,7 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
         cfg = replace(seg, test_mode=TestMode(mode))
         # the live path: Segmenter.update + Refiner.update per sample (identify_refined)
         sg = Segmenter(None, cfg, details=False)
+        events = []
         rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
         recs = {"refined": Refiner(sg.task, rc)}
         if comp is not None:
@@ -108,6 +109,8 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
             recs["refined+comp"] = Refiner(sg.task, rcc)
         for smp in samples:
             st = sg.update(smp)
+            if st.events:
+                events.extend(st.events)
             for rec in recs.values():
                 rec.update(smp, st)
         intervals = sg.intervals()
@@ -127,8 +130,12 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
             lcfg = rig_segmenter_config(cfg, rig)
             sg = Segmenter(None, lcfg, details=False)
             rec = Refiner(sg.task, rig_refine_config(rc, rig))
+            events = []
             for smp in samples:
-                rec.update(smp, sg.update(smp))
+                st = sg.update(smp)
+                if st.events:
+                    events.extend(st.events)
+                rec.update(smp, st)
             intervals = sg.intervals()
             chained = sg.estimates().to_dict()
             live = rec.result(intervals)
@@ -136,9 +143,15 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
             delays = scoring.boundary_delays(truth_runs, auto, presses)
             out[f"{mode}/chained+comp"] = _score(chained, true_props)
         out[f"{mode}/final"] = _score(final_estimates(chained, live), true_props)
+        # the decision's latency: when the segmenter's state switched (the enter event's
+        # detected_ns), against the located boundary it reports
+        decided = {(e.subtask, e.stamp_ns): e.detected_ns for e in events if e.kind == "enter"}
         out[f"{mode}/delays"] = [
-            (d.from_subtask, d.to_subtask, d.auto_delay_ns, d.switch_delay_ns) for d in delays
-        ]
+            (d.from_subtask, d.to_subtask, d.auto_delay_ns, d.switch_delay_ns,
+             None if d.auto_ns is None or (d.to_subtask, d.auto_ns) not in decided
+             else decided[(d.to_subtask, d.auto_ns)] - d.truth_ns)
+            for d in delays
+        ]  # fmt: skip
         out[f"{mode}/overlap"] = scoring.overlap_share(truth_runs, auto)
     out["switch_overlap"] = scoring.overlap_share(
         truth_runs, scoring.switch_runs(presses, truth_runs)
@@ -187,22 +200,28 @@ def _variant_table(results: list[dict[str, Any]], variant: str) -> dict[str, Any
 
 
 def _delay_table(results: list[dict[str, Any]], mode: str) -> None:
-    print(f"\n== boundary delays, {mode} test (ms, detected − true; median, p95 of |·|) ==")
+    print(f"\n== boundary delays, {mode} test (ms, found − true; median, p95 of |·|) ==")
+    print(
+        "auto: the segmenter's located boundary (its intervals and events); decided: when its "
+        "state switched (events' detected_ns, the live latency); switch: the operator's press"
+    )
     print(f"{'boundary':<10} {'n':>4} {'auto med':>9} {'auto |p95|':>10} {'missed':>6} "
-          f"{'switch med':>10}")  # fmt: skip
-    rows: dict[tuple[int, int], list[tuple[Any, Any]]] = {}
+          f"{'decided med':>11} {'switch med':>10}")  # fmt: skip
+    rows: dict[tuple[int, int], list[tuple[Any, ...]]] = {}
     for r in results:
-        for a, b, da, ds in r[f"{mode}/delays"]:
-            rows.setdefault((a, b), []).append((da, ds))
+        for a, b, *d in r[f"{mode}/delays"]:
+            rows.setdefault((a, b), []).append(tuple(d))
     for (a, b), v in sorted(rows.items()):
         da = [x[0] / 1e6 for x in v if x[0] is not None]
         ds = [x[1] / 1e6 for x in v if x[1] is not None]
+        dd = [x[2] / 1e6 for x in v if x[2] is not None]
         missed = sum(x[0] is None for x in v)
         med_a = float(np.median(da)) if da else math.nan
         p95_a = float(np.percentile(np.abs(da), 95)) if da else math.nan
+        med_d = float(np.median(dd)) if dd else math.nan
         med_s = float(np.median(ds)) if ds else math.nan
         print(f"{a}→{b:<7} {len(v):>4} {_fmt(med_a, 0):>9} {_fmt(p95_a, 0):>10} {missed:>6} "
-              f"{_fmt(med_s, 0):>10}")  # fmt: skip
+              f"{_fmt(med_d, 0):>11} {_fmt(med_s, 0):>10}")  # fmt: skip
     ov = [r[f"{mode}/overlap"] for r in results]
     print(f"time share labelled as truth: automatic {np.nanmedian(ov):.3f} (median over trials), "
           f"switch {np.nanmedian([r['switch_overlap'] for r in results]):.3f}")  # fmt: skip
