@@ -16,8 +16,9 @@ compensation), ``refined+comp`` (with ``--compliance auto`` = the simulated arm'
 the key, else chained — what the live system publishes).
 
 Prints per property the median / 95th-percentile absolute error (mm; slope ×1), the ±2 std
-coverage and the identified share, per boundary the median delay of the automatic and the
-switch segmentation against the true transition, the paper's Table 1 errors beside, and the
+coverage and the identified share, per boundary the median delay of the automatic
+segmentation (its located boundary, core/boundary.py), of its decision (when the live state
+switched) and of the switch against the true transition, the paper's Table 1 errors beside, and the
 elapsed time. Coverage is over the trials that identified the property. The last three lines
 summarise the live system's final estimates (R² test; ``--summary`` picks another variant),
 after the same three figures of the chained estimates alone:
