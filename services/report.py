@@ -398,10 +398,15 @@ def build(data: ReportData) -> tuple[str, str, dict[str, bytes], list[dict[str, 
     if data.truth_runs:
         end = data.samples[-1].stamp_ns if data.samples else 0
         auto = scoring.interval_runs(data.result.intervals, end)
+        decided = {
+            (e.subtask, e.stamp_ns): e.detected_ns for e in data.result.events if e.kind == "enter"
+        }
         for d in scoring.boundary_delays(data.truth_runs, auto, data.presses):
             a = "missed" if d.auto_delay_ns is None else f"{d.auto_delay_ns / 1e6:.0f}"
+            dn = decided.get((d.to_subtask, d.auto_ns)) if d.auto_ns is not None else None
+            c = "—" if dn is None else f"{(dn - d.truth_ns) / 1e6:.0f}"
             s = "—" if d.switch_delay_ns is None else f"{d.switch_delay_ns / 1e6:.0f}"
-            delays.append(f"| {d.from_subtask}→{d.to_subtask} | {a} | {s} |")
+            delays.append(f"| {d.from_subtask}→{d.to_subtask} | {a} | {c} | {s} |")
     md = [
         "# propid report",
         "",
@@ -421,8 +426,11 @@ def build(data: ReportData) -> tuple[str, str, dict[str, bytes], list[dict[str, 
         "",
     ]
     if delays:
-        md += ["## Boundary delays (ms, detected − true)", "",
-               "| boundary | automatic | switch |", "|---|---|---|", *delays, ""]  # fmt: skip
+        md += ["## Boundary delays (ms, found − true)", "",
+               "Automatic: the segmenter's boundary, located in hindsight (core/boundary.py); "
+               "decided: when its live state switched; switch: the operator's press.", "",
+               "| boundary | automatic | decided | switch |", "|---|---|---|---|", *delays,
+               ""]  # fmt: skip
     md += ["## Figures", ""] + [f"![{n}]({n})" for n in figs]
     md += ["", "## Configuration", "", "```json", json.dumps(cfg, indent=1, default=str), "```", ""]
     markdown = "\n".join(md)
