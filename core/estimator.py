@@ -22,6 +22,13 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+try:  # the gufunc behind numpy.linalg.qr (private; the public call is the fallback)
+    from numpy.linalg import _umath_linalg
+
+    _QR_RAW: Any = _umath_linalg.qr_r_raw
+except (ImportError, AttributeError):  # pragma: no cover
+    _QR_RAW = None
+
 from .properties import Contact
 from .regressors import DERIVED, MODELS
 from .task import TaskDecomposition
@@ -47,6 +54,7 @@ class LSAccumulator:
         "_pending",
         "block",
         "_cond_min",
+        "_solved",
     )
 
     def __init__(self, p: int, q0: Sequence[float] = (), block: int = 64) -> None:
@@ -61,12 +69,14 @@ class LSAccumulator:
         self._pending: list[tuple[float, ...]] = []
         self.block = block
         self._cond_min = math.inf  # smallest cond() seen (excited() is monotone)
+        self._solved: tuple[Any, ...] | None = None  # (n, R⁻¹, Cov, ∂θ̂/∂q) of solve()
 
     def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
         """Queue one row [φ | τ, ∂τ/∂q]; folded into the factor in blocks."""
         pend = self._pending
         pend.append((*phi, tau, *dtau))
         self.n += 1
+        self._solved = None
         if len(pend) >= self.block:
             self._fold()
 
@@ -80,12 +90,19 @@ class LSAccumulator:
             pend.clear()
             return
         p = self.p
-        top = np.hstack([np.array(self._r), np.array(self._z)])
-        rf = np.linalg.qr(np.vstack([top, np.array(pend)]), mode="r")
-        self._r = rf[:p, :p].tolist()
-        self._z = rf[:p, p:].tolist()
-        if rf.shape[0] > p:
-            self._rss += float(rf[p, p]) ** 2
+        # [R | z] stacked over the new rows (more than 8, so at least p + 1 rows and the
+        # factor's row p exists), then the R of its QR: numpy's qr(mode="r") is this very
+        # LAPACK call (geqrf in place) followed by triu; called directly, without the
+        # wrapper's copies (same bits, test_estimator).
+        a = np.array([ri + zi for ri, zi in zip(self._r, self._z, strict=True)] + pend)
+        if _QR_RAW is not None:
+            _QR_RAW(a, signature="d->d")
+            top = a[: p + 1].tolist()
+        else:  # pragma: no cover - numpy without the private gufunc
+            top = np.linalg.qr(a, mode="r")[: p + 1].tolist()
+        self._r = [[0.0] * i + top[i][i:p] for i in range(p)]
+        self._z = [top[i][p:] for i in range(p)]
+        self._rss += top[p][p] ** 2
         pend.clear()
 
     def _givens(self, full: tuple[float, ...]) -> None:
@@ -141,17 +158,28 @@ class LSAccumulator:
 
     def solve(self, q: Sequence[float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(θ̂, Cov θ̂ = s²(RᵀR)⁻¹ with s² = SS_res/(n−p), ∂θ̂/∂q); raises ValueError if
-        rank-deficient or n ≤ p."""
+        rank-deficient or n ≤ p. R⁻¹, Cov and ∂θ̂/∂q do not depend on q: they are kept until
+        a row is added (fresh copies returned)."""
+        fac = self._solved
+        if fac is None or fac[0] != self.n:
+            fac = self._solved = (self.n, *self._factor())
+        rinv = fac[1]
+        if rinv is None:
+            raise ValueError("rank-deficient or too few rows")
+        theta = rinv @ np.array(self._z_at(q))
+        return theta, fac[2].copy(), fac[3].copy()
+
+    def _factor(self) -> tuple[Any, Any, Any]:
+        """(R⁻¹, Cov θ̂, ∂θ̂/∂q), or Nones if rank-deficient or n ≤ p."""
         r = np.array(self.r)
         d = np.abs(np.diag(r))
         if self.n <= self.p or not np.all(d > 1e-12 * max(float(d.max()), 1e-300)):
-            raise ValueError("rank-deficient or too few rows")
+            return None, None, None
         rinv = _back(r, np.eye(self.p))
-        theta = rinv @ np.array(self._z_at(q))
         s2 = self.rss / (self.n - self.p)
         cov = s2 * (rinv @ rinv.T)
         dq = rinv @ np.array([zi[1:] for zi in self.z]) if self.m else np.zeros((self.p, 0))
-        return theta, cov, dq
+        return rinv, cov, dq
 
     def theta(self, q: Sequence[float] | None = None) -> tuple[float, ...] | None:
         """θ̂ only (plain floats, back substitution); None if rank-deficient or n ≤ p."""
@@ -184,8 +212,11 @@ class LSAccumulator:
         norms = np.sqrt((r * r).sum(axis=0))
         if not np.all(norms > 0.0):
             return math.inf
-        with np.errstate(all="ignore"):
-            c = float(np.linalg.cond(r / norms))
+        # numpy.linalg.cond(x) is s[0] / s[-1] of this SVD (same bits, less overhead)
+        sv = np.linalg.svd(r / norms, compute_uv=False).tolist()
+        if sv[-1] == 0.0:
+            return math.inf
+        c = sv[0] / sv[-1]
         return c if math.isfinite(c) else math.inf
 
     def excited(self, max_cond: float) -> bool:

@@ -190,3 +190,35 @@ def test_unexcited_latest_attempt_never_decides() -> None:
     vals = combined_values(task, {key: [rocked, straight]}, max_cond=1e4)
     assert vals["table_offset"] == pytest.approx(rocked.theta()[1], abs=1e-15)
     assert "table_offset" not in combined_values(task, {key: [straight]}, max_cond=1e4)
+
+
+def test_block_fold_and_solve_cache_are_the_public_computations(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The direct LAPACK fold gives numpy.linalg.qr's bits; solve's kept factor and cond()
+    equal a fresh computation (numpy.linalg.cond)."""
+    import propid.core.estimator as est
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(150, 4))
+    a[:, 1] = 1.0
+    y = a @ rng.normal(size=4) + 1e-4 * rng.normal(size=150)
+    d = rng.normal(size=(150, 2))
+    fast = LSAccumulator(4, (0.01, 0.02))
+    _fill(fast, a, y, d)
+    assert fast.rss > 0.0  # folds the last block
+    monkeypatch.setattr(est, "_QR_RAW", None)
+    public = LSAccumulator(4, (0.01, 0.02))
+    _fill(public, a, y, d)
+    assert public.r == fast.r and public.z == fast.z and public.rss == fast.rss
+    monkeypatch.undo()
+    for q in [(0.01, 0.02), (0.011, 0.019), (0.01, 0.02)]:
+        again = LSAccumulator(4, (0.01, 0.02))
+        _fill(again, a, y, d)
+        for got, ref in zip(fast.solve(q), again.solve(q), strict=True):
+            assert np.array_equal(got, ref)
+    r = np.array(fast.r)
+    assert fast.cond() == float(np.linalg.cond(r / np.sqrt((r * r).sum(axis=0))))
+    fast.add(a[0].tolist(), float(y[0]), d[0].tolist())  # a new row: solved again
+    again.add(a[0].tolist(), float(y[0]), d[0].tolist())
+    assert np.array_equal(fast.solve()[0], again.solve()[0])
