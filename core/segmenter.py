@@ -38,10 +38,10 @@
    ``locate_floor``); a force-gated one walks back from the filtered gate's switch to where
    the raw force crossed ``locate_force`` × the threshold. Intervals and events carry the
    located boundary (events also the decision's stamp, ``detected_ns``); the new subtask's
-   samples count from it plus the guard, the old subtask's up to the decided boundary (the
-   next subtask's first window start) less the guard, as its tests held until then
-   (``Interval.data_end_ns``). ``locate_sigma = 0`` / ``locate_force = 0`` turn it off (the
-   boundary is then the decided one, the paper's).
+   samples count from it plus the guard; after an accepted transition the old subtask's count
+   up to the decided boundary (the next subtask's first window start) less the guard, as its
+   tests held until then (``Interval.data_end_ns``). ``locate_sigma = 0`` and
+   ``locate_force = 0`` turn it off (the boundary is then the decided one, the paper's).
 
 Subtasks without contacts: the first (carry) ends when the force gate turns on (paper §IV-C)
 and the next contact subtask begins there; a contact-free subtask after the last contact
@@ -222,9 +222,10 @@ class SegmenterState:
 class Interval:
     """A subtask's run: [start_ns, end_ns] (end None while current), its boundaries located
     in hindsight (core/boundary.py). ``data_end_ns``: the subtask's own accepted samples
-    count up to here, less the guard (the decided boundary — the next subtask's first
-    accepted window or the gate's switch — where its tests stopped passing; it can be later
-    than ``end_ns`` when both subtasks' contacts held for a while); None: ``end_ns``."""
+    count up to here, less the guard — for a transition decided by the next subtask's first
+    accepted window, that window's start, where this subtask's tests stopped deciding (later
+    than ``end_ns`` when both subtasks' contacts held for a while); else ``end_ns``. None
+    while current."""
 
     subtask: int
     name: str
@@ -1016,12 +1017,16 @@ class Segmenter:
         located first, :meth:`_located`) and enter ``new`` there."""
         hist = self._hist
         base = self._k - len(hist) + 1
-        # the decided boundary (the new subtask's first window start, or the gate's switch):
-        # the old subtask's own samples count up to it (less the guard), as its tests held
-        data_k = max(start_k, self._k - self._w + 1, 0)
+        # The old subtask's own samples count up to ``data_k`` (less the guard): for an
+        # accepted transition the decided boundary (the new subtask's first window start), as
+        # its tests held until then; for a force-gated one the located boundary itself.
+        data_k = -1
         if reason == "accepted":
+            data_k = max(start_k, self._k - self._w + 1, 0)
             start_k = self._located(start_k, reason)
         start_k = max(start_k, base, 0)
+        if data_k < 0:
+            data_k = start_k
         boundary = hist[start_k - base][5]
         self._start_k = start_k
         self._flush(data_k - self._guard)
