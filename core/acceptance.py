@@ -211,28 +211,29 @@ def accept_residual(ss: float, th: Thresholds) -> bool:
 
 class ForceGate:
     """First-order low-pass of the vertical force estimate and the contact threshold
-    (paper §IV-C: carry ends when the filtered fy < −0.2 N)."""
+    (paper §IV-C: carry ends when the filtered fy < −0.2 N). ``alpha``, ``threshold``,
+    ``value`` and ``primed`` are public: the segmenter inlines :meth:`update`."""
 
-    __slots__ = ("_a", "_thr", "value", "_primed")
+    __slots__ = ("alpha", "threshold", "value", "primed")
 
     def __init__(self, cutoff_hz: float, period_s: float, threshold: float) -> None:
-        self._a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * period_s)
-        self._thr = threshold
+        self.alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * period_s)
+        self.threshold = threshold
         self.value = 0.0
-        self._primed = False
+        self.primed = False
 
     def reset(self) -> None:
         self.value = 0.0
-        self._primed = False
+        self.primed = False
 
     def update(self, fy: float) -> bool:
         """Filter one sample (N); True when in contact (filtered fy < threshold)."""
-        if self._primed:
-            self.value += self._a * (fy - self.value)
+        if self.primed:
+            self.value += self.alpha * (fy - self.value)
         else:
             self.value = fy
-            self._primed = True
-        return self.value < self._thr
+            self.primed = True
+        return self.value < self.threshold
 
 
 def _gram_index(p: int) -> dict[tuple[int, int], int]:

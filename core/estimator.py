@@ -80,6 +80,15 @@ class LSAccumulator:
         if len(pend) >= self.block:
             self._fold()
 
+    def add_row(self, row: tuple[float, ...]) -> None:
+        """``add`` for a caller holding the whole row (φ..., τ, ∂τ/∂q...) as one tuple."""
+        pend = self._pending
+        pend.append(row)
+        self.n += 1
+        self._solved = None
+        if len(pend) >= self.block:
+            self._fold()
+
     def _fold(self) -> None:
         pend = self._pending
         if not pend:

@@ -46,6 +46,12 @@ class ContactModel:
     to_props: Callable[[tuple[float, ...], tuple[float, ...]], tuple[float, ...]] | None
     residual: Callable[..., float]
     has_intercept: bool = False
+    #: Per-sample forms with q bound (the segmenter's hot path; the same arithmetic, so the
+    #: same bits as ``row``/``dtau``/``residual``): ``row_at(q)(x, y, c, s, θ) -> (φ..., τ)``,
+    #: ``commit_at(q)(...) -> (φ..., τ, ∂τ/∂q...)``, ``residual_at(qr)(...) -> r²``.
+    row_at: Callable[[tuple], Callable[..., tuple[float, ...]]] | None = None
+    commit_at: Callable[[tuple], Callable[..., tuple[float, ...]]] | None = None
+    residual_at: Callable[[tuple], Callable[..., float]] | None = None
 
     @property
     def n_params(self) -> int:
@@ -82,6 +88,26 @@ def _table_residual(x: float, y: float, c: float, s: float, th: float, q: tuple)
     return r * r
 
 
+def _table_rows(q: tuple) -> Callable[..., tuple[float, ...]]:
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        return (x, 1.0, -s, -c, y)
+
+    return row
+
+
+def _table_residual_at(q: tuple) -> Callable[..., float]:
+    m, b0, w, length = q
+    cx, cy = -0.5 * w, -length
+    a = cx + m * cy
+    b = cy - m * cx
+
+    def res(x: float, y: float, c: float, s: float, th: float) -> float:
+        r = y - (m * x + b0 - a * s - b * c)
+        return r * r
+
+    return res
+
+
 # --- hole_corner_on_peg_side (A): X cos θ + Y sin θ − w/2 = [cos θ, sin θ]·[α, β] (eq. 16) ---
 
 
@@ -102,6 +128,35 @@ def _corner_residual(x: float, y: float, c: float, s: float, th: float, q: tuple
     w, al, be = q
     r = x * c + y * s - 0.5 * w - (al * c + be * s)
     return r * r
+
+
+def _corner_row_at(q: tuple) -> Callable[..., tuple[float, ...]]:
+    hw = 0.5 * q[0]
+
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        return (c, s, x * c + y * s - hw)
+
+    return row
+
+
+def _corner_commit_at(q: tuple) -> Callable[..., tuple[float, ...]]:
+    hw = 0.5 * q[0]
+
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        return (c, s, x * c + y * s - hw, -0.5)
+
+    return row
+
+
+def _corner_residual_at(q: tuple) -> Callable[..., float]:
+    w, al, be = q
+    hw = 0.5 * w
+
+    def res(x: float, y: float, c: float, s: float, th: float) -> float:
+        r = x * c + y * s - hw - (al * c + be * s)
+        return r * r
+
+    return res
 
 
 # --- peg_corner_on_right_wall (B): ρ_j, the single unknown (eq. 17) ---
@@ -129,6 +184,39 @@ def _wall_residual(x: float, y: float, c: float, s: float, th: float, q: tuple) 
     """q = (peg_width, peg_length, table_slope, hole_right_wall)."""
     r = rho_j(x, y, c, s, q[0], q[1], q[2]) - q[3]
     return r * r
+
+
+def _wall_row_at(q: tuple) -> Callable[..., tuple[float, ...]]:
+    w, length, m = q
+    hw = 0.5 * w
+
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        return (1.0, x + m * y + hw * (c + m * s) + length * (s - m * c))
+
+    return row
+
+
+def _wall_commit_at(q: tuple) -> Callable[..., tuple[float, ...]]:
+    w, length, m = q
+    hw = 0.5 * w
+
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        u = c + m * s
+        v = s - m * c
+        return (1.0, x + m * y + hw * u + length * v, 0.5 * u, v, y + hw * s - length * c)
+
+    return row
+
+
+def _wall_residual_at(q: tuple) -> Callable[..., float]:
+    w, length, m, rho = q
+    hw = 0.5 * w
+
+    def res(x: float, y: float, c: float, s: float, th: float) -> float:
+        r = x + m * y + hw * (c + m * s) + length * (s - m * c) - rho
+        return r * r
+
+    return res
 
 
 # --- peg_corner_on_bottom (B' while seating): depth D_j of the lowest corner ---
@@ -184,6 +272,55 @@ def _bottom_residual(x: float, y: float, c: float, s: float, th: float, q: tuple
     return r * r
 
 
+def _bottom_row_at(q: tuple) -> Callable[..., tuple[float, ...]]:
+    w, length, m, b0 = q
+    k = math.sqrt(1.0 + m * m)
+    hw = 0.5 * w
+
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        hc, hs, ls, lc = hw * c, hw * s, length * s, length * c
+        dl = (m * (x - hc + ls) + b0 - (y - hs - lc)) / k
+        dr = (m * (x + hc + ls) + b0 - (y + hs - lc)) / k
+        return (1.0, dl if dl >= dr else dr)
+
+    return row
+
+
+def _bottom_commit_at(q: tuple) -> Callable[..., tuple[float, ...]]:
+    w, length, m, b0 = q
+    k = math.sqrt(1.0 + m * m)
+    hw = 0.5 * w
+    kk = k * k
+    ik = 1.0 / k
+
+    def row(x: float, y: float, c: float, s: float, th: float) -> tuple[float, ...]:
+        hc, hs, ls, lc = hw * c, hw * s, length * s, length * c
+        xl = x - hc + ls
+        xr = x + hc + ls
+        dl = (m * xl + b0 - (y - hs - lc)) / k
+        dr = (m * xr + b0 - (y + hs - lc)) / k
+        if dl >= dr:
+            return (1.0, dl, -0.5 * (m * c - s) / k, (m * s + c) / k, xl / k - dl * m / kk, ik)
+        return (1.0, dr, 0.5 * (m * c - s) / k, (m * s + c) / k, xr / k - dr * m / kk, ik)
+
+    return row
+
+
+def _bottom_residual_at(q: tuple) -> Callable[..., float]:
+    w, length, m, b0, depth = q
+    k = math.sqrt(1.0 + m * m)
+    hw = 0.5 * w
+
+    def res(x: float, y: float, c: float, s: float, th: float) -> float:
+        hc, hs, ls, lc = hw * c, hw * s, length * s, length * c
+        dl = (m * (x - hc + ls) + b0 - (y - hs - lc)) / k
+        dr = (m * (x + hc + ls) + b0 - (y + hs - lc)) / k
+        r = (dl if dl >= dr else dr) - depth
+        return r * r
+
+    return res
+
+
 # --- peg_side_on_right_wall (C, C'): the peg's right side against the wall; residual only ---
 
 
@@ -201,6 +338,19 @@ def _side_residual(x: float, y: float, c: float, s: float, th: float, q: tuple) 
     return r * r
 
 
+def _side_residual_at(q: tuple) -> Callable[..., float]:
+    w, m, b0, rho = q
+    hx = (rho - m * b0) / (1.0 + m * m)
+    hy = m * hx + b0
+    hw = 0.5 * w
+
+    def res(x: float, y: float, c: float, s: float, th: float) -> float:
+        r = (hx - x) * c + (hy - y) * s - hw
+        return r * r
+
+    return res
+
+
 _G = ("peg_width", "peg_length", "table_slope")
 
 MODELS: dict[Contact, ContactModel] = {
@@ -216,6 +366,9 @@ MODELS: dict[Contact, ContactModel] = {
         _table_props,
         _table_residual,
         has_intercept=True,
+        row_at=_table_rows,
+        commit_at=_table_rows,
+        residual_at=_table_residual_at,
     ),
     Contact.HOLE_CORNER_ON_PEG_SIDE: ContactModel(
         Contact.HOLE_CORNER_ON_PEG_SIDE,
@@ -228,6 +381,9 @@ MODELS: dict[Contact, ContactModel] = {
         _corner_dtau,
         _corner_props,
         _corner_residual,
+        row_at=_corner_row_at,
+        commit_at=_corner_commit_at,
+        residual_at=_corner_residual_at,
     ),
     Contact.PEG_CORNER_ON_RIGHT_WALL: ContactModel(
         Contact.PEG_CORNER_ON_RIGHT_WALL,
@@ -241,6 +397,9 @@ MODELS: dict[Contact, ContactModel] = {
         _ident_props,
         _wall_residual,
         has_intercept=True,
+        row_at=_wall_row_at,
+        commit_at=_wall_commit_at,
+        residual_at=_wall_residual_at,
     ),
     Contact.PEG_CORNER_ON_BOTTOM: ContactModel(
         Contact.PEG_CORNER_ON_BOTTOM,
@@ -254,6 +413,9 @@ MODELS: dict[Contact, ContactModel] = {
         _ident_props,
         _bottom_residual,
         has_intercept=True,
+        row_at=_bottom_row_at,
+        commit_at=_bottom_commit_at,
+        residual_at=_bottom_residual_at,
     ),
     Contact.PEG_SIDE_ON_RIGHT_WALL: ContactModel(
         Contact.PEG_SIDE_ON_RIGHT_WALL,
@@ -266,6 +428,7 @@ MODELS: dict[Contact, ContactModel] = {
         None,
         None,
         _side_residual,
+        residual_at=_side_residual_at,
     ),
 }
 

@@ -75,7 +75,6 @@ from .acceptance import (
     SegmenterConfig,
     TestMode,
     accept_fit,
-    accept_residual,
     accept_single,
 )
 from .acceptance import thresholds as make_thresholds
@@ -99,6 +98,7 @@ __all__ = [
 _LIM = 1.0e3
 _cos = math.cos
 _sin = math.sin
+_fsum = math.fsum
 _FLIM = 1.0e6
 
 
@@ -249,6 +249,8 @@ class _ContactTest:
         "ok",
         "spread",
         "moving",
+        "res_max",
+        "min_spread2",
     )
 
     def __init__(
@@ -275,7 +277,7 @@ class _ContactTest:
         if fitted:
             self.kind = m.kind
             self.q = tuple(known[k] for k in m.needs)
-            self.row = m.row
+            self.row = m.row_at(self.q)  # type: ignore[misc]  # (φ..., τ), q bound
             self.wls = WindowedLS(m.n_params, config.window)
             if m.n_params >= 2:
                 self.exc = ExcitationWindow(m.n_params, config.window)
@@ -283,18 +285,20 @@ class _ContactTest:
         else:
             self.kind = "residual"
             self.q = tuple(known[k] for k in m.residual_needs)
-            self.res = m.residual
+            self.res = m.residual_at(self.q)  # type: ignore[misc]  # r², q bound
             self.ring = [0.0] * config.window
             self.ss = 0.0
             self.head = 0
             self.n = 0
             self.thr = make_thresholds(config, 0, False)
+        self.res_max = self.thr.res_ss_max
+        self.min_spread2 = self.thr.min_spread2
 
     def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
         """Feed one sample; True when this contact's window passes (False while filling)."""
         res = self.res
         if res is not None:
-            r2 = res(x, y, c, s, th, self.q)
+            r2 = res(x, y, c, s, th)
             w = self.window
             ring = self.ring
             h = self.head
@@ -308,19 +312,19 @@ class _ContactTest:
             h += 1
             if h == w:  # once per window: re-sum, no drift
                 h = 0
-                ss = math.fsum(ring)
+                ss = _fsum(ring)
             self.head = h
             self.ss = ss
-            ok = n == w and accept_residual(ss, self.thr)
+            ok = n == w and ss <= self.res_max  # accept_residual(ss, self.thr)
             if ok and self.moving:
-                ok = self.spread() >= self.thr.min_spread2
+                ok = self.spread() >= self.min_spread2
             self.ok = ok
             return ok
-        phi, tau = self.row(x, y, c, s, th, self.q)
+        row = self.row(x, y, c, s, th)
         exc = self.exc
         if exc is not None:
-            exc.push(phi, self.window)
-        fit = self.wls.update_row((*phi, tau))  # type: ignore[union-attr]
+            exc.push(row, self.window)  # reads the row's first p entries (φ)
+        fit = self.wls.update_row(row)  # type: ignore[union-attr]
         self.fit = fit
         if fit is None:
             self.cond = math.nan
@@ -337,6 +341,36 @@ class _ContactTest:
                 ok = cond <= self.thr.max_cond
         self.ok = ok
         return ok
+
+    def replay(self, pts: list[tuple[Any, ...]]) -> bool:
+        """Feed buffered samples (x, y, cos θ, sin θ, θ, stamp), oldest first: the same state
+        and answer as ``update`` on each in turn. Samples that cannot complete the window are
+        only stored (no test, no fit: ``update`` would return False for them)."""
+        last = pts[-1]
+        head = pts[:-1]
+        if head:
+            res = self.res
+            if res is None:
+                fn, exc, w = self.row, self.exc, self.window
+                rows = [fn(x, y, c, s, th) for x, y, c, s, th, _ in head]
+                if exc is not None:
+                    for row in rows:
+                        exc.push(row, w)
+                self.wls.prefill(rows)  # type: ignore[union-attr]
+            elif self.n + len(head) < self.window:  # filling: no wrap, no test
+                ring, h, ss = self.ring, self.head, self.ss
+                for x, y, c, s, th, _ in head:
+                    r2 = res(x, y, c, s, th)
+                    ss = ss + r2
+                    ring[h] = r2
+                    h += 1
+                self.n += len(head)
+                self.head = h
+                self.ss = ss
+            else:
+                for x, y, c, s, th, _ in head:
+                    self.update(x, y, c, s, th)
+        return self.update(last[0], last[1], last[2], last[3], last[4])
 
     def snapshot(self, role: str, idx: int) -> _TestRow:
         """Cheap per-sample record (a tuple); numbers are derived in ``to_dict``."""
@@ -419,6 +453,18 @@ class _Hypothesis:
         self.accepted = ok
         return ok
 
+    def replay(self, pts: list[tuple[Any, ...]]) -> bool:
+        """``update`` on each buffered sample in turn (test by test: the tests are
+        independent and the spread they may read is the current window's throughout)."""
+        ok = True
+        for t in self.gates:
+            if not t.replay(pts):
+                ok = False
+        for t in self.advisory:
+            t.replay(pts)
+        self.accepted = ok
+        return ok
+
 
 class Segmenter:
     """Stepped segmenter and estimator (module docstring). ``reset()``, ``update(sample)``,
@@ -482,6 +528,10 @@ class Segmenter:
         self._last_acc_k = -1
         self._prev_n = 0
         self._pending: deque[tuple[int, tuple[float, float, float, float, float, int]]] = deque()
+        self._rows_of: list[tuple[ContactModel, LSAccumulator]] | None = None
+        self._rows: list[tuple[Any, Any]] = []  # (commit row of q0, accumulator's add_row)
+        self._min_acc = cfg.min_accepted
+        self._liftoff = cfg.liftoff_samples
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
         self._next_fail_n = 0
@@ -634,7 +684,13 @@ class Segmenter:
                     stt + dt * dt,
                 )
         ring[h] = (x, y, c, s, th, stamp)
-        if self._gate.update(float(fy)):
+        gate = self._gate  # ForceGate.update, inlined
+        if gate.primed:
+            gate.value += gate.alpha * (float(fy) - gate.value)
+        else:
+            gate.value = float(fy)
+            gate.primed = True
+        if gate.value < gate.threshold:
             self._gated += 1
             self._off = 0
         else:
@@ -645,7 +701,7 @@ class Segmenter:
             if self._gated:
                 self._leave_free(stamp)
                 changed = True
-        elif self._off >= self.config.liftoff_samples and self._lift_off(stamp, x, y, c, s):
+        elif self._off >= self._liftoff and self._lift_off(stamp, x, y, c, s):
             changed = True
         else:
             changed = self._contact_step(x, y, c, s, th, stamp)
@@ -716,7 +772,11 @@ class Segmenter:
             ) and (self._gated >= w)
             hc.accepted = ok
             if ok:
-                self._mark(k - w + 1)
+                if self._last_added == k - 1 and self._entry_k <= k:  # _mark's usual case
+                    self._pending.append((k, self._ring[k % w]))
+                    self._last_added = k
+                else:
+                    self._mark(k - w + 1)
                 self._last_acc_k = k
             elif self._last_acc_k == k - 1 and self._pending:
                 self._trim_run_end()
@@ -724,17 +784,28 @@ class Segmenter:
             if pend and pend[0][0] <= k - self._lag:
                 self._commit(k - self._lag)
                 changed = True
-                n = self._n_committed()
-                if self._cur_acc and n >= self.config.min_accepted and n >= 2 * hc.ready_n:
-                    self._rebuild_current()
+                cur = self._cur_acc
+                if cur:
+                    n = cur[0][1].n  # _n_committed()
+                    if n >= self._min_acc and n >= 2 * hc.ready_n:
+                        self._rebuild_current()
         # The next hypothesis matters only when its window cannot overlap the last accepted
         # current window (or when the next subtask only adds contacts): otherwise it is not
         # fed, and rebuilt from the buffered window when it matters again.
-        if self._cur_acc and not self._ready():
-            return changed
+        cur = self._cur_acc
+        n = 0
+        if cur:
+            n = cur[0][1].n
+            tot = self._prev_n + n  # _ready()
+            if not (tot >= self._min_acc and tot >= 2 * self._next_fail_n):
+                return changed
         if self._adds[self._cur] or k - w + 1 > self._last_acc_k:
             hn = self._hnext
-            if hn is None or self._next_stale or self._needs_refresh():
+            if (
+                hn is None
+                or self._next_stale
+                or (cur and n >= 2 * max(hn.ready_n, 1))  # _needs_refresh()
+            ):
                 self._build_next(reuse=hn is not None and not self._needs_refresh())
                 self._next_stale = False
                 hn = self._hnext
@@ -803,11 +874,9 @@ class Segmenter:
             hyp.index()
             fresh = [t for t in hyp.tests if t not in old.tests]
         w = self.config.window
-        ring = self._ring
-        for j in range(max(0, self._k - w + 1), self._k + 1):
-            x, y, c, s, th, _ = ring[j % w]
-            for t in fresh:
-                t.update(x, y, c, s, th)
+        pts = self._window()
+        for t in fresh:
+            t.replay(pts)
         hyp.accepted = all(t.ok for t in hyp.gates) and self._gated >= w
         self._hnext = hyp
 
@@ -834,11 +903,9 @@ class Segmenter:
         # not depend on this subtask's own estimate).
         new = [t for t in hyp.tests if t.kind == "consistency"]
         w = self.config.window
-        ring = self._ring
-        for j in range(max(0, self._k - w + 1), self._k + 1):
-            x, y, c, s, th, _ = ring[j % w]
-            for t in new:
-                t.update(x, y, c, s, th)
+        pts = self._window()
+        for t in new:
+            t.replay(pts)
         hyp.accepted = all(t.ok for t in hyp.gates) and self._gated >= w
         self._hcur = hyp
 
@@ -884,16 +951,20 @@ class Segmenter:
                 self._acc[key] = [pooled]
                 self._known_key = None
 
+    def _window(self) -> list[tuple[float, float, float, float, float, int]]:
+        """The buffered window's samples, oldest first (fewer at the stream's start)."""
+        w = self._w
+        k = self._k
+        if k >= w - 1:
+            h = (k + 1) % w  # the oldest slot
+            return self._ring[h:] + self._ring[:h]
+        return self._ring[: k + 1]
+
     def _replay(self, hyp: _Hypothesis) -> None:
         """Feed the buffered window (oldest first) to a fresh hypothesis."""
-        w = self.config.window
-        k = self._k
-        ok = False
-        ring = self._ring
-        for j in range(max(0, k - w + 1), k + 1):
-            x, y, c, s, th, _ = ring[j % w]
-            ok = hyp.update(x, y, c, s, th)
-        hyp.accepted = ok and self._gated >= w
+        pts = self._window()
+        ok = hyp.replay(pts) if pts else False
+        hyp.accepted = ok and self._gated >= self.config.window
 
     def _mark(self, first: int) -> None:
         """Queue the accepted window's new samples; they are committed ``commit_lag`` samples
@@ -930,12 +1001,15 @@ class Segmenter:
         """Add queued samples with index ≤ ``upto`` to the current accumulators."""
         pend = self._pending
         cur = self._cur_acc
+        if self._rows_of is not cur or len(self._rows) != len(cur):  # at entry: q0 bound
+            self._rows_of = cur
+            self._rows = [(m.commit_at(acc.q0), acc.add_row) for m, acc in cur]  # type: ignore[misc]
+        rows = self._rows
         while pend and pend[0][0] <= upto:
-            _, (x, y, c, s, th, _) = pend.popleft()
-            for m, acc in cur:
-                q = acc.q0
-                phi, tau = m.row(x, y, c, s, th, q)  # type: ignore[misc]
-                acc.add(phi, tau, m.dtau(x, y, c, s, th, q))  # type: ignore[misc]
+            smp = pend.popleft()[1]
+            x, y, c, s, th = smp[0], smp[1], smp[2], smp[3], smp[4]
+            for row, add in rows:
+                add(row(x, y, c, s, th))  # [φ | τ, ∂τ/∂q] at the entry's q0
         self._est = None
         self._known_key = None
 

@@ -217,6 +217,19 @@ class WindowedLS:
             _direct_ss(fit, self._n - self._p)
         return fit
 
+    def prefill(self, rows: Sequence[tuple[float, ...]]) -> None:
+        """``update_row`` on each row in turn, fits discarded; rows that do not complete the
+        window are only checked and stored (the offline replay of a buffered window)."""
+        buf = self._rows
+        last = self._n - 1
+        for row in rows:
+            if len(buf) >= last:
+                self.update_row(row)
+            elif not _hypot(*row) <= _BIG:
+                self._reject("non-finite or out-of-range value (|x| > 1e100)")
+            else:
+                buf.append(row)
+
     def _reject(self, reason: str) -> None:
         self._rejected += 1
         self._last_reason = reason

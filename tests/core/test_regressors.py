@@ -160,3 +160,26 @@ def test_clearance_of_the_lowest_corner() -> None:
     assert clearance(x, y + 0.01, c, s, known) == pytest.approx(0.01 / k, rel=1e-12)
     assert clearance(x, y - 0.003, c, s, known) == pytest.approx(-0.003 / k, rel=1e-12)
     assert clearance(x, y, c, s, {"peg_width": w}) is None
+
+
+def test_bound_forms_give_the_same_bits() -> None:
+    """row_at / commit_at / residual_at (q bound once, the segmenter's hot path) are the
+    same arithmetic as row, dtau and residual: bit-identical on random poses and q."""
+    rng = np.random.default_rng(7)
+    for model in MODELS.values():
+        for _ in range(300):
+            x, y = rng.uniform(-0.2, 0.2, size=2).tolist()
+            th = float(rng.uniform(-0.6, 0.6))
+            c, s = math.cos(th), math.sin(th)
+            qr = tuple(rng.uniform(-0.05, 0.05, size=len(model.residual_needs)).tolist())
+            assert model.residual_at is not None
+            assert model.residual_at(qr)(x, y, c, s, th) == model.residual(x, y, c, s, th, qr)
+            if model.row is None:
+                continue
+            assert model.row_at is not None and model.commit_at is not None
+            assert model.dtau is not None
+            q = tuple(rng.uniform(-0.05, 0.05, size=len(model.needs)).tolist())
+            phi, tau = model.row(x, y, c, s, th, q)
+            assert model.row_at(q)(x, y, c, s, th) == (*phi, tau)
+            full = (*phi, tau, *model.dtau(x, y, c, s, th, q))
+            assert model.commit_at(q)(x, y, c, s, th) == full

@@ -339,3 +339,43 @@ def test_arm_compliance_compensation_recovers_the_tip() -> None:
             SegmenterConfig(arm_stiffness_n_per_m=bad)
         with pytest.raises(ConfigError):
             SegmenterConfig(arm_stiffness_nm_per_rad=bad)
+
+
+def _test_state(t) -> tuple:
+    fit = t.fit
+    wls = None
+    if t.wls is not None:
+        wls = (list(t.wls._rows), t.wls._head, list(t.wls._state), t.wls._since, t.wls.rejected)
+    exc = None if t.exc is None else (list(t.exc.g), list(t.exc.rows), t.exc.head, t.exc.count)
+    ring = (list(t.ring), t.head, t.n) if t.res is not None else None
+    fitv = None if fit is None else (fit.theta, fit.r2, fit.sigma, fit.ss_res, fit.ss_tot)
+    return (t.ok, repr(t.ss), repr(t.cond), fitv, wls, exc, ring)
+
+
+@pytest.mark.parametrize("length", [1, 7, 30, 45])
+def test_replay_equals_feeding_each_sample(length: int) -> None:
+    """_ContactTest.replay (the buffered window fed to a fresh test) leaves the same state
+    and answer as update() on each sample, for every kind of test."""
+    from propid.core.properties import Contact
+    from propid.core.segmenter import _ContactTest
+
+    g = Geometry()
+    known = {**g.as_properties(), "hole_right_wall": 0.0}
+    cfg = SegmenterConfig()
+    rng = np.random.default_rng(length)
+    pts = []
+    for i in range(length):
+        th = 0.3 + 0.05 * math.sin(i / 4) + 1e-4 * rng.normal()
+        x, y = 0.01 * math.cos(i / 7), -0.02 + 1e-3 * i
+        pts.append((x, y, math.cos(th), math.sin(th), th, i))
+    for contact in Contact:
+        for fitted in (True, False):
+            if fitted and contact is Contact.PEG_SIDE_ON_RIGHT_WALL:
+                continue
+            a = _ContactTest(contact, fitted, known, cfg, lambda: 1.0)
+            b = _ContactTest(contact, fitted, known, cfg, lambda: 1.0)
+            ok_b = False
+            for p in pts:
+                ok_b = b.update(*p[:5])
+            assert a.replay(pts) == ok_b
+            assert _test_state(a) == _test_state(b)

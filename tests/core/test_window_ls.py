@@ -351,3 +351,23 @@ def test_accepts_tuples_numpy_rows_and_ints() -> None:
     assert f is not None
     assert f.theta == pytest.approx((1.0, 1.0))
     assert f.r2 == pytest.approx(1.0)
+
+
+def test_prefill_equals_update_row() -> None:
+    """prefill (rows stored without a fit until the window is full) leaves the state
+    update_row on each row would, rejected rows included."""
+    rng = np.random.default_rng(5)
+    rows = [(float(v), 1.0, float(rng.normal()), float(rng.normal())) for v in rng.normal(size=50)]
+    rows[3] = (math.nan, 1.0, 0.0, 0.0)
+    for n in (5, 29, 40, 50):
+        a, b = WindowedLS(3, 30), WindowedLS(3, 30)
+        a.prefill(rows[:n])
+        for r in rows[:n]:
+            b.update_row(r)
+        assert (a._rows, a._head, a._state, a._since, a.rejected) == (
+            b._rows,
+            b._head,
+            b._state,
+            b._since,
+            b.rejected,
+        )
