@@ -375,7 +375,8 @@ def combined_values(
     attempt that can be solved and is excited (``cond() ≤ max_cond``; never a blind merge of
     attempts, never an unexcited straight slide). For substitution during segmentation;
     :func:`combine` gives the reported, consistency-pooled estimates.
-    ``memo`` (a dict kept by the caller) skips re-solving unchanged accumulators; ``upto``
+    ``memo`` (a dict kept by the caller, of properties by accumulator state and q) skips
+    re-solving unchanged accumulators; ``upto``
     (a 1-based subtask index) stops after that subtask (later values depend on earlier ones
     only, so the values returned are the same)."""
     val: dict[str, float] = {}
@@ -383,16 +384,20 @@ def combined_values(
         if upto is not None and spec.index > upto:
             break
         for c in spec.fitted:
-            model = MODELS[c]
-            accs = accumulators.get((spec.index, c), ())
-            if not accs or any(k not in val for k in model.needs):
+            accs = accumulators.get((spec.index, c))
+            if not accs:
                 continue
-            q = tuple(val[k] for k in model.needs)
+            model = MODELS[c]
+            try:
+                q = tuple([val[k] for k in model.needs])
+            except KeyError:  # an earlier property is not known yet
+                continue
             key = (spec.index, c)
-            stamp = (len(accs), accs[-1], accs[-1].n, q)  # the object itself: no id reuse
+            last = accs[-1]
+            stamp = (len(accs), last, last.n, q)  # the object itself: no id reuse
             hit = memo.get(key) if memo is not None else None
             if hit is not None and hit[0] == stamp:
-                theta = hit[1]
+                props = hit[1]
             else:
                 theta = None
                 for acc in reversed(accs):
@@ -400,12 +405,12 @@ def combined_values(
                     if theta is not None and acc.excited(max_cond):
                         break
                     theta = None
-                if memo is not None:
-                    memo[key] = (stamp, theta)
-            if theta is None:
-                continue
-            assert model.to_props is not None
-            val.update(zip(model.estimates, model.to_props(theta, q), strict=True))
+                assert model.to_props is not None
+                props = None if theta is None else model.to_props(theta, q)
+                if memo is not None:  # the properties (the models' to_props read θ only)
+                    memo[key] = (stamp, props)
+            if props is not None:
+                val.update(zip(model.estimates, props, strict=True))
         for key in spec.estimates:
             if key in DERIVED and key not in val:
                 inputs, fn = DERIVED[key]

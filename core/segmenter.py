@@ -74,8 +74,6 @@ from .acceptance import (
     ForceGate,
     SegmenterConfig,
     TestMode,
-    accept_fit,
-    accept_single,
 )
 from .acceptance import thresholds as make_thresholds
 from .estimator import Estimates, LSAccumulator, combine, combined_values, pool
@@ -251,6 +249,7 @@ class _ContactTest:
         "moving",
         "res_max",
         "min_spread2",
+        "chi2",
     )
 
     def __init__(
@@ -293,6 +292,7 @@ class _ContactTest:
             self.thr = make_thresholds(config, 0, False)
         self.res_max = self.thr.res_ss_max
         self.min_spread2 = self.thr.min_spread2
+        self.chi2 = self.thr.mode is TestMode.CHI2
 
     def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
         """Feed one sample; True when this contact's window passes (False while filling)."""
@@ -330,15 +330,17 @@ class _ContactTest:
             self.cond = math.nan
             self.ok = False
             return False
-        if exc is None:
+        thr = self.thr
+        if exc is None:  # accept_single, inlined
             self.cond = 1.0
-            ok = accept_single(fit.sigma, fit.ss_res, self.spread, self.thr)
-        else:
+            ok = fit.ss_res <= thr.ss_max if self.chi2 else fit.sigma <= thr.sigma_max
+            ok = ok and self.spread() >= thr.min_spread2
+        else:  # accept_fit, inlined
             self.cond = math.nan
-            ok = accept_fit(fit.r2, fit.ss_res, self.thr)
+            ok = fit.ss_res <= thr.ss_max if self.chi2 else fit.r2 >= thr.r2_min
             if ok:  # the excitation bound only when the fit passes (it costs a 4×4 det)
                 self.cond = cond = exc.bound()
-                ok = cond <= self.thr.max_cond
+                ok = cond <= thr.max_cond
         self.ok = ok
         return ok
 
@@ -531,6 +533,7 @@ class Segmenter:
         self._rows_of: list[tuple[ContactModel, LSAccumulator]] | None = None
         self._rows: list[tuple[Any, Any]] = []  # (commit row of q0, accumulator's add_row)
         self._min_acc = cfg.min_accepted
+        self._lev2 = cfg.spread_lever * cfg.spread_lever
         self._liftoff = cfg.liftoff_samples
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
@@ -754,10 +757,11 @@ class Segmenter:
     def _spread2(self) -> float:
         """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), from running
         sums shifted by a reference refreshed every window."""
-        n = min(self.config.window, self._k + 1)
+        n = self._k + 1
+        if n > self._w:
+            n = self._w
         sx, sy, st, sxx, syy, stt = self._sums
-        lev = self.config.spread_lever
-        v = (sxx - sx * sx / n + syy - sy * sy / n + lev * lev * (stt - st * st / n)) / n
+        v = (sxx - sx * sx / n + syy - sy * sy / n + self._lev2 * (stt - st * st / n)) / n
         return v if v > 0.0 else 0.0
 
     def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:

@@ -251,8 +251,8 @@ class WindowedLS:
         mode = self._mode
         detect = detect or not isinstance(mode, int) or self._step is None
         if detect:
-            first = a[0]
-            consts = (a[:, :p] == first[:p]).all(axis=0).nonzero()[0].tolist()
+            first = rows[0]
+            consts = [j for j in range(p) if all(r[j] == first[j] for r in rows)]
             if not consts:
                 mode = None
             elif len(consts) == 1 and first[consts[0]] != 0.0:
@@ -279,10 +279,11 @@ class WindowedLS:
         # Whiten the rows, then form their Gram matrix (≈ I): slightly more accurate than
         # transforming the raw Gram matrix, which carries the cond² rounding.
         cols, place, upper = _layout(p, mode)
-        t_full = [[0.0] * (len(cols) + 1) for _ in range(p + 1)]
+        q1 = len(cols) + 1
+        t_full = [0.0] * ((p + 1) * q1)  # row-major (p + 1) × (q + 1)
         for (i, j), v in zip(place, (*t_flat, 1.0), strict=True):
-            t_full[i][j] = v
-        z = d @ np.array(t_full)
+            t_full[i * q1 + j] = v
+        z = d @ np.array(t_full).reshape(p + 1, q1)
         g = (z.T @ z).ravel().tolist()
         state = [g[k] for k in upper] + [ref_t[j] for j in cols] + [ref_t[p]] + t_flat
         tail = (nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), float(n - p), n)
