@@ -52,9 +52,10 @@ def residual_check(
 ) -> Callable[[int], bool] | None:
     """``ok(j)``: the held sample j is explained by every test of the new subtask.
 
-    Each test is a core/segmenter.py ``_ContactTest`` after its window passed: a residual test
-    (``res``, ``q``: r², so its magnitude |r| is used) or a window fit (``row``, ``q``,
-    ``fit.theta``: the signed residual τ − φ·θ̂). Its in-contact level is taken, robustly,
+    Each test is a core/segmenter.py ``_ContactTest`` after its window passed, with its
+    core/regressors.py ``model`` and substituted values ``q``: a residual test (``res`` set:
+    ``model.residual`` gives r², so its magnitude |r| is used) or a window fit (``fit.theta``:
+    the signed residual τ − φ·θ̂ of ``model.row``). Its in-contact level is taken, robustly,
     from the ``newest`` held samples (the end of the accepted window, past the boundary when
     the decision came late): centre c = median, scale s = 1.4826·MAD. A sample passes when
     |v − c| ≤ sigma·max(s, floor) (m) for every test. None when a test has no fit."""
@@ -62,10 +63,11 @@ def residual_check(
     tail = [held[j] for j in range(max(0, n - newest), n)]
     checks: list[Callable[[Held], bool]] = []
     for t in tests:
+        m = t.model
         if t.res is not None:
-            fn = _magnitude(t.res, t.q)
+            fn = _magnitude(m.residual, t.q)
         elif t.fit is not None:
-            fn = _signed(t.row, t.q, t.fit.theta)
+            fn = _signed(m.row, t.q, t.fit.theta)
         else:
             return None
         v = sorted(fn(smp) for smp in tail)
