@@ -508,13 +508,15 @@ class Segmenter:
         w = cfg.window
         self._gate = ForceGate(cfg.force_cutoff_hz, cfg.sample_period_s, cfg.force_threshold)
         # ring of the window's samples: (x, y, cos θ, sin θ, θ, stamp_ns)
-        self._ring: list[tuple[float, float, float, float, float, int]] = [
-            (0.0, 0.0, 1.0, 0.0, 0.0, 0)
-        ] * w
+        ring0 = (0.0, 0.0, 1.0, 0.0, 0.0, 0)
+        self._ring: list[tuple[float, float, float, float, float, int]] = [ring0] * w
         self._w = w
         self._k = -1  # index of the latest good sample
         self._sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._ref = (0.0, 0.0, 0.0)
+        self._sums_k = -1  # the sample the sums are up to date with
+        self._w2 = 2 * w
+        self._hist: list[tuple[float, float, float, float, float, int]] = [ring0] * (2 * w)
         self._cur = 0
         self._attempt = 1
         self._hcur: _Hypothesis | None = None
@@ -647,46 +649,10 @@ class Segmenter:
         k = self._k = self._k + 1
         h = k % w
         ring = self._ring
-        # Running shifted sums of the window's x, y, θ and their squares (for the spread).
-        if h == 0:  # once per window: new reference, sums re-computed (no drift)
-            self._ref = (x, y, th)
-            sx = sy = st = sxx = syy = stt = 0.0
-            if k:
-                for i in range(1, w):
-                    r = ring[i]
-                    dx, dy, dt = r[0] - x, r[1] - y, r[4] - th
-                    sx += dx
-                    sy += dy
-                    st += dt
-                    sxx += dx * dx
-                    syy += dy * dy
-                    stt += dt * dt
-            self._sums = (sx, sy, st, sxx, syy, stt)
-        else:
-            x0, y0, t0 = self._ref
-            sx, sy, st, sxx, syy, stt = self._sums
-            dx, dy, dt = x - x0, y - y0, th - t0
-            if k >= w:
-                r = ring[h]
-                ox, oy, ot = r[0] - x0, r[1] - y0, r[4] - t0
-                self._sums = (
-                    sx + (dx - ox),
-                    sy + (dy - oy),
-                    st + (dt - ot),
-                    sxx + (dx * dx - ox * ox),
-                    syy + (dy * dy - oy * oy),
-                    stt + (dt * dt - ot * ot),
-                )
-            else:
-                self._sums = (
-                    sx + dx,
-                    sy + dy,
-                    st + dt,
-                    sxx + dx * dx,
-                    syy + dy * dy,
-                    stt + dt * dt,
-                )
-        ring[h] = (x, y, c, s, th, stamp)
+        # The spread's running sums are brought up to date only when a test asks for the
+        # spread (_spread2): samples are kept for two windows for that.
+        ring[h] = smp = (x, y, c, s, th, stamp)
+        self._hist[k % self._w2] = smp
         gate = self._gate  # ForceGate.update, inlined
         if gate.primed:
             gate.value += gate.alpha * (float(fy) - gate.value)
@@ -757,12 +723,60 @@ class Segmenter:
     def _spread2(self) -> float:
         """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), from running
         sums shifted by a reference refreshed every window."""
+        if self._sums_k != self._k:
+            self._sync_sums()
         n = self._k + 1
         if n > self._w:
             n = self._w
         sx, sy, st, sxx, syy, stt = self._sums
         v = (sxx - sx * sx / n + syy - sy * sy / n + self._lev2 * (stt - st * st / n)) / n
         return v if v > 0.0 else 0.0
+
+    def _sync_sums(self) -> None:
+        """Bring the running shifted sums of the window's x, y, θ and their squares up to the
+        latest sample: the reference is the sample at each multiple of the window (sums then
+        re-computed from the window, no drift), then each sample adds its deviations and drops
+        the one a window older — the very sums, in the same order, a per-sample update makes."""
+        w = self._w
+        w2 = self._w2
+        hist = self._hist
+        k = self._k
+        j = self._sums_k
+        k0 = k - k % w  # the latest reference sample
+        if j < k0:
+            r0 = hist[k0 % w2]
+            x0, y0, t0 = r0[0], r0[1], r0[4]
+            self._ref = (x0, y0, t0)
+            sx = sy = st = sxx = syy = stt = 0.0
+            if k0:
+                for i in range(k0 - w + 1, k0):
+                    r = hist[i % w2]
+                    dx, dy, dt = r[0] - x0, r[1] - y0, r[4] - t0
+                    sx += dx
+                    sy += dy
+                    st += dt
+                    sxx += dx * dx
+                    syy += dy * dy
+                    stt += dt * dt
+            j = k0
+        else:
+            x0, y0, t0 = self._ref
+            sx, sy, st, sxx, syy, stt = self._sums
+        for i in range(j + 1, k + 1):
+            r = hist[i % w2]
+            dx, dy, dt = r[0] - x0, r[1] - y0, r[4] - t0
+            if i >= w:
+                r = hist[(i - w) % w2]
+                ox, oy, ot = r[0] - x0, r[1] - y0, r[4] - t0
+                sx, sy, st = sx + (dx - ox), sy + (dy - oy), st + (dt - ot)
+                sxx = sxx + (dx * dx - ox * ox)
+                syy = syy + (dy * dy - oy * oy)
+                stt = stt + (dt * dt - ot * ot)
+            else:
+                sx, sy, st = sx + dx, sy + dy, st + dt
+                sxx, syy, stt = sxx + dx * dx, syy + dy * dy, stt + dt * dt
+        self._sums = (sx, sy, st, sxx, syy, stt)
+        self._sums_k = k
 
     def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:
         w = self._w

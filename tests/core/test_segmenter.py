@@ -379,3 +379,16 @@ def test_replay_equals_feeding_each_sample(length: int) -> None:
                 ok_b = b.update(*p[:5])
             assert a.replay(pts) == ok_b
             assert _test_state(a) == _test_state(b)
+
+
+def test_spread_sums_brought_up_to_date_lazily_are_the_per_sample_sums() -> None:
+    """The spread read every sample and read only now and then (gaps up to several windows:
+    the sums catch up from the kept samples) give the same bits."""
+    tr = kinematic_trial(KinematicConfig(seed=2))
+    every, sparse = Segmenter(None, None, details=False), Segmenter(None, None, details=False)
+    for k, smp in enumerate(tr.samples[:700]):
+        every._process(smp)
+        sparse._process(smp)
+        v = every._spread2()
+        if k % 37 == 0 or k % 101 == 0 or k < 3:
+            assert sparse._spread2() == v
