@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -103,7 +104,11 @@ class LSAccumulator:
         # factor's row p exists), then the R of its QR: numpy's qr(mode="r") is this very
         # LAPACK call (geqrf in place) followed by triu; called directly, without the
         # wrapper's copies (same bits, test_estimator).
-        a = np.array([ri + zi for ri, zi in zip(self._r, self._z, strict=True)] + pend)
+        k = p + 1 + self.m
+        n = p + len(pend)
+        top = [ri + zi for ri, zi in zip(self._r, self._z, strict=True)]
+        flat = chain(chain.from_iterable(top), chain.from_iterable(pend))
+        a = np.fromiter(flat, float, n * k).reshape(n, k)
         if _QR_RAW is not None:
             _QR_RAW(a, signature="d->d")
             top = a[: p + 1].tolist()
@@ -180,10 +185,12 @@ class LSAccumulator:
 
     def _factor(self) -> tuple[Any, Any, Any]:
         """(R⁻¹, Cov θ̂, ∂θ̂/∂q), or Nones if rank-deficient or n ≤ p."""
-        r = np.array(self.r)
-        d = np.abs(np.diag(r))
-        if self.n <= self.p or not np.all(d > 1e-12 * max(float(d.max()), 1e-300)):
+        rows = self.r
+        d = [abs(ri[i]) for i, ri in enumerate(rows)]
+        tol = 1e-12 * max(max(d), 1e-300)
+        if self.n <= self.p or not all(v > tol for v in d):
             return None, None, None
+        r = np.array(rows)
         rinv = _back(r, np.eye(self.p))
         s2 = self.rss / (self.n - self.p)
         cov = s2 * (rinv @ rinv.T)
@@ -218,8 +225,8 @@ class LSAccumulator:
         if self.n <= self.p:
             return math.inf
         r = np.array(self.r)
-        norms = np.sqrt((r * r).sum(axis=0))
-        if not np.all(norms > 0.0):
+        norms = np.sqrt(np.add.reduce(r * r, 0))  # = (r * r).sum(axis=0)
+        if not min(norms.tolist()) > 0.0:
             return math.inf
         # numpy.linalg.cond(x) is s[0] / s[-1] of this SVD (same bits, less overhead)
         sv = np.linalg.svd(r / norms, compute_uv=False).tolist()

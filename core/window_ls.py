@@ -77,6 +77,7 @@ _SV_TOL = 1e-15
 _NAN = math.nan
 _DEFICIENT = "deficient"
 _hypot = math.hypot
+_add_reduce = np.add.reduce
 
 
 @dataclass(frozen=True, slots=True)
@@ -261,7 +262,7 @@ class WindowedLS:
                 mode = _DEFICIENT
             self._mode = mode
             self._const = tuple(consts)
-        mean = a.sum(axis=0) / n
+        mean = _add_reduce(a, 0) / n  # = a.sum(axis=0), without its Python wrapper
         ref = mean.tolist()
         for j in self._const:  # exact, for the constant-column check
             ref[j] = rows[0][j]
