@@ -6,7 +6,6 @@ reports use exactly the code the live service runs (core/segmenter.py).
 
 from __future__ import annotations
 
-import gc
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -54,31 +53,22 @@ def identify(
     events: list[Event] = []
     states: list[SegmenterState] | None = [] if keep_states else None
     n = 0
-    # The segmenter makes no reference cycles per sample (its short-lived tuples and fits
-    # are freed by reference counting): the cyclic collector, which would otherwise scan
-    # the young objects every few hundred allocations, is paused for the loop.
-    collecting = gc.isenabled()
-    gc.disable()
-    try:
-        if states is not None:
-            update = seg.update
-            for sample in samples:
-                st = update(sample)
-                n += 1
-                if st.events:
-                    events.extend(st.events)
-                states.append(st)
-        else:
-            # Segmenter.step without its call frame: the same decisions as update(), without
-            # building each state; this sample's events are then in seg._events.
-            process = seg._process
-            for sample in samples:
-                process(sample)
-                n += 1
-                if seg._events:
-                    events.extend(seg._events)
-    finally:
-        if collecting:
-            gc.enable()
+    if states is not None:
+        update = seg.update
+        for sample in samples:
+            st = update(sample)
+            n += 1
+            if st.events:
+                events.extend(st.events)
+            states.append(st)
+    else:
+        # Segmenter.step without its call frame: the same decisions as update(), without
+        # building each state; this sample's events are then in seg._events.
+        process = seg._process
+        for sample in samples:
+            process(sample)
+            n += 1
+            if seg._events:
+                events.extend(seg._events)
     est = seg.estimates()
     return IdentifyResult(est.to_dict(), seg.intervals(), events, n, seg.bad_counts, est, states)
