@@ -423,7 +423,7 @@ class _Hypothesis:
         gated: set[str] = set()
         if consistency is not None:  # fitted contacts checked against their own estimate
             for c in spec.fitted:
-                if set(MODELS[c].residual_needs) <= set(consistency):
+                if all(k in consistency for k in MODELS[c].residual_needs):
                     t = _ContactTest(c, False, consistency, config, spread)
                     t.kind = "consistency"
                     # a single unknown is constant in a pause: the window must still move
@@ -535,6 +535,7 @@ class Segmenter:
         self._rows_of: list[tuple[ContactModel, LSAccumulator]] | None = None
         self._rows: list[tuple[Any, Any]] = []  # (commit row of q0, accumulator's add_row)
         self._min_acc = cfg.min_accepted
+        self._needs: dict[int, tuple[str, ...]] = {}
         self._lev2 = cfg.spread_lever * cfg.spread_lever
         self._liftoff = cfg.liftoff_samples
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
@@ -861,11 +862,14 @@ class Segmenter:
         return hn is not None and bool(self._cur_acc) and n >= 2 * max(hn.ready_n, 1)
 
     def _needs_known(self, spec: SubtaskSpec, known: dict[str, float]) -> bool:
-        needs: set[str] = set()
-        for cc in spec.contacts:
-            m = MODELS[cc]
-            needs |= set(m.needs if cc in spec.fitted else m.residual_needs)
-        return needs <= set(known)
+        needs = self._needs.get(spec.index)
+        if needs is None:  # the properties the subtask's hypothesis substitutes
+            union: set[str] = set()
+            for cc in spec.contacts:
+                m = MODELS[cc]
+                union |= set(m.needs if cc in spec.fitted else m.residual_needs)
+            needs = self._needs[spec.index] = tuple(sorted(union))
+        return all(k in known for k in needs)
 
     def _build_next(self, reuse: bool = False) -> None:
         """(Re)build the next hypothesis from the buffered window; ``reuse`` keeps the
