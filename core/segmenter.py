@@ -442,7 +442,7 @@ class _Hypothesis:
         gated: set[str] = set()
         if consistency is not None:  # fitted contacts checked against their own estimate
             for c in spec.fitted:
-                if set(MODELS[c].residual_needs) <= set(consistency):
+                if all(k in consistency for k in MODELS[c].residual_needs):
                     t = _ContactTest(c, False, consistency, config, spread)
                     t.kind = "consistency"
                     # a single unknown is constant in a pause: the window must still move
@@ -527,19 +527,21 @@ class Segmenter:
         w = cfg.window
         self._gate = ForceGate(cfg.force_cutoff_hz, cfg.sample_period_s, cfg.force_threshold)
         # ring of the window's samples: (x, y, cos θ, sin θ, θ, stamp_ns)
-        self._ring: list[tuple[float, float, float, float, float, int]] = [
-            (0.0, 0.0, 1.0, 0.0, 0.0, 0)
-        ] * w
+        ring0 = (0.0, 0.0, 1.0, 0.0, 0.0, 0)
+        self._ring: list[tuple[float, float, float, float, float, int]] = [ring0] * w
         self._w = w
         hl = cfg.locate_history if cfg.locate_history is not None else 4 * w
         # the last ``hl`` good samples (ring tuples) and their raw vertical force: boundary
         # location in hindsight (core/boundary.py)
-        self._hist: deque[tuple[float, float, float, float, float, int]] = deque(maxlen=hl)
-        self._hfy: deque[float] = deque(maxlen=hl)
+        self._held: deque[tuple[float, float, float, float, float, int]] = deque(maxlen=hl)
+        self._held_fy: deque[float] = deque(maxlen=hl)
         self._start_k = 0  # index of the current subtask's first sample
         self._k = -1  # index of the latest good sample
         self._sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._ref = (0.0, 0.0, 0.0)
+        self._sums_k = -1  # the sample the sums are up to date with
+        self._w2 = 2 * w
+        self._hist: list[tuple[float, float, float, float, float, int]] = [ring0] * (2 * w)
         self._cur = 0
         self._attempt = 1
         self._hcur: _Hypothesis | None = None
@@ -558,6 +560,7 @@ class Segmenter:
         self._rows_of: list[tuple[ContactModel, LSAccumulator]] | None = None
         self._rows: list[tuple[Any, Any]] = []  # (commit row of q0, accumulator's add_row)
         self._min_acc = cfg.min_accepted
+        self._needs: dict[int, tuple[str, ...]] = {}
         self._lev2 = cfg.spread_lever * cfg.spread_lever
         self._liftoff = cfg.liftoff_samples
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
@@ -672,49 +675,13 @@ class Segmenter:
         k = self._k = self._k + 1
         h = k % w
         ring = self._ring
-        # Running shifted sums of the window's x, y, θ and their squares (for the spread).
-        if h == 0:  # once per window: new reference, sums re-computed (no drift)
-            self._ref = (x, y, th)
-            sx = sy = st = sxx = syy = stt = 0.0
-            if k:
-                for i in range(1, w):
-                    r = ring[i]
-                    dx, dy, dt = r[0] - x, r[1] - y, r[4] - th
-                    sx += dx
-                    sy += dy
-                    st += dt
-                    sxx += dx * dx
-                    syy += dy * dy
-                    stt += dt * dt
-            self._sums = (sx, sy, st, sxx, syy, stt)
-        else:
-            x0, y0, t0 = self._ref
-            sx, sy, st, sxx, syy, stt = self._sums
-            dx, dy, dt = x - x0, y - y0, th - t0
-            if k >= w:
-                r = ring[h]
-                ox, oy, ot = r[0] - x0, r[1] - y0, r[4] - t0
-                self._sums = (
-                    sx + (dx - ox),
-                    sy + (dy - oy),
-                    st + (dt - ot),
-                    sxx + (dx * dx - ox * ox),
-                    syy + (dy * dy - oy * oy),
-                    stt + (dt * dt - ot * ot),
-                )
-            else:
-                self._sums = (
-                    sx + dx,
-                    sy + dy,
-                    st + dt,
-                    sxx + dx * dx,
-                    syy + dy * dy,
-                    stt + dt * dt,
-                )
-        ring[h] = held = (x, y, c, s, th, stamp)
-        self._hist.append(held)
+        # The spread's running sums are brought up to date only when a test asks for the
+        # spread (_spread2): samples are kept for two windows for that.
+        ring[h] = smp = (x, y, c, s, th, stamp)
+        self._hist[k % self._w2] = smp
+        self._held.append(smp)
         fy = float(fy)
-        self._hfy.append(fy)
+        self._held_fy.append(fy)
         gate = self._gate  # ForceGate.update, inlined
         if gate.primed:
             gate.value += gate.alpha * (fy - gate.value)
@@ -785,12 +752,60 @@ class Segmenter:
     def _spread2(self) -> float:
         """Window spread² of the tip, var X + var Y + (lever·)² var θ (m²), from running
         sums shifted by a reference refreshed every window."""
+        if self._sums_k != self._k:
+            self._sync_sums()
         n = self._k + 1
         if n > self._w:
             n = self._w
         sx, sy, st, sxx, syy, stt = self._sums
         v = (sxx - sx * sx / n + syy - sy * sy / n + self._lev2 * (stt - st * st / n)) / n
         return v if v > 0.0 else 0.0
+
+    def _sync_sums(self) -> None:
+        """Bring the running shifted sums of the window's x, y, θ and their squares up to the
+        latest sample: the reference is the sample at each multiple of the window (sums then
+        re-computed from the window, no drift), then each sample adds its deviations and drops
+        the one a window older — the very sums, in the same order, a per-sample update makes."""
+        w = self._w
+        w2 = self._w2
+        hist = self._hist
+        k = self._k
+        j = self._sums_k
+        k0 = k - k % w  # the latest reference sample
+        if j < k0:
+            r0 = hist[k0 % w2]
+            x0, y0, t0 = r0[0], r0[1], r0[4]
+            self._ref = (x0, y0, t0)
+            sx = sy = st = sxx = syy = stt = 0.0
+            if k0:
+                for i in range(k0 - w + 1, k0):
+                    r = hist[i % w2]
+                    dx, dy, dt = r[0] - x0, r[1] - y0, r[4] - t0
+                    sx += dx
+                    sy += dy
+                    st += dt
+                    sxx += dx * dx
+                    syy += dy * dy
+                    stt += dt * dt
+            j = k0
+        else:
+            x0, y0, t0 = self._ref
+            sx, sy, st, sxx, syy, stt = self._sums
+        for i in range(j + 1, k + 1):
+            r = hist[i % w2]
+            dx, dy, dt = r[0] - x0, r[1] - y0, r[4] - t0
+            if i >= w:
+                r = hist[(i - w) % w2]
+                ox, oy, ot = r[0] - x0, r[1] - y0, r[4] - t0
+                sx, sy, st = sx + (dx - ox), sy + (dy - oy), st + (dt - ot)
+                sxx = sxx + (dx * dx - ox * ox)
+                syy = syy + (dy * dy - oy * oy)
+                stt = stt + (dt * dt - ot * ot)
+            else:
+                sx, sy, st = sx + dx, sy + dy, st + dt
+                sxx, syy, stt = sxx + dx * dx, syy + dy * dy, stt + dt * dt
+        self._sums = (sx, sy, st, sxx, syy, stt)
+        self._sums_k = k
 
     def _contact_step(self, x: float, y: float, c: float, s: float, th: float, stamp: int) -> bool:
         w = self._w
@@ -875,11 +890,14 @@ class Segmenter:
         return hn is not None and bool(self._cur_acc) and n >= 2 * max(hn.ready_n, 1)
 
     def _needs_known(self, spec: SubtaskSpec, known: dict[str, float]) -> bool:
-        needs: set[str] = set()
-        for cc in spec.contacts:
-            m = MODELS[cc]
-            needs |= set(m.needs if cc in spec.fitted else m.residual_needs)
-        return needs <= set(known)
+        needs = self._needs.get(spec.index)
+        if needs is None:  # the properties the subtask's hypothesis substitutes
+            union: set[str] = set()
+            for cc in spec.contacts:
+                m = MODELS[cc]
+                union |= set(m.needs if cc in spec.fitted else m.residual_needs)
+            needs = self._needs[spec.index] = tuple(sorted(union))
+        return all(k in known for k in needs)
 
     def _build_next(self, reuse: bool = False) -> None:
         """(Re)build the next hypothesis from the buffered window; ``reuse`` keeps the
@@ -1065,7 +1083,7 @@ class Segmenter:
         explain every sample; for a force-gated one, where the raw force crossed. Never
         before the current subtask's first sample, nor before the held history."""
         cfg = self.config
-        hist = self._hist
+        hist = self._held
         base = self._k - len(hist) + 1  # sample index of hist[0]
         oldest = max(self._start_k + 1, base, 0)
         start_k = max(start_k, base, 0)
@@ -1086,24 +1104,26 @@ class Segmenter:
         if cfg.locate_force <= 0.0 or start_k <= oldest:
             return start_k
         j = force_start(
-            self._hfy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
+            self._held_fy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
         )
         return base + j
 
     def _enter(self, new: int, start_k: int, detected: int, reason: str) -> None:
         """Leave the current subtask at sample ``start_k`` (an ``accepted`` transition:
         located first, :meth:`_located`) and enter ``new`` there."""
-        hist = self._hist
+        hist = self._held
         base = self._k - len(hist) + 1
         # The old subtask's own samples count up to ``data_k`` (less the guard): for an
         # accepted transition the decided boundary (the new subtask's first window start), as
-        # its tests held until then; for a force-gated one the located boundary itself.
+        # its tests held until then (even when the boundary is located inside that window: a
+        # subtask adding a contact to the current one); for a force-gated one the located
+        # boundary itself.
         data_k = -1
         if reason == "accepted":
             data_k = max(start_k, self._k - self._w + 1, 0)
             start_k = self._located(start_k, reason)
         start_k = max(start_k, base, 0)
-        if data_k < 0:
+        if data_k < 0:  # force-gated: the located boundary
             data_k = start_k
         boundary = hist[start_k - base][5]
         self._start_k = start_k
@@ -1184,7 +1204,7 @@ class Segmenter:
         if h is not None and h < self.config.liftoff_clearance:
             return False
         start = self._located(start, "lift_off", on=False)
-        hist = self._hist
+        hist = self._held
         self._emit("retry", self._cur, hist[start - self._k + len(hist) - 1][5], stamp, "lift_off")
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1

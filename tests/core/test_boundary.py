@@ -81,3 +81,41 @@ def test_location_does_not_change_the_exact_answer() -> None:
 def test_location_config_is_checked(key: str, value: float) -> None:
     with pytest.raises(ConfigError, match=f"segmenter.{key}"):
         SegmenterConfig(**{key: value})
+
+
+def test_old_subtask_data_end_at_the_decided_boundary() -> None:
+    """After an accepted transition the old subtask's samples count up to the next one's
+    first window start (``data_end_ns``): after its located end, except where the next
+    subtask only adds a contact (insert_one → insert_two), whose window may pass before."""
+    tr = kinematic_trial(KinematicConfig(seed=1, noise=True))
+    res = identify(tr.samples)
+    closed = [iv for iv in res.intervals if iv.end_ns is not None]
+    assert len(closed) >= 6
+    later = 0
+    for iv in closed:
+        assert iv.data_end_ns is not None
+        if iv.subtask != 3:
+            assert iv.data_end_ns >= iv.end_ns, iv
+        later += iv.data_end_ns > iv.end_ns
+    assert later >= 3  # the decisions came windows after the located boundaries
+
+
+def test_refinement_reads_intervals_without_data_end() -> None:
+    """Intervals archived before boundary location (no ``data_end_ns``) end at ``end_ns``."""
+    from propid.core.refine import accepted_indices, data_end
+
+    assert data_end({"end_ns": 5}) == 5
+    assert data_end({"end_ns": 5, "data_end_ns": None}) == 5
+    assert data_end({"end_ns": 5, "data_end_ns": 9}) == 9
+    tr = kinematic_trial(KinematicConfig(seed=1, noise=True))
+    res = identify(tr.samples, keep_states=True)
+    new = [iv.to_dict() for iv in res.intervals]
+    old = [{k: v for k, v in d.items() if k != "data_end_ns"} for d in new]
+    a = accepted_indices(res.states, new, 30, 15)
+    b = accepted_indices(res.states, old, 30, 15)
+    # without data_end the old subtasks lose the samples between the located and decided
+    # boundaries (insert_one, whose decided end may come first, aside)
+    assert a.keys() == b.keys()
+    keys = [k for k in a if k[0] != 3]
+    assert all(set(b[k]) <= set(a[k]) for k in keys)
+    assert sum(len(a[k]) for k in keys) > sum(len(b[k]) for k in keys)
