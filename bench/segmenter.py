@@ -2,7 +2,7 @@
 the reference trial and the R² vs χ² comparison (one run, printed).
 
     python bench/segmenter.py            # an hour of synthetic 50 Hz data (~180 000 samples)
-    python bench/segmenter.py --minutes 5
+    python bench/segmenter.py --minutes 5 --repeat 1
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ def _boundaries(trial, result) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--repeat", type=int, default=3, help="identify runs; the best is printed")
     args = ap.parse_args()
 
     rls = measure()
@@ -60,13 +61,26 @@ def main() -> None:
     )
 
     samples = _stream(args.minutes * 60.0)
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    res = identify(samples)
-    dt = time.perf_counter() - t0
-    dc = time.process_time() - c0
+    # The best of ``--repeat`` runs (as timeit reports the minimum): on a shared machine the
+    # slower runs measure the neighbours. Every run must give the same answer.
+    walls, cpus, res = [], [], None
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        r = identify(samples)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        if res is not None and r.to_dict() != res.to_dict():
+            raise SystemExit("identify gave different answers on the same stream")
+        res = r
+    assert res is not None
+    dt = min(walls)
+    rates = sorted(len(samples) / w for w in walls)
     print(f"offline_samples_per_s: {len(samples) / dt:.0f}")
-    print(f"  (process CPU time: {len(samples) / dc:.0f} samples per CPU second)")
+    print(
+        f"  (best of {args.repeat} runs; all runs: {', '.join(f'{x:.0f}' for x in rates)}; "
+        f"process CPU time of the best: {len(samples) / min(cpus):.0f} samples per CPU second)"
+    )
     cycles = sum(1 for e in res.events if e.kind == "cycle")
     retries = sum(1 for e in res.events if e.kind == "retry")
     print(
