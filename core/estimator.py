@@ -414,7 +414,7 @@ def combined_values(
                     theta = None
                 assert model.to_props is not None
                 props = None if theta is None else model.to_props(theta, q)
-                if memo is not None:  # the properties (the models' to_props read θ only)
+                if memo is not None:  # the properties, for this stamp (q included)
                     memo[key] = (stamp, props)
             if props is not None:
                 val.update(zip(model.estimates, props, strict=True))
