@@ -530,18 +530,18 @@ class Segmenter:
         ring0 = (0.0, 0.0, 1.0, 0.0, 0.0, 0)
         self._ring: list[tuple[float, float, float, float, float, int]] = [ring0] * w
         self._w = w
-        hl = cfg.locate_history if cfg.locate_history is not None else 4 * w
-        # the last ``hl`` good samples (ring tuples) and their raw vertical force: boundary
-        # location in hindsight (core/boundary.py)
-        self._held: deque[tuple[float, float, float, float, float, int]] = deque(maxlen=hl)
-        self._held_fy: deque[float] = deque(maxlen=hl)
+        # boundary location in hindsight (core/boundary.py) looks back ``_nl`` samples
+        self._nl = cfg.locate_history if cfg.locate_history is not None else 4 * w
         self._start_k = 0  # index of the current subtask's first sample
         self._k = -1  # index of the latest good sample
         self._sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._ref = (0.0, 0.0, 0.0)
         self._sums_k = -1  # the sample the sums are up to date with
-        self._w2 = 2 * w
-        self._hist: list[tuple[float, float, float, float, float, int]] = [ring0] * (2 * w)
+        # the last ``_nh`` good samples (ring tuples) and their raw vertical force: two
+        # windows for the spread's sums, ``_nl`` for boundary location
+        self._nh = max(2 * w, self._nl)
+        self._hist: list[tuple[float, float, float, float, float, int]] = [ring0] * self._nh
+        self._hist_fy: list[float] = [0.0] * self._nh
         self._cur = 0
         self._attempt = 1
         self._hcur: _Hypothesis | None = None
@@ -676,12 +676,12 @@ class Segmenter:
         h = k % w
         ring = self._ring
         # The spread's running sums are brought up to date only when a test asks for the
-        # spread (_spread2): samples are kept for two windows for that.
+        # spread (_spread2): samples are kept for two windows for that (and for _located).
         ring[h] = smp = (x, y, c, s, th, stamp)
-        self._hist[k % self._w2] = smp
-        self._held.append(smp)
         fy = float(fy)
-        self._held_fy.append(fy)
+        kh = k % self._nh
+        self._hist[kh] = smp
+        self._hist_fy[kh] = fy
         gate = self._gate  # ForceGate.update, inlined
         if gate.primed:
             gate.value += gate.alpha * (fy - gate.value)
@@ -767,7 +767,7 @@ class Segmenter:
         re-computed from the window, no drift), then each sample adds its deviations and drops
         the one a window older — the very sums, in the same order, a per-sample update makes."""
         w = self._w
-        w2 = self._w2
+        w2 = self._nh
         hist = self._hist
         k = self._k
         j = self._sums_k
@@ -1083,8 +1083,8 @@ class Segmenter:
         explain every sample; for a force-gated one, where the raw force crossed. Never
         before the current subtask's first sample, nor before the held history."""
         cfg = self.config
-        hist = self._held
-        base = self._k - len(hist) + 1  # sample index of hist[0]
+        base = self._held_base()
+        nh = self._nh
         oldest = max(self._start_k + 1, base, 0)
         start_k = max(start_k, base, 0)
         if reason == "accepted":
@@ -1096,23 +1096,33 @@ class Segmenter:
             # level may drift through both)
             old = {c.value for c in self._subs[self._cur].contacts}
             tests = [t for t in hn.gates if t.contact not in old] or hn.gates
-            ok = residual_check(tests, hist, cfg.locate_sigma, cfg.locate_floor, self._w // 2)
+            hist = self._hist
+            held = [hist[j % nh] for j in range(base, self._k + 1)]  # oldest first
+            ok = residual_check(tests, held, cfg.locate_sigma, cfg.locate_floor, self._w // 2)
             if ok is None:
                 return start_k
             oldest = max(oldest, self._entry_k + 1)
             return base + walk_back(ok, self._k - base, oldest - base)
         if cfg.locate_force <= 0.0 or start_k <= oldest:
             return start_k
+        fy = [self._hist_fy[j % nh] for j in range(base, self._k + 1)]
         j = force_start(
-            self._held_fy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
+            fy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
         )
         return base + j
+
+    def _held_base(self) -> int:
+        """Index of the oldest sample boundary location may use (``locate_history`` back)."""
+        return max(self._k - self._nl + 1, 0)
+
+    def _stamp_of(self, k: int) -> int:
+        """Stamp of held sample ``k`` (within the last ``_nh``)."""
+        return self._hist[k % self._nh][5]
 
     def _enter(self, new: int, start_k: int, detected: int, reason: str) -> None:
         """Leave the current subtask at sample ``start_k`` (an ``accepted`` transition:
         located first, :meth:`_located`) and enter ``new`` there."""
-        hist = self._held
-        base = self._k - len(hist) + 1
+        base = self._held_base()
         # The old subtask's own samples count up to ``data_k`` (less the guard): for an
         # accepted transition the decided boundary (the new subtask's first window start), as
         # its tests held until then (even when the boundary is located inside that window: a
@@ -1125,14 +1135,14 @@ class Segmenter:
         start_k = max(start_k, base, 0)
         if data_k < 0:  # force-gated: the located boundary
             data_k = start_k
-        boundary = hist[start_k - base][5]
+        boundary = self._stamp_of(start_k)
         self._start_k = start_k
         self._flush(data_k - self._guard)
         self._compact()
         self._emit("exit", self._cur, boundary, detected, reason)
         if self._intervals:
             self._intervals[-1].end_ns = boundary
-            self._intervals[-1].data_end_ns = hist[data_k - base][5]
+            self._intervals[-1].data_end_ns = self._stamp_of(data_k)
         self._cur = new
         spec = self._subs[new]
         self._emit("enter", new, boundary, detected, reason)
@@ -1204,8 +1214,7 @@ class Segmenter:
         if h is not None and h < self.config.liftoff_clearance:
             return False
         start = self._located(start, "lift_off", on=False)
-        hist = self._held
-        self._emit("retry", self._cur, hist[start - self._k + len(hist) - 1][5], stamp, "lift_off")
+        self._emit("retry", self._cur, self._stamp_of(start), stamp, "lift_off")
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
         self._retrying = True

@@ -68,18 +68,11 @@ class DecimatorService(InboxService):
     def snapshot(self) -> Snapshot:
         d = self.decimator.counts
         counts = {
-            **self.inbox_counts(),
             "published": self.published,
             "publish_errors": self.publish_errors,
             **{f"raw_{k}": v for k, v in d.items()},
-            **self.bad.snapshot(),
         }
-        return Snapshot(
-            counts=counts,
-            timing=self.loop.summary("block"),
-            last_error=self.bad.last_error,
-            status="degraded" if self.inbox.drops or self.publish_errors else "ok",
-        )
+        return self.inbox_snapshot(counts, "block")
 
     def close(self) -> None:
         self._unsubscribe()

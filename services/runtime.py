@@ -23,9 +23,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .health import Snapshot
 
 _log = logging.getLogger("propid")
 _zenoh_log_done = False
@@ -361,6 +364,22 @@ class InboxService:
             "dropped": self.inbox.drops,
             "queued": self.inbox.qsize(),
         }
+
+    def inbox_snapshot(self, counts: dict[str, Any], unit: str) -> Snapshot:
+        """Health snapshot (services/health.py ``Snapshot``): the inbox counts, then
+        ``counts`` and the bad-input counts; loop timing per ``unit``; degraded when the inbox
+        dropped a message or a publication failed. Subclasses hold ``bad`` (BadInput),
+        ``loop`` (LoopStats) and ``publish_errors``."""
+        from .health import Snapshot  # health imports zenoh: only when used
+
+        bad: BadInput = self.bad  # type: ignore[attr-defined]
+        degraded = self.inbox.drops or self.publish_errors  # type: ignore[attr-defined]
+        return Snapshot(
+            counts={**self.inbox_counts(), **counts, **bad.snapshot()},
+            timing=self.loop.summary(unit),  # type: ignore[attr-defined]
+            last_error=bad.last_error,
+            status="degraded" if degraded else "ok",
+        )
 
     def _unsubscribe(self) -> None:
         if self._sub is not None:

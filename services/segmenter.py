@@ -353,7 +353,6 @@ class SegmenterService(InboxService):
 
     def snapshot(self) -> Snapshot:
         counts = {
-            **self.inbox_counts(),
             "samples": self.samples,
             "trials": self.trial + 1,
             "refinements": self.refinements,
@@ -364,14 +363,8 @@ class SegmenterService(InboxService):
             "publish_errors": self.publish_errors,
             **{f"published_{k}": v for k, v in self.published.items()},
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
-            **self.bad.snapshot(),
         }
-        return Snapshot(
-            counts=counts,
-            timing=self.loop.summary("sample"),
-            last_error=self.bad.last_error,
-            status="degraded" if self.inbox.drops or self.publish_errors else "ok",
-        )
+        return self.inbox_snapshot(counts, "sample")
 
     def close(self) -> None:
         self._unsubscribe()
