@@ -11,7 +11,7 @@ refinement recorders (``core.refiner.Refiner``, what ``identify_refined`` runs) 
 ``core.scoring`` against the truth. Variants per test mode (R², and χ² = ``TestMode.CHI2``):
 ``chained`` (the segmenter's own estimates), ``refined`` (joint refinement, no compliance
 compensation), ``refined+comp`` (with ``--compliance auto`` = the simulated arm's 1/k and
-1/k_θ, ``core.refiner.sim_arm_compliance``: it stands for a calibrated rig's constants) and
+1/k_θ, ``core.sim.world.sim_arm_compliance``: it stands for a calibrated rig's constants) and
 ``final`` (``core.refine.final_estimates``: refined+comp where the refinement succeeded for
 the key, else chained — what the live system publishes).
 
@@ -39,15 +39,17 @@ from multiprocessing import Pool
 from typing import Any
 
 import numpy as np
-from propid.core import scoring
-from propid.core.acceptance import SegmenterConfig, TestMode
-from propid.core.decimate import Decimator, DecimatorConfig
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
-from propid.core.refine import RefineConfig, final_estimates
-from propid.core.refiner import Refiner, sim_arm_compliance
-from propid.core.segmenter import Segmenter
+
+from propid.core.eval import scoring
+from propid.core.ident.acceptance import SegmenterConfig, TestMode
+from propid.core.ident.refine import RefineConfig, final_estimates
+from propid.core.ident.refiner import Refiner
+from propid.core.ident.segmenter import Segmenter
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial
+from propid.core.sim.world import sim_arm_compliance
+from propid.core.stream.decimate import Decimator, DecimatorConfig
 from propid.services.rig import rig_refine_config, rig_segmenter_config
 
 #: The paper's Table 1 |estimate − direct measurement| (mm; slope dimensionless).

@@ -42,10 +42,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from propid.core import messages as codec
-from propid.core.properties import Geometry
-from propid.core.raw import RAW_FIELDS, RawBlock, TruthBlock
-from propid.core.sample import Sample
+
+from propid.core.model.properties import Geometry
+from propid.core.stream import messages as codec
+from propid.core.stream.raw import RAW_FIELDS, RawBlock, TruthBlock
+from propid.core.stream.sample import Sample
 from propid.services.archive import iter_messages
 from propid.services.config import CommonConfig
 from propid.services.recorder import ArchiveWriter
@@ -308,8 +309,8 @@ def _wait_alive(session: Any, rig: str, names: list[str], timeout: float) -> Non
 
 def bench_latency(seconds: float = 10.0, seed: int = 0) -> dict[str, Any]:
     """Raw block publication → segmenter state arrival over real processes (module doc)."""
-    from propid.core.decimate import Decimator
     from propid.core.sim.trial import TrialConfig, run_trial
+    from propid.core.stream.decimate import Decimator
 
     blocks = []
     for raw, _truth in run_trial(TrialConfig(seed=seed)):

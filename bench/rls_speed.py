@@ -1,4 +1,4 @@
-"""Windowed RLS (``propid.core.window_ls``) against re-solving every window with lstsq.
+"""Windowed RLS (``propid.core.ident.window_ls``) against re-solving every window with lstsq.
 
 Same windows, same answers: realistic slide-regression data (MODEL.md ``corner_on_table``,
 rows [X, 1, −sin θ, −cos θ], τ = Y, reference geometry, PHANToM-class noise), p = 4, n = 30.
@@ -15,7 +15,8 @@ import math
 import time
 
 import numpy as np
-from propid.core.window_ls import WindowedLS
+
+from propid.core.ident.window_ls import WindowedLS
 
 #: Reference geometry (MODEL.md): M = 0, B = −80 mm, w = 12.7 mm, L = 52.5 mm.
 _M, _B, _W, _L = 0.0, -0.080, 0.0127, 0.0525

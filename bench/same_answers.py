@@ -26,15 +26,17 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from propid.core.acceptance import SegmenterConfig, TestMode  # noqa: E402
-from propid.core.decimate import Decimator  # noqa: E402
-from propid.core.identify import identify  # noqa: E402
-from propid.core.refine import RefineConfig  # noqa: E402
-from propid.core.refiner import Refiner, sim_arm_compliance  # noqa: E402
-from propid.core.segmenter import Segmenter  # noqa: E402
-from propid.core.sim.trial import TrialConfig, run_trial  # noqa: E402
-from propid.services.rig import rig_refine_config, rig_segmenter_config  # noqa: E402
 from segmenter import _stream  # noqa: E402  (bench/segmenter.py)
+
+from propid.core.ident.acceptance import SegmenterConfig, TestMode  # noqa: E402
+from propid.core.ident.identify import identify  # noqa: E402
+from propid.core.ident.refine import RefineConfig  # noqa: E402
+from propid.core.ident.refiner import Refiner
+from propid.core.ident.segmenter import Segmenter  # noqa: E402
+from propid.core.sim.trial import TrialConfig, run_trial  # noqa: E402
+from propid.core.sim.world import sim_arm_compliance  # noqa: E402
+from propid.core.stream.decimate import Decimator  # noqa: E402
+from propid.services.rig import rig_refine_config, rig_segmenter_config  # noqa: E402
 
 TOLERANCE = 1e-12
 

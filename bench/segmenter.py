@@ -14,11 +14,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from propid.core.identify import identify  # noqa: E402
-from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial  # noqa: E402
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS  # noqa: E402
-from propid.core.segmenter import SegmenterConfig, TestMode  # noqa: E402
 from rls_speed import measure  # noqa: E402  (bench/rls_speed.py, beside this file)
+
+from propid.core.ident.identify import identify  # noqa: E402
+from propid.core.ident.segmenter import SegmenterConfig, TestMode  # noqa: E402
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS  # noqa: E402
+from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial  # noqa: E402
 
 
 def _stream(seconds: float) -> list:

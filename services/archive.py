@@ -29,6 +29,7 @@ from mcap.records import (
     Schema,
 )
 from mcap.stream_reader import StreamReader, breakup_chunk
+
 from propid.core.errors import PropidError
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))

@@ -203,7 +203,7 @@ class DecimatorServiceConfig:
 
     def core(self) -> Any:
         """The core DecimatorConfig of these settings."""
-        from propid.core.decimate import DecimatorConfig
+        from propid.core.stream.decimate import DecimatorConfig
 
         return DecimatorConfig(
             mode=self.mode,

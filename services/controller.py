@@ -20,8 +20,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
-from propid.core.messages import MessageError, encode_raw_block, encode_truth_block
-from propid.core.raw import CONTROL_PERIOD_NS, RawBlock, TruthBlock
+
+from propid.core.stream.messages import MessageError, encode_raw_block, encode_truth_block
+from propid.core.stream.raw import CONTROL_PERIOD_NS, RawBlock, TruthBlock
 
 from .config import ControllerConfig
 from .health import Health, Snapshot, alive_key

@@ -13,8 +13,9 @@ import threading
 import time
 
 import zenoh
-from propid.core.decimate import Decimator
-from propid.core.messages import MessageError, decode_raw_block, encode_sample
+
+from propid.core.stream.decimate import Decimator
+from propid.core.stream.messages import MessageError, decode_raw_block, encode_sample
 
 from .config import DecimatorServiceConfig
 from .health import Health, Snapshot

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from propid.core.errors import ConfigError
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
 
 from .config import DEFAULT_PORT, CommonConfig, register_section
 
@@ -138,7 +138,7 @@ class _HealthWatch:
     Condition, woken by each report)."""
 
     def __init__(self, session: Any, rig: str) -> None:
-        from propid.core.messages import MessageError, decode_health
+        from propid.core.stream.messages import MessageError, decode_health
 
         from .session import HEALTH, key
 
@@ -196,7 +196,7 @@ def run_demo(config: Config) -> dict[str, Any]:
         env["PROPID_CONFIG"] = os.environ["PROPID_CONFIG"]
     # the demo's rig is the simulator, whose arm compliance is known exactly: it stands for
     # a calibrated rig's (unless the config gives the rig's own)
-    from propid.core.refiner import sim_arm_compliance
+    from propid.core.sim.world import sim_arm_compliance
 
     c_lin, c_ang = sim_arm_compliance()
     if common.arm_compliance is not None:

@@ -23,8 +23,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import zenoh
-from propid.core.messages import Health as HealthMessage
-from propid.core.messages import MessageError, encode_health
+
+from propid.core.stream.messages import Health as HealthMessage
+from propid.core.stream.messages import MessageError, encode_health
 
 from .session import ALIVE, HEALTH, declare_publisher, key
 
@@ -152,7 +153,7 @@ def collect_health(
 ) -> dict[str, HealthMessage]:
     """The latest health report of every process heard within ``wait_s`` (for ``propid
     status``); undecodable reports are skipped."""
-    from propid.core.messages import decode_health
+    from propid.core.stream.messages import decode_health
 
     latest: dict[str, HealthMessage] = {}
     lock = threading.Lock()

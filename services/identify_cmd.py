@@ -30,13 +30,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
-from propid.core.acceptance import SegmenterConfig
 from propid.core.errors import ConfigError
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
-from propid.core.refine import RefineConfig, final_estimates
-from propid.core.refiner import identify_refined
-from propid.core.task import load_task
-from propid.core.trials import split_trials
+from propid.core.ident.acceptance import SegmenterConfig
+from propid.core.ident.refine import RefineConfig, final_estimates
+from propid.core.ident.refiner import identify_refined
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.model.task import load_task
+from propid.core.stream.trials import split_trials
 
 from .config import register_section
 

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import IO
 
 from mcap.writer import CompressionType, IndexType, Writer
-from propid.core.errors import ConfigError
 
 from propid import __version__
+from propid.core.errors import ConfigError
 
 from .config import CommonConfig, register_section
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, IndexType, Writer
-from propid.core.errors import ConfigError
 
 from propid import __version__
+from propid.core.errors import ConfigError
 
 from .archive import RECOVERED_SUFFIX, Salvage, SalvageReport
 from .config import register_section

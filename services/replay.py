@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from propid.core.errors import ConfigError, MessageError
-from propid.core.properties import Geometry
-from propid.core.sample import Sample
+from propid.core.model.properties import Geometry
+from propid.core.stream.sample import Sample
 
 from . import session as _session
 from .archive import ArchivedMessage, archive_files, iter_messages
@@ -293,13 +293,13 @@ def samples_from_archive(
     ``progress(n)`` is called with the number of archive messages read so far (every 1000
     and at the end; ``archive.count_messages(paths)`` is the total, when known).
     """
-    from propid.core import messages as codec
+    from propid.core.stream import messages as codec
 
     if source not in ("sample", "raw"):
         raise ConfigError("identify.source", "'sample' or 'raw'", source)
     suffix = _session.SAMPLE if source == "sample" else _session.RAW
     if source == "raw" and decimator is None:
-        from propid.core.decimate import Decimator
+        from propid.core.stream.decimate import Decimator
 
         decimator = Decimator()
     n = 0
@@ -323,7 +323,7 @@ def samples_from_archive(
 def truth_from_archive(paths: Iterable[Path | str], *, rig: str | None = None) -> Geometry | None:
     """The true geometry of the first decodable ``sim/truth`` block, None when the archive
     has none (a real rig)."""
-    from propid.core import messages as codec
+    from propid.core.stream import messages as codec
 
     for m in iter_messages(paths):
         if not _topic_matches(m.topic, _session.TRUTH, rig):

@@ -30,15 +30,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from propid.core import scoring
-from propid.core.errors import ConfigError
-from propid.core.identify import IdentifyResult, identify
-from propid.core.properties import PROPERTY_KEYS, SUBTASKS, Geometry
-from propid.core.refine import RefineConfig, refine
-from propid.core.segmenter import SegmenterConfig
-from propid.core.task import load_task
 
 from propid import __version__
+from propid.core.errors import ConfigError
+from propid.core.eval import scoring
+from propid.core.ident.identify import IdentifyResult, identify
+from propid.core.ident.refine import RefineConfig, refine
+from propid.core.ident.segmenter import SegmenterConfig
+from propid.core.model.properties import PROPERTY_KEYS, SUBTASKS, Geometry
+from propid.core.model.task import load_task
 
 from .config import register_section
 
@@ -101,7 +101,7 @@ class ReportData:
 
 def truth_labels(paths: list[Any], rig: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(stamps_ns, subtask labels) of every ``sim/truth`` step in the archive (empty if none)."""
-    from propid.core import messages as codec
+    from propid.core.stream import messages as codec
 
     from .archive import iter_messages
 

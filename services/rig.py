@@ -14,8 +14,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from propid.core.acceptance import SegmenterConfig
-from propid.core.refine import RefineConfig
+from propid.core.ident.acceptance import SegmenterConfig
+from propid.core.ident.refine import RefineConfig
 
 
 def rig_compliance(

@@ -38,14 +38,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
-from propid.core.acceptance import SegmenterConfig
+
 from propid.core.errors import ConfigError, MessageError
-from propid.core.messages import decode_sample_with_seq, to_json
-from propid.core.refine import RefineConfig, RefineResult, final_estimates
-from propid.core.refiner import Refiner
-from propid.core.segmenter import Segmenter
-from propid.core.task import TaskDecomposition, load_task
-from propid.core.trials import TrialSplitter
+from propid.core.ident.acceptance import SegmenterConfig
+from propid.core.ident.refine import RefineConfig, RefineResult, final_estimates
+from propid.core.ident.refiner import Refiner
+from propid.core.ident.segmenter import Segmenter
+from propid.core.model.task import TaskDecomposition, load_task
+from propid.core.stream.messages import decode_sample_with_seq, to_json
+from propid.core.stream.trials import TrialSplitter
 
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot

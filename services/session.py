@@ -33,6 +33,7 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+
 from propid.core.errors import PropidError
 
 from .config import CommonConfig

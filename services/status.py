@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from propid.core.errors import ConfigError
-from propid.core.messages import health_to_dict
+from propid.core.stream.messages import health_to_dict
 
 from .config import CommonConfig, register_section
 from .health import collect_health, list_alive

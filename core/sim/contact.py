@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from ..errors import ConfigError
-from ..properties import Contact, Geometry
-from ..raw import CONTACT_BITS
+from propid.core.errors import ConfigError
+from propid.core.model.properties import Contact, Geometry
+from propid.core.stream.raw import CONTACT_BITS
 
 BIT_TABLE = CONTACT_BITS[Contact.CORNER_ON_TABLE]
 BIT_A = CONTACT_BITS[Contact.HOLE_CORNER_ON_PEG_SIDE]

@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from ..errors import ConfigError
-from .world import DT, ArmConfig, _Encoder
+from propid.core.errors import ConfigError
+from propid.core.sim.world import DT, ArmConfig, _Encoder
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.signal import butter, lfilter
 
-from ..errors import ConfigError
-from ..properties import Geometry
-from .contact import TableFrame
-from .plan import seat_angle, smoothstep, tip_for, wall_depth
+from propid.core.errors import ConfigError
+from propid.core.model.properties import Geometry
+from propid.core.sim.contact import TableFrame
+from propid.core.sim.plan import seat_angle, smoothstep, tip_for, wall_depth
 
 _DEG = math.pi / 180.0
 _TREMOR_RATE = 1000.0  # Hz: the tremor is drawn at 1 kHz

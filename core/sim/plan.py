@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from ..properties import Geometry
+from propid.core.model.properties import Geometry
 
 
 def tip_for(pu: float, pv: float, psi: float, xt: float, yt: float) -> tuple[float, float]:

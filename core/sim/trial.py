@@ -17,17 +17,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control import BilateralPD, ControlGains
-from ..errors import ConfigError
-from ..properties import REFERENCE_GEOMETRY, Geometry
-from ..raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock, TruthBlock
-from ..sample import Sample
-from .contact import ContactConfig
-from .master import HandConfig, SimMaster
-from .operator import OperatorConfig, SimOperator
-from .plan import seat_angle
-from .truth import SubtaskTracker
-from .world import DT, ArmConfig, RemoteArm
+from propid.core.control.law import BilateralPD, ControlGains
+from propid.core.errors import ConfigError
+from propid.core.model.properties import REFERENCE_GEOMETRY, Geometry
+from propid.core.sim.contact import ContactConfig
+from propid.core.sim.master import HandConfig, SimMaster
+from propid.core.sim.operator import OperatorConfig, SimOperator
+from propid.core.sim.plan import seat_angle
+from propid.core.sim.truth import SubtaskTracker
+from propid.core.sim.world import DT, ArmConfig, RemoteArm
+from propid.core.stream.raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock, TruthBlock
+from propid.core.stream.sample import Sample
 
 #: Ranges of ``randomise=True`` around the reference rig (half-widths, SI), β = Mα + B.
 RANDOM_RANGES: dict[str, float] = {

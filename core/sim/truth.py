@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from .contact import BIT_A, BIT_B, BIT_BOTTOM, BIT_SIDE, BIT_TABLE
+from propid.core.sim.contact import BIT_A, BIT_B, BIT_BOTTOM, BIT_SIDE, BIT_TABLE
 
 
 def classify(mask: int, released: bool) -> int:

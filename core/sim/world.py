@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Any
 
-from ..errors import ConfigError
-from ..properties import Geometry
-from .contact import ContactConfig, ContactModel
+from propid.core.errors import ConfigError
+from propid.core.model.properties import Geometry
+from propid.core.sim.contact import ContactConfig, ContactModel
 
 DT = 1.0e-4  # s, the 10 kHz control period
 
@@ -156,3 +157,15 @@ class RemoteArm:
         """Kinetic energy of the arm (J)."""
         c = self.config
         return 0.5 * c.mass * (self.vx**2 + self.vy**2) + 0.5 * c.inertia * self.om**2
+
+
+def sim_arm_compliance(trial_config: Any = None) -> tuple[float, float]:
+    """(m/N, rad/(N·m)) = (1/stiffness, 1/angular_stiffness) of the simulated remote arm
+    (:class:`ArmConfig`) of a ``TrialConfig`` (its ``arm``), an ``ArmConfig``,
+    or None (the default arm): what a calibrated rig would set in RefineConfig."""
+    arm = getattr(trial_config, "arm", trial_config)
+    if arm is None:
+        arm = ArmConfig()
+    if not isinstance(arm, ArmConfig):
+        raise TypeError(f"sim_arm_compliance: expected a TrialConfig or ArmConfig, got {arm!r}")
+    return 1.0 / arm.stiffness, 1.0 / arm.angular_stiffness

@@ -7,7 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from propid.core.acceptance import (
+from scipy.stats import chi2
+
+from propid.core.errors import ConfigError
+from propid.core.ident.acceptance import (
     ExcitationWindow,
     ForceGate,
     SegmenterConfig,
@@ -17,8 +20,6 @@ from propid.core.acceptance import (
     alpha_from_false_accept,
     thresholds,
 )
-from propid.core.errors import ConfigError
-from scipy.stats import chi2
 
 
 def test_defaults_are_the_papers() -> None:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from propid.core.boundary import force_start, walk_back
+
 from propid.core.errors import ConfigError
-from propid.core.identify import identify
-from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
-from propid.core.segmenter import SegmenterConfig
+from propid.core.ident.boundary import force_start, walk_back
+from propid.core.ident.identify import identify
+from propid.core.ident.segmenter import SegmenterConfig
+from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
 
 
 def test_walk_back_finds_the_start_of_the_run() -> None:
@@ -102,7 +103,7 @@ def test_old_subtask_data_end_at_the_decided_boundary() -> None:
 
 def test_refinement_reads_intervals_without_data_end() -> None:
     """Intervals archived before boundary location (no ``data_end_ns``) end at ``end_ns``."""
-    from propid.core.refine import accepted_indices, data_end
+    from propid.core.ident.refine import accepted_indices, data_end
 
     assert data_end({"end_ns": 5}) == 5
     assert data_end({"end_ns": 5, "data_end_ns": None}) == 5

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import pytest
-from propid.core.control import BilateralPD, ControlGains, pd_force
-from propid.core.devices import Device
+
+from propid.core.control.devices import Device
+from propid.core.control.law import BilateralPD, ControlGains, pd_force
 from propid.core.errors import ConfigError
-from propid.core.properties import REFERENCE_GEOMETRY
+from propid.core.model.properties import REFERENCE_GEOMETRY
 from propid.core.sim.master import SimMaster
 from propid.core.sim.world import RemoteArm
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from propid.core.decimate import (
+
+from propid.core.errors import ConfigError
+from propid.core.stream.decimate import (
     SAMPLE_SOURCES,
     Decimator,
     DecimatorConfig,
@@ -12,9 +14,8 @@ from propid.core.decimate import (
     filter_delay_steps,
     filter_taps,
 )
-from propid.core.errors import ConfigError
-from propid.core.raw import RAW_FIELDS, RawBlock
-from propid.core.sample import FLOAT_FIELDS, Sample
+from propid.core.stream.raw import RAW_FIELDS, RawBlock
+from propid.core.stream.sample import FLOAT_FIELDS, Sample
 
 FILTER = DecimatorConfig(mode="filter")
 P = 100_000  # input period, ns

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from propid.core.estimator import LSAccumulator, combine, pool
-from propid.core.properties import Contact
-from propid.core.task import load_task
+
+from propid.core.ident.estimator import LSAccumulator, combine, pool
+from propid.core.model.properties import Contact
+from propid.core.model.task import load_task
 
 
 def _fill(acc: LSAccumulator, a: np.ndarray, y: np.ndarray, d: np.ndarray | None = None) -> None:
@@ -120,8 +121,8 @@ def test_pool_merges_consistent_and_drops_inconsistent_attempts() -> None:
 
 def test_combine_substitutes_and_propagates_uncertainty() -> None:
     """Slide then insert_one rows built exactly from the reference geometry."""
-    from propid.core.kinematic import KinematicConfig, kinematic_trial
-    from propid.core.regressors import MODELS
+    from propid.core.model.regressors import MODELS
+    from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
 
     task = load_task(None)
     tr = kinematic_trial(KinematicConfig(noise=True, seed=3))
@@ -155,8 +156,8 @@ def test_unexcited_latest_attempt_never_decides() -> None:
     """A straight slide (θ almost constant: sin θ, cos θ collinear with the intercept) as the
     latest attempt: the earlier excited attempt is the reference; the straight one is merged
     only when consistent, and never used alone (pool and combined_values)."""
-    from propid.core.estimator import combined_values
-    from propid.core.regressors import MODELS
+    from propid.core.ident.estimator import combined_values
+    from propid.core.model.regressors import MODELS
 
     rng = np.random.default_rng(7)
     m, b, a_, b_ = 0.02, -0.08, 0.006, -0.05
@@ -197,7 +198,7 @@ def test_block_fold_and_solve_cache_are_the_public_computations(
 ) -> None:
     """The direct LAPACK fold gives numpy.linalg.qr's bits; solve's kept factor and cond()
     equal a fresh computation (numpy.linalg.cond)."""
-    import propid.core.estimator as est
+    import propid.core.ident.estimator as est
 
     rng = np.random.default_rng(3)
     a = rng.normal(size=(150, 4))

@@ -6,9 +6,10 @@ from __future__ import annotations
 import json
 
 import pytest
-from propid.core.identify import identify
-from propid.core.kinematic import KinematicConfig, kinematic_stream, kinematic_trial
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS, Geometry
+
+from propid.core.ident.identify import identify
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS, Geometry
+from propid.core.sim.kinematic import KinematicConfig, kinematic_stream, kinematic_trial
 
 SLOPED = Geometry(table_slope=0.05, hole_corner_y=0.05 * 0.053 - 0.080)
 

@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
+
 from propid.core.errors import ConfigError
-from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_stream, kinematic_trial
-from propid.core.properties import Contact, Geometry
-from propid.core.regressors import MODELS
+from propid.core.model.properties import Contact, Geometry
+from propid.core.model.regressors import MODELS
+from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_stream, kinematic_trial
 
 ACTIVE = {
     2: [Contact.CORNER_ON_TABLE],

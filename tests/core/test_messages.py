@@ -9,11 +9,12 @@ from typing import Any
 import jsonschema
 import numpy as np
 import pytest
-from propid.core import messages as m
+
 from propid.core.errors import MessageError
-from propid.core.properties import Geometry
-from propid.core.raw import RAW_FIELDS, RawBlock, TruthBlock
-from propid.core.sample import Sample
+from propid.core.model.properties import Geometry
+from propid.core.stream import messages as m
+from propid.core.stream.raw import RAW_FIELDS, RawBlock, TruthBlock
+from propid.core.stream.sample import Sample
 from propid.schemas import load_schema, schema_names
 
 

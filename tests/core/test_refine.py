@@ -8,18 +8,19 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+
 from propid.core.errors import ConfigError
-from propid.core.identify import identify
-from propid.core.kinematic import KinematicConfig, kinematic_trial
-from propid.core.properties import Contact, Geometry
-from propid.core.refine import (
+from propid.core.ident.identify import identify
+from propid.core.ident.refine import (
     RefineConfig,
     accepted_indices,
     lowest_corner_depth,
     refine,
     refine_data,
 )
-from propid.core.task import load_task
+from propid.core.model.properties import Contact, Geometry
+from propid.core.model.task import load_task
+from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
 
 GEOMETRY = Geometry(
     peg_width=0.0131,
@@ -153,7 +154,7 @@ def test_lowest_corner_depth() -> None:
 
 
 def test_side_on_wall_residual_is_zero_flush_and_pivoting_on_the_wall_top() -> None:
-    from propid.core.refine import _residuals
+    from propid.core.ident.refine import _residuals
 
     g = GEOMETRY
     p = g.as_properties()

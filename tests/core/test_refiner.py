@@ -11,15 +11,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+
 from propid.core.errors import ConfigError
-from propid.core.identify import identify
-from propid.core.kinematic import KinematicConfig, kinematic_trial
-from propid.core.refine import RefineConfig, RefineResult, final_estimates, refine
-from propid.core.refiner import BYTES_PER_SAMPLE, Refiner, identify_refined, sim_arm_compliance
-from propid.core.segmenter import Segmenter
+from propid.core.ident.identify import identify
+from propid.core.ident.refine import RefineConfig, RefineResult, final_estimates, refine
+from propid.core.ident.refiner import BYTES_PER_SAMPLE, Refiner, identify_refined
+from propid.core.ident.segmenter import Segmenter
+from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import TrialConfig, decimate_simple, run_trial
-from propid.core.sim.world import ArmConfig
+from propid.core.sim.world import ArmConfig, sim_arm_compliance
 
 SIM = TrialConfig(seed=1, operator=OperatorConfig(slip_probability=0.0))
 

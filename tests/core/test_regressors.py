@@ -6,8 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from propid.core.properties import Contact, Geometry
-from propid.core.regressors import DERIVED, MODELS, clearance, hole_width, rho_j
+
+from propid.core.model.properties import Contact, Geometry
+from propid.core.model.regressors import DERIVED, MODELS, clearance, hole_width, rho_j
 
 
 def _geom(m: float) -> Geometry:

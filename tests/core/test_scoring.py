@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from propid.core import scoring
-from propid.core.segmenter import Interval
+
+from propid.core.eval import scoring
+from propid.core.ident.segmenter import Interval
 
 
 def test_errors_coverage_identified() -> None:

@@ -10,12 +10,13 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from propid.core.acceptance import SegmenterConfig, TestMode
+
 from propid.core.errors import ConfigError
-from propid.core.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
-from propid.core.properties import Geometry
-from propid.core.sample import Sample
-from propid.core.segmenter import Segmenter
+from propid.core.ident.acceptance import SegmenterConfig, TestMode
+from propid.core.ident.segmenter import Segmenter
+from propid.core.model.properties import Geometry
+from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
+from propid.core.stream.sample import Sample
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
 
@@ -356,8 +357,8 @@ def _test_state(t) -> tuple:
 def test_replay_equals_feeding_each_sample(length: int) -> None:
     """_ContactTest.replay (the buffered window fed to a fresh test) leaves the same state
     and answer as update() on each sample, for every kind of test."""
-    from propid.core.properties import Contact
-    from propid.core.segmenter import _ContactTest
+    from propid.core.ident.segmenter import _ContactTest
+    from propid.core.model.properties import Contact
 
     g = Geometry()
     known = {**g.as_properties(), "hole_right_wall": 0.0}

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+
 from propid.core.sim.trial import SimulatedTrial, TrialConfig
 from propid.core.sim.truth import subtasks_in_order
 

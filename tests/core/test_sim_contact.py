@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-from propid.core.properties import REFERENCE_GEOMETRY as G
-from propid.core.properties import Geometry
+
+from propid.core.model.properties import REFERENCE_GEOMETRY as G
+from propid.core.model.properties import Geometry
 from propid.core.sim.contact import (
     BIT_A,
     BIT_B,

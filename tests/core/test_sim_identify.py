@@ -1,14 +1,15 @@
 """End to end in core: a simulated reference trial, decimated simply to 50 Hz, identified by
-the segmenter (propid.core.identify) recovers the geometry within 1 mm (slope within 0.01)."""
+the segmenter (propid.core.ident.identify) recovers the geometry within 1 mm (slope within 0.01)."""
 
 from __future__ import annotations
 
 import pytest
-from propid.core.properties import LENGTH_KEYS, REFERENCE_GEOMETRY
+
+from propid.core.model.properties import LENGTH_KEYS, REFERENCE_GEOMETRY
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import TrialConfig, decimate_simple, run_trial
 
-identify_mod = pytest.importorskip("propid.core.identify")
+identify_mod = pytest.importorskip("propid.core.ident.identify")
 
 # Seed 1, no slip (see the note in the H2 report for the spread over seeds and slips).
 CONFIG = TrialConfig(seed=1, operator=OperatorConfig(slip_probability=0.0))

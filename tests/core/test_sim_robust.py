@@ -9,10 +9,11 @@ bound)."""
 from __future__ import annotations
 
 import pytest
-from propid.core.decimate import Decimator
-from propid.core.identify import identify
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
+
+from propid.core.ident.identify import identify
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
 from propid.core.sim.trial import TrialConfig, run_trial
+from propid.core.stream.decimate import Decimator
 
 
 def _trial(seed: int) -> tuple[list, dict[str, float], list[int]]:

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from propid.core.errors import ConfigError
-from propid.core.properties import REFERENCE_GEOMETRY, Geometry
-from propid.core.raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock, TruthBlock
+from propid.core.model.properties import REFERENCE_GEOMETRY, Geometry
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import SimulatedTrial, TrialConfig, decimate_simple, run_trial
 from propid.core.sim.truth import subtasks_in_order
+from propid.core.stream.raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock, TruthBlock
 
 
 def _concat(blocks: list[tuple[RawBlock, TruthBlock]]) -> dict[str, np.ndarray]:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-from propid.core.control import BilateralPD
-from propid.core.properties import REFERENCE_GEOMETRY as G
+
+from propid.core.control.law import BilateralPD
+from propid.core.model.properties import REFERENCE_GEOMETRY as G
 from propid.core.sim.contact import TableFrame
 from propid.core.sim.master import HandConfig, SimMaster
 from propid.core.sim.plan import tip_for

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+
 from propid.core.errors import TaskFileError
-from propid.core.properties import SUBTASKS, Contact
-from propid.core.task import load_task
+from propid.core.model.properties import SUBTASKS, Contact
+from propid.core.model.task import load_task
 
 SCHEMA = Path(__file__).resolve().parents[2] / "schemas" / "task.schema.json"
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import pytest
+
 from propid.core.errors import ConfigError
-from propid.core.trials import TrialSplitter, split_trials
+from propid.core.stream.trials import TrialSplitter, split_trials
 
 
 @dataclass(frozen=True)

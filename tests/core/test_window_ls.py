@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+
 from propid.core.errors import ConfigError
-from propid.core.window_ls import WindowedLS, WindowFit
+from propid.core.ident.window_ls import WindowedLS, WindowFit
 
 TOL = 1e-9
 

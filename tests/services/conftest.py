@@ -51,6 +51,7 @@ from typing import Any
 
 import pytest
 import zenoh
+
 from propid.services.config import CommonConfig
 from propid.services.session import ALIVE, key, open_session
 

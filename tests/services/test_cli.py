@@ -6,6 +6,7 @@ import json
 from dataclasses import dataclass, field
 
 import pytest
+
 from propid.services import cli
 from propid.services import config as cfgmod
 from propid.services.config import CommonConfig

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
 from propid.core.errors import ConfigError
 from propid.services import config as cfg
 from propid.services.config import CommonConfig, ControllerConfig
@@ -159,9 +160,9 @@ def test_as_dict_round_trip() -> None:
 
 
 def test_arm_compliance_is_a_checked_rig_setting() -> None:
-    from propid.core.acceptance import SegmenterConfig
     from propid.core.errors import ConfigError
-    from propid.core.refine import RefineConfig
+    from propid.core.ident.acceptance import SegmenterConfig
+    from propid.core.ident.refine import RefineConfig
     from propid.services.config import CommonConfig
     from propid.services.rig import rig_refine_config, rig_segmenter_config
 

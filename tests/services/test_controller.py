@@ -10,7 +10,8 @@ from collections.abc import Callable
 
 import jsonschema
 import zenoh
-from propid.core.messages import decode_raw_block, decode_truth_block
+
+from propid.core.stream.messages import decode_raw_block, decode_truth_block
 from propid.schemas import load_schema
 from propid.services import controller as ctl
 from propid.services.config import CommonConfig, ControllerConfig

@@ -12,14 +12,15 @@ import jsonschema
 import numpy as np
 import pytest
 import zenoh
-from propid.core.decimate import Decimator
-from propid.core.messages import (
+
+from propid.core.stream.decimate import Decimator
+from propid.core.stream.messages import (
     decode_raw_block,
     decode_sample_with_seq,
     encode_raw_block,
     raw_block_to_dict,
 )
-from propid.core.raw import RAW_FIELDS, RawBlock
+from propid.core.stream.raw import RAW_FIELDS, RawBlock
 from propid.schemas import load_schema
 from propid.services import decimator as svc
 from propid.services.config import CommonConfig, DecimatorServiceConfig

@@ -16,8 +16,9 @@ from typing import Any
 
 import jsonschema
 import pytest
-from propid.core import messages as codec
-from propid.core.properties import LENGTH_KEYS, PROPERTY_KEYS
+
+from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.stream import messages as codec
 from propid.schemas import load_schema
 from propid.services.archive import is_finished, iter_messages
 from propid.services.identify_cmd import run_identify

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
+
 from propid.services import config as cfg
 from propid.services.config import CommonConfig
 from propid.services.session import declare_publisher, key, open_session

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import jsonschema
 import zenoh
+
 from propid.schemas import load_schema
 from propid.services.health import (
     Health,

@@ -8,12 +8,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from propid.core.decimate import Decimator
-from propid.core.identify import identify
-from propid.core.messages import encode_raw_block, encode_sample, encode_truth_block
-from propid.core.refine import final_estimates
-from propid.core.refiner import identify_refined
+
+from propid.core.ident.identify import identify
+from propid.core.ident.refine import final_estimates
+from propid.core.ident.refiner import identify_refined
 from propid.core.sim.trial import TrialConfig, run_trial
+from propid.core.stream.decimate import Decimator
+from propid.core.stream.messages import encode_raw_block, encode_sample, encode_truth_block
 from propid.services import cli
 from propid.services.identify_cmd import run_identify
 from propid.services.recorder import ArchiveWriter

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from propid.core.errors import ConfigError
 from propid.services.pacing import Pacer, PacingConfig, run_paced
 

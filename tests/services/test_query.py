@@ -9,12 +9,13 @@ import math
 from typing import Any
 
 import pytest
-from propid.core.decimate import Decimator
-from propid.core.identify import identify
-from propid.core.messages import encode_raw_block, raw_block_to_dict, sample_to_dict
-from propid.core.refine import final_estimates
-from propid.core.refiner import identify_refined
+
+from propid.core.ident.identify import identify
+from propid.core.ident.refine import final_estimates
+from propid.core.ident.refiner import identify_refined
 from propid.core.sim.trial import TrialConfig, run_trial
+from propid.core.stream.decimate import Decimator
+from propid.core.stream.messages import encode_raw_block, raw_block_to_dict, sample_to_dict
 from propid.services.archive import iter_messages
 from propid.services.query import ask
 from propid.services.session import declare_publisher, key

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+
 from propid.core.errors import ConfigError
 from propid.schemas import load_schema
 from propid.services.archive import Salvage, is_finished, iter_messages, read_metadata
@@ -296,7 +297,7 @@ def test_recorder_process_sigterm_finishes_sigkill_keeps_flushed(
     collect,
     wait_until,
 ) -> None:
-    from propid.core.messages import decode_health
+    from propid.core.stream.messages import decode_health
 
     rig, ep = common_config.rig, f"tcp/127.0.0.1:{common_config.port}"
     out = tmp_path / "out"

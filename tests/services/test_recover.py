@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+
 from propid.core.errors import ConfigError
 from propid.services.archive import archive_files, is_finished, iter_messages, read_metadata
 from propid.services.recorder import ArchiveWriter

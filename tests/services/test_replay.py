@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from propid.core import messages as codec
-from propid.core.decimate import Decimator
+
 from propid.core.errors import ConfigError
-from propid.core.properties import Geometry
-from propid.core.raw import RAW_FIELDS, RawBlock, TruthBlock
-from propid.core.sample import Sample
+from propid.core.model.properties import Geometry
+from propid.core.stream import messages as codec
+from propid.core.stream.decimate import Decimator
+from propid.core.stream.raw import RAW_FIELDS, RawBlock, TruthBlock
+from propid.core.stream.sample import Sample
 from propid.services.archive import ArchivedMessage, count_messages
 from propid.services.config import CommonConfig
 from propid.services.recorder import ArchiveWriter, topic_filter

@@ -7,11 +7,12 @@ import math
 from pathlib import Path
 
 import pytest
-from propid.core import messages as codec
-from propid.core.decimate import Decimator
-from propid.core.identify import identify
+
+from propid.core.ident.identify import identify
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import TrialConfig, run_trial
+from propid.core.stream import messages as codec
+from propid.core.stream.decimate import Decimator
 from propid.services.recorder import ArchiveWriter
 from propid.services.replay import samples_from_archive
 from propid.services.report import Config, analyse, build, main, table1_rows

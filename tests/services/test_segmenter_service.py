@@ -16,13 +16,14 @@ from typing import Any
 
 import jsonschema
 import pytest
-from propid.core.acceptance import SegmenterConfig, TestMode
-from propid.core.decimate import Decimator
+
 from propid.core.errors import ConfigError
-from propid.core.identify import identify
-from propid.core.messages import encode_sample, sample_to_dict
+from propid.core.ident.acceptance import SegmenterConfig, TestMode
+from propid.core.ident.identify import identify
+from propid.core.model.task import load_task
 from propid.core.sim.trial import TrialConfig, run_trial
-from propid.core.task import load_task
+from propid.core.stream.decimate import Decimator
+from propid.core.stream.messages import encode_sample, sample_to_dict
 from propid.schemas import load_schema
 from propid.services import config as cfgmod
 from propid.services.runtime import Worker

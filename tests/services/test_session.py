@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import pytest
 import zenoh
+
 from propid.services.config import CommonConfig
 from propid.services.session import (
     RAW,

@@ -33,11 +33,11 @@ from typing import Any
 
 import numpy as np
 
-from .identify import IdentifyResult
-from .properties import Contact
-from .refine import RefineConfig, RefineResult, data_end, refine_data
-from .segmenter import Event, Segmenter, SegmenterConfig
-from .task import TaskDecomposition, load_task
+from propid.core.ident.identify import IdentifyResult
+from propid.core.ident.refine import RefineConfig, RefineResult, data_end, refine_data
+from propid.core.ident.segmenter import Event, Segmenter, SegmenterConfig
+from propid.core.model.properties import Contact
+from propid.core.model.task import TaskDecomposition, load_task
 
 #: Floats stored per sample: x, y, θ, fx, fy, τ.
 _NF = 6
@@ -238,17 +238,3 @@ def identify_refined(
         final=est,
     )
     return res, ref.result(intervals)
-
-
-def sim_arm_compliance(trial_config: Any = None) -> tuple[float, float]:
-    """(m/N, rad/(N·m)) = (1/stiffness, 1/angular_stiffness) of the simulated remote arm
-    (core/sim/world.py ArmConfig) of a ``TrialConfig`` (its ``arm``), an ``ArmConfig``,
-    or None (the default arm): what a calibrated rig would set in RefineConfig."""
-    from .sim.world import ArmConfig  # the simulator only for this helper
-
-    arm = getattr(trial_config, "arm", trial_config)
-    if arm is None:
-        arm = ArmConfig()
-    if not isinstance(arm, ArmConfig):
-        raise TypeError(f"sim_arm_compliance: expected a TrialConfig or ArmConfig, got {arm!r}")
-    return 1.0 / arm.stiffness, 1.0 / arm.angular_stiffness

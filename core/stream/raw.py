@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .properties import Contact, Geometry
+from propid.core.model.properties import Contact, Geometry
 
 #: Float columns of a raw block: master and measured remote tip pose (m, rad), the measured
 #: remote velocities (m/s, rad/s) and the remote controller output of paper eq. (8), which is

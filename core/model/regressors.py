@@ -20,7 +20,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .properties import Contact
+from propid.core.model.properties import Contact
 
 Row = tuple[tuple[float, ...], float]
 

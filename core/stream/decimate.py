@@ -48,9 +48,9 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from .errors import ConfigError
-from .raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock
-from .sample import Sample
+from propid.core.errors import ConfigError
+from propid.core.stream.raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock
+from propid.core.stream.sample import Sample
 
 #: Raw column feeding each Sample float field (in the order of sample.FLOAT_FIELDS): the
 #: remote tip's pose, velocities and the force estimate, i.e. the raw columns after the master's.

@@ -57,7 +57,7 @@ from itertools import chain
 
 import numpy as np
 
-from .errors import ConfigError
+from propid.core.errors import ConfigError
 
 #: Largest accepted |value| in a row: squares and cross products stay far from overflow.
 _BIG = 1e100

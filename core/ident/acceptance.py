@@ -41,7 +41,7 @@ from typing import Any
 from scipy.stats import beta as beta_dist
 from scipy.stats import chi2
 
-from .errors import ConfigError
+from propid.core.errors import ConfigError
 
 
 class TestMode(StrEnum):

@@ -10,9 +10,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .estimator import Estimates
-from .segmenter import Event, Interval, Segmenter, SegmenterConfig, SegmenterState
-from .task import TaskDecomposition
+from propid.core.ident.estimator import Estimates
+from propid.core.ident.segmenter import Event, Interval, Segmenter, SegmenterConfig, SegmenterState
+from propid.core.model.task import TaskDecomposition
 
 
 @dataclass

@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError
-from .properties import REFERENCE_GEOMETRY, Geometry
-from .sample import Sample
+from propid.core.errors import ConfigError
+from propid.core.model.properties import REFERENCE_GEOMETRY, Geometry
+from propid.core.stream.sample import Sample
 
 PERIOD_NS = 20_000_000  # 50 Hz
 

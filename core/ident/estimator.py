@@ -30,9 +30,9 @@ try:  # the gufunc behind numpy.linalg.qr (private; the public call is the fallb
 except (ImportError, AttributeError):  # pragma: no cover
     _QR_RAW = None
 
-from .properties import Contact
-from .regressors import DERIVED, MODELS
-from .task import TaskDecomposition
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import DERIVED, MODELS
+from propid.core.model.task import TaskDecomposition
 
 
 class LSAccumulator:

@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError, MessageError
-from .properties import Geometry
-from .raw import RAW_FIELDS, RawBlock, TruthBlock
-from .sample import FLOAT_FIELDS, Sample
+from propid.core.errors import ConfigError, MessageError
+from propid.core.model.properties import Geometry
+from propid.core.stream.raw import RAW_FIELDS, RawBlock, TruthBlock
+from propid.core.stream.sample import FLOAT_FIELDS, Sample
 
 #: Largest payload accepted by the decoders (bytes); larger ones are refused unparsed.
 MAX_PAYLOAD_BYTES = 16 * 2**20

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .properties import PROPERTY_KEYS
+from propid.core.model.properties import PROPERTY_KEYS
 
 #: The paper's Table 1 (reference rig): key → (direct measurement, estimate) in mm
 #: (slope dimensionless); each value ± 0.5 (measured) / ± 1 (estimated), slope ± 0.1 / 0.5.

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from .errors import ConfigError
+from propid.core.errors import ConfigError
 
 #: A device state as read from a device: (x, y, theta, vx, vy, omega), SI units.
 State = tuple[float, float, float, float, float, float]

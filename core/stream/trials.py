@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from typing import Any
 
-from .errors import ConfigError
+from propid.core.errors import ConfigError
 
 #: Default gap (ns) that separates trials: half the controller's minimum pause of 1 s.
 DEFAULT_GAP_NS = 500_000_000

@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from .errors import ConfigError
-from .properties import PROPERTY_KEYS, Contact
-from .regressors import hole_width, rho_j
-from .task import TaskDecomposition, load_task
+from propid.core.errors import ConfigError
+from propid.core.model.properties import PROPERTY_KEYS, Contact
+from propid.core.model.regressors import hole_width, rho_j
+from propid.core.model.task import TaskDecomposition, load_task
 
 #: Parameter vector order (property keys).
 PARAMS: tuple[str, ...] = (
@@ -80,7 +80,7 @@ class RefineConfig:
     compliance compensation, the tip taken at X − c·fx, Y − c·fy, θ − c_θ·τ (the encoders
     lag the tip by the contact force over the arm stiffness, and the controller output
     balances the contact force); 0 = off (the default: a lab sets its arm's calibrated
-    values; core/refiner.py ``sim_arm_compliance`` gives the simulated arm's);
+    values; core/sim/world.py ``sim_arm_compliance`` gives the simulated arm's);
     ``max_samples``: the stepped recorder's bound (core/refiner.py; oldest dropped)."""
 
     # 3σ × 6 passes against 4σ × 3 on 30 simulated trials (seeds 0-29, compliance

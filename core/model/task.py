@@ -17,9 +17,9 @@ from typing import Any
 
 import jsonschema
 
-from .errors import TaskFileError
-from .properties import Contact
-from .regressors import DERIVED, MODELS
+from propid.core.errors import TaskFileError
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import DERIVED, MODELS
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,7 @@ def parse_task(data: dict[str, Any], source: str = "<task>") -> TaskDecompositio
 def load_task(path: str | Path | None = None) -> TaskDecomposition:
     """Load a task file (TOML); ``None`` → the packaged ``core/tasks/peg_in_hole.toml``."""
     if path is None:
-        text = resources.files("propid.core").joinpath("tasks/peg_in_hole.toml").read_text()
+        text = resources.files("propid.core.model").joinpath("tasks/peg_in_hole.toml").read_text()
         source = "peg_in_hole.toml"
     else:
         p = Path(path)

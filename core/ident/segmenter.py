@@ -80,19 +80,19 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from .acceptance import (
+from propid.core.ident.acceptance import (
     ExcitationWindow,
     ForceGate,
     SegmenterConfig,
     TestMode,
 )
-from .acceptance import thresholds as make_thresholds
-from .boundary import force_start, residual_check, walk_back
-from .estimator import Estimates, LSAccumulator, combine, combined_values, pool
-from .properties import Contact
-from .regressors import MODELS, ContactModel, clearance
-from .task import SubtaskSpec, TaskDecomposition, load_task
-from .window_ls import WindowedLS, WindowFit
+from propid.core.ident.acceptance import thresholds as make_thresholds
+from propid.core.ident.boundary import force_start, residual_check, walk_back
+from propid.core.ident.estimator import Estimates, LSAccumulator, combine, combined_values, pool
+from propid.core.ident.window_ls import WindowedLS, WindowFit
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import MODELS, ContactModel, clearance
+from propid.core.model.task import SubtaskSpec, TaskDecomposition, load_task
 
 __all__ = [
     "Event",

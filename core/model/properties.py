@@ -9,7 +9,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from enum import Enum
 
-from .errors import ConfigError
+from propid.core.errors import ConfigError
 
 #: Property keys used everywhere (messages, results, reports), in SI units.
 PROPERTY_KEYS: tuple[str, ...] = (
