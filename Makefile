@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint format demo bench clean
+.PHONY: install test test-fast typecheck lint format demo bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -14,9 +14,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# Everything: lint, types and every test tier (CI runs this).
 test: install
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+# The dev loop: no slow batches, no real processes, no fault or namespace suites.
+test-fast: install
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -m "not slow and not processes and not faults and not netns"
+
+typecheck: install
+	$(BIN)/mypy -p propid
 
 lint: install
 	$(BIN)/ruff check .

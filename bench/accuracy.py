@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from propid.core.eval import scoring
-from propid.core.ident.acceptance import SegmenterConfig, TestMode
+from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from segmenter import _stream  # noqa: E402  (bench/segmenter.py)
 
-from propid.core.ident.acceptance import SegmenterConfig, TestMode  # noqa: E402
+from propid.core.ident.config import SegmenterConfig, TestMode  # noqa: E402
 from propid.core.ident.identify import identify  # noqa: E402
 from propid.core.ident.refine import RefineConfig  # noqa: E402
 from propid.core.ident.refiner import Refiner

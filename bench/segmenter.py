@@ -16,8 +16,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from rls_speed import measure  # noqa: E402  (bench/rls_speed.py, beside this file)
 
+from propid.core.ident.config import SegmenterConfig, TestMode  # noqa: E402
 from propid.core.ident.identify import identify  # noqa: E402
-from propid.core.ident.segmenter import SegmenterConfig, TestMode  # noqa: E402
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS  # noqa: E402
 from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial  # noqa: E402
 

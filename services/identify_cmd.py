@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, Literal, TextIO
 
 from propid.core.errors import ConfigError
-from propid.core.ident.acceptance import SegmenterConfig
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import identify_refined
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS

@@ -26,6 +26,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from propid import __version__
 from propid.core.errors import ConfigError
+from propid.core.model.task import DEFAULT_TASK, default_task_text
 
 from .config import CommonConfig, register_section
 
@@ -397,14 +398,8 @@ class Recorder:
             meta["task_file"] = self.config.task_file
             meta["task_file_text"] = Path(self.config.task_file).read_text()
         else:  # the packaged default, which the segmenter uses unless told otherwise
-            from importlib import resources
-
-            meta["task_file"] = "propid.core:tasks/peg_in_hole.toml"
-            try:
-                res = resources.files("propid.core").joinpath("tasks/peg_in_hole.toml")
-                meta["task_file_text"] = res.read_text()
-            except OSError:
-                meta["task_file_text"] = ""
+            meta["task_file"] = ":".join(DEFAULT_TASK)
+            meta["task_file_text"] = default_task_text()
         return meta
 
     # ---- Zenoh side: the callback only enqueues ----------------------------------------

@@ -34,9 +34,9 @@ import numpy as np
 from propid import __version__
 from propid.core.errors import ConfigError
 from propid.core.eval import scoring
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.identify import IdentifyResult, identify
 from propid.core.ident.refine import RefineConfig, refine
-from propid.core.ident.segmenter import SegmenterConfig
 from propid.core.model.properties import PROPERTY_KEYS, SUBTASKS, Geometry
 from propid.core.model.task import load_task
 

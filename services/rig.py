@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from propid.core.ident.acceptance import SegmenterConfig
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig
 
 

@@ -40,7 +40,7 @@ from typing import Any
 import zenoh
 
 from propid.core.errors import ConfigError, MessageError
-from propid.core.ident.acceptance import SegmenterConfig
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig, RefineResult, final_estimates
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter

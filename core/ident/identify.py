@@ -10,8 +10,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.estimator import Estimates
-from propid.core.ident.segmenter import Event, Interval, Segmenter, SegmenterConfig, SegmenterState
+from propid.core.ident.segmenter import Event, Interval, Segmenter, SegmenterState
 from propid.core.model.task import TaskDecomposition
 
 

@@ -33,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.identify import IdentifyResult
 from propid.core.ident.refine import RefineConfig, RefineResult, data_end, refine_data
-from propid.core.ident.segmenter import Event, Segmenter, SegmenterConfig
+from propid.core.ident.segmenter import Event, Segmenter
 from propid.core.model.properties import Contact
 from propid.core.model.task import TaskDecomposition, load_task
 

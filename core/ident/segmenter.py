@@ -80,27 +80,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from propid.core.ident.acceptance import (
-    ExcitationWindow,
-    ForceGate,
-    SegmenterConfig,
-    TestMode,
-)
+from propid.core.ident.acceptance import ExcitationWindow, ForceGate
 from propid.core.ident.acceptance import thresholds as make_thresholds
 from propid.core.ident.boundary import force_start, residual_check, walk_back
+from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.estimator import Estimates, LSAccumulator, combine, combined_values, pool
 from propid.core.ident.window_ls import WindowedLS, WindowFit
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import MODELS, ContactModel, clearance
 from propid.core.model.task import SubtaskSpec, TaskDecomposition, load_task
 
-__all__ = [
-    "Event",
-    "Segmenter",
-    "SegmenterConfig",
-    "SegmenterState",
-    "TestMode",
-]
+__all__ = ["Event", "Interval", "Segmenter", "SegmenterState"]
 
 
 #: Plausibility limits: positions (m) and angle (rad) beyond ±1 km / ±1000 rad, or a force

@@ -138,10 +138,19 @@ def parse_task(data: dict[str, Any], source: str = "<task>") -> TaskDecompositio
     return TaskDecomposition(data["name"], data.get("description", ""), tuple(specs))
 
 
+#: Where the packaged default task lives (package, resource), as archives name it.
+DEFAULT_TASK = ("propid.core.model", "tasks/peg_in_hole.toml")
+
+
+def default_task_text() -> str:
+    """The packaged default task file's TOML text."""
+    return resources.files(DEFAULT_TASK[0]).joinpath(DEFAULT_TASK[1]).read_text()
+
+
 def load_task(path: str | Path | None = None) -> TaskDecomposition:
-    """Load a task file (TOML); ``None`` → the packaged ``core/tasks/peg_in_hole.toml``."""
+    """Load a task file (TOML); ``None`` → the packaged ``core/model/tasks/peg_in_hole.toml``."""
     if path is None:
-        text = resources.files("propid.core.model").joinpath("tasks/peg_in_hole.toml").read_text()
+        text = default_task_text()
         source = "peg_in_hole.toml"
     else:
         p = Path(path)

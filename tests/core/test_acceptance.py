@@ -13,13 +13,12 @@ from propid.core.errors import ConfigError
 from propid.core.ident.acceptance import (
     ExcitationWindow,
     ForceGate,
-    SegmenterConfig,
-    TestMode,
     accept_fit,
     accept_single,
     alpha_from_false_accept,
     thresholds,
 )
+from propid.core.ident.config import SegmenterConfig, TestMode
 
 
 def test_defaults_are_the_papers() -> None:

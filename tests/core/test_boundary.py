@@ -6,8 +6,8 @@ import pytest
 
 from propid.core.errors import ConfigError
 from propid.core.ident.boundary import force_start, walk_back
+from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.identify import identify
-from propid.core.ident.segmenter import SegmenterConfig
 from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from propid.core.errors import ConfigError
-from propid.core.ident.acceptance import SegmenterConfig, TestMode
+from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.properties import Geometry
 from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial

@@ -10,9 +10,12 @@ from __future__ import annotations
 import os
 
 import numpy as np
+import pytest
 
 from propid.core.sim.trial import SimulatedTrial, TrialConfig
 from propid.core.sim.truth import subtasks_in_order
+
+pytestmark = pytest.mark.slow
 
 N_SEEDS = int(os.environ.get("PROPID_SIM_SEEDS", "40"))
 

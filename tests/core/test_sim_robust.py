@@ -15,6 +15,8 @@ from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
 from propid.core.sim.trial import TrialConfig, run_trial
 from propid.core.stream.decimate import Decimator
 
+pytestmark = pytest.mark.slow
+
 
 def _trial(seed: int) -> tuple[list, dict[str, float], list[int]]:
     dec = Decimator()

@@ -158,6 +158,7 @@ def test_matches_batch_lstsq_on_random_data(
 # -- long streaming test -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_one_million_realistic_slides_stay_equal_to_lstsq() -> None:
     """10⁶ slides of ill-conditioned slide windows, one object; lstsq at 500 checkpoints."""
     n, chunk, total = 30, 20000, 1_000_000

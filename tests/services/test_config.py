@@ -161,7 +161,7 @@ def test_as_dict_round_trip() -> None:
 
 def test_arm_compliance_is_a_checked_rig_setting() -> None:
     from propid.core.errors import ConfigError
-    from propid.core.ident.acceptance import SegmenterConfig
+    from propid.core.ident.config import SegmenterConfig
     from propid.core.ident.refine import RefineConfig
     from propid.services.config import CommonConfig
     from propid.services.rig import rig_refine_config, rig_segmenter_config

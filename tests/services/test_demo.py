@@ -28,6 +28,8 @@ from propid.services.segmenter import Config as SegConfig
 from propid.services.segmenter import SegmenterService
 from propid.services.session import key
 
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
+
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:

@@ -131,6 +131,7 @@ while True:
 """
 
 
+@pytest.mark.processes
 def test_sigkill_loses_only_the_unflushed_chunk(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-c", _CHILD, str(tmp_path)], stdout=subprocess.PIPE, text=True
@@ -288,6 +289,7 @@ def _flushed(collector) -> int:
     return max((h["counts"]["flushed"] for h in collector.json()), default=-1)
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_recorder_process_sigterm_finishes_sigkill_keeps_flushed(
     sig: int,

@@ -18,7 +18,7 @@ import jsonschema
 import pytest
 
 from propid.core.errors import ConfigError
-from propid.core.ident.acceptance import SegmenterConfig, TestMode
+from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.identify import identify
 from propid.core.model.task import load_task
 from propid.core.sim.trial import TrialConfig, run_trial
