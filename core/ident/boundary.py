@@ -12,7 +12,7 @@ decided, from the samples held since (paper §III-A leaves it at the first accep
   over the newest samples; the boundary is the earliest sample of that run. An isolated
   outlier is tolerated; ``run`` consecutive misses end it.
 - force-gated (carry → contact, contact → release or retry): the gate filters the vertical
-  force (core/acceptance.py ForceGate), which delays it by its time constant; walk back from
+  force (core/ident/acceptance.py ForceGate), which delays it by its time constant; walk back from
   the gate's switch while the raw force is already on the new side of ``share`` × the
   threshold.
 
@@ -25,10 +25,14 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["force_start", "residual_check", "walk_back"]
+from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.history import SampleHistory
+from propid.core.ident.inputs import Pose
+
+__all__ = ["BoundaryLocator", "force_start", "residual_check", "walk_back"]
 
 #: A held sample: (x, y, cos θ, sin θ, θ, stamp_ns) as the segmenter's ring holds it.
-Held = tuple[float, float, float, float, float, int]
+Held = Pose
 
 
 def walk_back(ok: Callable[[int], bool], newest: int, oldest: int, run: int = 3) -> int:
@@ -52,8 +56,8 @@ def residual_check(
 ) -> Callable[[int], bool] | None:
     """``ok(j)``: the held sample j is explained by every test of the new subtask.
 
-    Each test is a core/segmenter.py ``_ContactTest`` after its window passed, with its
-    core/regressors.py ``model`` and substituted values ``q``: a residual test (``res`` set:
+    Each test is a core/ident/hypothesis.py ``ContactTest`` after its window passed, with its
+    core/model/regressors.py ``model`` and substituted values ``q``: a residual test (``res`` set:
     ``model.residual`` gives r², so its magnitude |r| is used) or a window fit (``fit.theta``:
     the signed residual τ − φ·θ̂ of ``model.row``). Its in-contact level is taken, robustly,
     from the ``newest`` held samples (the end of the accepted window, past the boundary when
@@ -121,3 +125,58 @@ def force_start(
     while j > oldest and ((fy[j - 1] < lim) if on else (fy[j - 1] > lim)):
         j -= 1
     return j
+
+
+class BoundaryLocator:
+    """Where a decided transition's boundary lies, from the held samples (module docstring).
+
+    Parameters
+    ----------
+    config
+        ``locate_sigma``, ``locate_floor``, ``locate_force``, ``force_threshold``.
+    history
+        The segmenter's sample history.
+    depth
+        Samples back the boundary may be located (``locate_history``).
+    """
+
+    def __init__(self, config: SegmenterConfig, history: SampleHistory, depth: int) -> None:
+        self.config = config
+        self.history = history
+        self.depth = depth
+
+    def base(self) -> int:
+        """Index of the oldest sample a boundary may be located at."""
+        return self.history.oldest(self.depth)
+
+    def contact(self, start_k: int, first_k: int, tests: Sequence[Any] | None) -> int:
+        """Boundary of an accepted (contact → contact) transition decided at window start
+        ``start_k``: the earliest sample ≥ ``first_k`` from which ``tests`` (the contacts the
+        new subtask adds, after their window passed) explain every held sample; ``start_k``
+        when location is off or impossible."""
+        base = self.base()
+        start_k = max(start_k, base)
+        cfg = self.config
+        if cfg.locate_sigma <= 0.0 or tests is None:
+            return start_k
+        hist = self.history
+        held = hist.poses(base)
+        ok = residual_check(tests, held, cfg.locate_sigma, cfg.locate_floor, hist.window_size // 2)
+        if ok is None:
+            return start_k
+        return base + walk_back(ok, hist.latest - base, max(first_k, base) - base)
+
+    def force(self, start_k: int, first_k: int, on: bool) -> int:
+        """Boundary of a force-gated transition whose gate switched at ``start_k``: where the
+        raw force crossed (``on``: contact began), not before ``first_k``."""
+        base = self.base()
+        oldest = max(first_k, base)
+        start_k = max(start_k, base)
+        cfg = self.config
+        if cfg.locate_force <= 0.0 or start_k <= oldest:
+            return start_k
+        fy = self.history.forces(base)
+        j = force_start(
+            fy, start_k - base, oldest - base, cfg.force_threshold, cfg.locate_force, on
+        )
+        return base + j

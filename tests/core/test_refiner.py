@@ -75,7 +75,7 @@ def test_live_segmenter_states_and_mapping_samples(kin_samples: list) -> None:
     rec = Refiner()
     for s in kin_samples:
         d = dataclasses.asdict(s)
-        rec.update(d, seg.update(d))
+        rec.update(d, seg.update(s))
     batch = refine(kin_samples, identify(kin_samples, keep_states=True))
     _same(batch, rec.result(seg.intervals()))
     assert rec.nbytes == len(kin_samples) * BYTES_PER_SAMPLE == len(kin_samples) * 68

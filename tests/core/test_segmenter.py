@@ -11,11 +11,12 @@ import jsonschema
 import numpy as np
 import pytest
 
-from propid.core.errors import ConfigError
+from propid.core.errors import ConfigError, MessageError
 from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.properties import Geometry
 from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial
+from propid.core.stream.messages import decode_sample
 from propid.core.stream.sample import Sample
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
@@ -147,16 +148,17 @@ def test_bad_input_is_skipped_counted_and_never_raises() -> None:
     assert seg.estimates().to_dict() == clean  # skipped samples change nothing
 
 
-def test_mapping_samples_are_accepted() -> None:
+def test_samples_decoded_at_the_edge_give_the_same_estimates() -> None:
+    """Core takes Samples only; a message decoded at the service edge (dict → Sample) gives
+    the same estimates, and a mapping missing a field is refused there, naming it."""
     tr = kinematic_trial(KinematicConfig(seed=13))
-    as_dicts = [dataclasses.asdict(s) for s in tr.samples]
     a = _run(tr.samples)[0].estimates().to_dict()
     seg = Segmenter()
-    for d in as_dicts:
-        seg.update(d)
+    for i, s in enumerate(tr.samples):
+        seg.update(decode_sample({**dataclasses.asdict(s), "seq": i}))
     assert seg.estimates().to_dict() == a
-    st = seg.update({"stamp_ns": 1, "x": 0.0})
-    assert st.skipped and st.skip_reason == "missing field: y"
+    with pytest.raises(MessageError, match="missing field.*'y'"):
+        decode_sample({"stamp_ns": 1, "seq": 0, "x": 0.0})
 
 
 def test_retry_returns_to_carry_and_pools_consistent_attempts() -> None:
@@ -226,9 +228,9 @@ def _window_counts(samples, config) -> tuple[int, int]:
     for s in samples:
         st = seg.update(s)
         for row in st.tests:
-            if row[0] == "current" and row[3] == "fit" and row[4] is not None:
+            if row.role == "current" and row.kind == "fit" and row.fit is not None:
                 tested += 1
-                acc += row[7]
+                acc += row.accepted
     return acc, tested
 
 
@@ -355,9 +357,9 @@ def _test_state(t) -> tuple:
 
 @pytest.mark.parametrize("length", [1, 7, 30, 45])
 def test_replay_equals_feeding_each_sample(length: int) -> None:
-    """_ContactTest.replay (the buffered window fed to a fresh test) leaves the same state
+    """ContactTest.replay (the buffered window fed to a fresh test) leaves the same state
     and answer as update() on each sample, for every kind of test."""
-    from propid.core.ident.segmenter import _ContactTest
+    from propid.core.ident.hypothesis import ContactTest
     from propid.core.model.properties import Contact
 
     g = Geometry()
@@ -373,8 +375,8 @@ def test_replay_equals_feeding_each_sample(length: int) -> None:
         for fitted in (True, False):
             if fitted and contact is Contact.PEG_SIDE_ON_RIGHT_WALL:
                 continue
-            a = _ContactTest(contact, fitted, known, cfg, lambda: 1.0)
-            b = _ContactTest(contact, fitted, known, cfg, lambda: 1.0)
+            a = ContactTest(contact, fitted, known, cfg, lambda: 1.0)
+            b = ContactTest(contact, fitted, known, cfg, lambda: 1.0)
             ok_b = False
             for p in pts:
                 ok_b = b.update(*p[:5])
@@ -385,11 +387,16 @@ def test_replay_equals_feeding_each_sample(length: int) -> None:
 def test_spread_sums_brought_up_to_date_lazily_are_the_per_sample_sums() -> None:
     """The spread read every sample and read only now and then (gaps up to several windows:
     the sums catch up from the kept samples) give the same bits."""
+    from propid.core.ident.history import SampleHistory
+
     tr = kinematic_trial(KinematicConfig(seed=2))
-    every, sparse = Segmenter(None, None, details=False), Segmenter(None, None, details=False)
+    cfg = SegmenterConfig()
+    every, sparse = (SampleHistory(cfg.window, 4 * cfg.window, cfg.spread_lever) for _ in "ab")
     for k, smp in enumerate(tr.samples[:700]):
-        every._process(smp)
-        sparse._process(smp)
-        v = every._spread2()
+        th = smp.theta
+        pose = (smp.x, smp.y, math.cos(th), math.sin(th), th, smp.stamp_ns)
+        every.push(pose, smp.fy)
+        sparse.push(pose, smp.fy)
+        v = every.spread2()
         if k % 37 == 0 or k % 101 == 0 or k < 3:
-            assert sparse._spread2() == v
+            assert sparse.spread2() == v

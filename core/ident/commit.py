@@ -1,0 +1,91 @@
+"""The commit queue: accepted samples wait ``commit_lag`` samples before they enter the
+current subtask's estimators (paper §III-A step 5).
+
+A window that passes its test marks its new samples; they are committed — each as one row
+[φ | τ, ∂τ/∂q] at the subtask's entry values q0 (core/ident/estimator.py) — once they are
+``commit_lag`` samples old, unless a transition claims them first. When the current
+subtask's windows stop passing, the newest ``guard`` samples of its last accepted window are
+dropped: a window straddling a contact change can pass with a few samples of the other state
+(the tests bound the window's sum, not each sample), and a transition may be decided later
+than the lag.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+
+from propid.core.ident.estimator import LSAccumulator
+from propid.core.ident.history import SampleHistory
+from propid.core.ident.inputs import Pose
+from propid.core.model.regressors import ContactModel
+
+#: A subtask's estimators: one accumulator per fitted contact, with its contact model.
+Accumulators = Sequence[tuple[ContactModel, LSAccumulator]]
+
+
+class CommitQueue:
+    """Marked samples waiting to be committed to the current subtask's accumulators."""
+
+    def __init__(self, history: SampleHistory) -> None:
+        self._history = history
+        self.begin([], 0)
+
+    def begin(self, accumulators: Accumulators, entry_k: int) -> None:
+        """A subtask starts: its accumulators, and the first sample it may mark."""
+        self.accumulators = list(accumulators)
+        self._rows: list[tuple[Callable[..., tuple[float, ...]], LSAccumulator]] = [
+            (m.commit_at(acc.q0), acc)
+            for m, acc in self.accumulators  # type: ignore[misc]
+        ]
+        self._pending: deque[tuple[int, Pose]] = deque()
+        self.entry_k = entry_k
+        self.last_marked = entry_k - 1
+        self.last_accepted = -1  # index of the latest sample whose window passed
+
+    @property
+    def committed(self) -> int:
+        """Samples committed to the current subtask (every accumulator gets the same)."""
+        return self.accumulators[0][1].n if self.accumulators else 0
+
+    def accept(self, k: int) -> None:
+        """The window ending at sample ``k`` passed: mark its samples not yet marked."""
+        self.mark(k - self._history.window_size + 1, k)
+        self.last_accepted = k
+
+    def mark(self, first: int, k: int) -> None:
+        """Queue samples ``first`` … ``k`` (none before the entry or already queued)."""
+        lo = max(self.last_marked + 1, first, self.entry_k)
+        for j in range(lo, k + 1):
+            self._pending.append((j, self._history.pose(j)))
+        self.last_marked = k
+
+    def trim_run_end(self, guard: int) -> None:
+        """The windows just stopped passing: drop the newest ``guard`` samples of the last
+        accepted window from the queue (module docstring)."""
+        lo = self.last_accepted - guard + 1
+        pend = self._pending
+        while pend and pend[-1][0] >= lo:
+            pend.pop()
+
+    def due(self, upto: int) -> bool:
+        """Some queued sample has index ≤ ``upto``."""
+        return bool(self._pending) and self._pending[0][0] <= upto
+
+    @property
+    def waiting(self) -> bool:
+        """Samples are queued."""
+        return bool(self._pending)
+
+    def commit(self, upto: int) -> None:
+        """Add queued samples with index ≤ ``upto`` to the accumulators."""
+        pend = self._pending
+        while pend and pend[0][0] <= upto:
+            x, y, c, s, th, _ = pend.popleft()[1]
+            for row, acc in self._rows:
+                acc.add_row(row(x, y, c, s, th))  # [φ | τ, ∂τ/∂q] at the entry's q0
+
+    def flush(self, boundary_k: int) -> None:
+        """At a subtask exit: commit queued samples before ``boundary_k``, drop the rest."""
+        self.commit(boundary_k - 1)
+        self._pending.clear()

@@ -1,0 +1,260 @@
+"""A subtask hypothesis: the window tests of its contacts, fed the same samples.
+
+Each contact is tested over the moving window (paper §III-A steps 2–4) in one of three ways
+(core/ident/acceptance.py has the limits):
+
+- ``fit``: the contact's regression τ = Φθ (core/model/regressors.py) fitted over the window
+  (core/ident/window_ls.py), accepted by R² ≥ α_R or the χ² test, and an excitation bound;
+- ``single``: one unknown (ρ_j, D): the window's σ ≤ β_σ (or χ²) and the window moved;
+- ``residual`` / ``consistency``: every parameter known: Σ r² over the window ≤ n·tol².
+  A consistency test checks a fitted contact against its own subtask's estimate so far.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+from propid.core.ident.acceptance import (
+    ExcitationWindow,
+    Thresholds,
+    accept_fit,
+    accept_residual,
+    accept_single,
+    thresholds,
+)
+from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.inputs import Pose
+from propid.core.ident.records import TestRecord
+from propid.core.ident.window_ls import WindowedLS, WindowFit
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import MODELS, ContactModel
+from propid.core.model.task import SubtaskSpec
+
+#: The window's spread² (m²), read only when a test needs it (core/ident/history.py).
+Spread = Callable[[], float]
+
+
+class ContactTest:
+    """The window test of one contact.
+
+    Parameters
+    ----------
+    contact
+        The contact tested.
+    fitted
+        Fit its regression (its parameters unknown) rather than test its residual.
+    known
+        Property values substituted (SI); a residual test needs all of the contact's.
+    config
+        Window length and thresholds.
+    spread
+        The window's spread², for tests that require the window to move.
+    """
+
+    def __init__(
+        self,
+        contact: Contact,
+        fitted: bool,
+        known: dict[str, float],
+        config: SegmenterConfig,
+        spread: Spread,
+    ) -> None:
+        m: ContactModel = MODELS[contact]
+        self.model = m
+        self.contact = contact.value
+        self.window = config.window
+        self.spread = spread
+        self.fit: WindowFit | None = None
+        self.cond = math.nan
+        self.ok = False
+        #: A pause is constant in any single unknown: the window must also move.
+        self.moving = False
+        self.ss = math.nan
+        self.exc: ExcitationWindow | None = None
+        self.wls: WindowedLS | None = None
+        self.res: Callable[..., float] | None = None
+        if fitted:
+            self.kind = m.kind
+            self.q = tuple(known[k] for k in m.needs)
+            self.row = m.row_at(self.q)  # type: ignore[misc]  # (φ..., τ), q bound
+            self.wls = WindowedLS(m.n_params, config.window)
+            if m.n_params >= 2:
+                self.exc = ExcitationWindow(m.n_params, config.window)
+            self.thr: Thresholds = thresholds(config, m.n_params, m.has_intercept)
+        else:
+            self.kind = "residual"
+            self.q = tuple(known[k] for k in m.residual_needs)
+            self.res = m.residual_at(self.q)  # type: ignore[misc]  # r², q bound
+            self.ring = [0.0] * config.window  # r² of the window's samples
+            self.ss = 0.0
+            self.head = 0
+            self.n = 0
+            self.thr = thresholds(config, 0, False)
+
+    def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
+        """Feed one sample; True when this contact's window passes (False while filling)."""
+        if self.res is not None:
+            self.ok = ok = self._residual_step(self.res(x, y, c, s, th))
+            return ok
+        row = self.row(x, y, c, s, th)
+        exc = self.exc
+        if exc is not None:
+            exc.push(row, self.window)  # reads the row's first p entries (φ)
+        assert self.wls is not None
+        fit = self.fit = self.wls.update_row(row)
+        if fit is None:
+            self.cond = math.nan
+            self.ok = False
+            return False
+        if exc is None:
+            self.cond = 1.0
+            ok = accept_single(fit.sigma, fit.ss_res, self.spread, self.thr)
+        else:
+            self.cond = math.nan
+            ok = accept_fit(fit.r2, fit.ss_res, self.thr)
+            if ok:  # the excitation bound only when the fit passes (it costs a 4×4 det)
+                self.cond = exc.bound()
+                ok = self.cond <= self.thr.max_cond
+        self.ok = ok
+        return ok
+
+    def _residual_step(self, r2: float) -> bool:
+        """Slide the window's Σ r² by one sample (re-summed once per window: no drift)."""
+        w, h = self.window, self.head
+        if self.n < w:
+            self.n += 1
+            ss = self.ss + r2
+        else:
+            ss = self.ss + (r2 - self.ring[h])
+        self.ring[h] = r2
+        h += 1
+        if h == w:
+            h = 0
+            ss = math.fsum(self.ring)
+        self.head = h
+        self.ss = ss
+        ok = self.n == w and accept_residual(ss, self.thr)
+        if ok and self.moving:
+            ok = self.spread() >= self.thr.min_spread2
+        return ok
+
+    def replay(self, pts: Sequence[Pose]) -> bool:
+        """Feed buffered samples, oldest first: the same state and answer as ``update`` on
+        each in turn; samples that cannot complete the window are only stored (``update``
+        would return False for them)."""
+        head, last = pts[:-1], pts[-1]
+        if head and self.res is None:
+            rows = [self.row(x, y, c, s, th) for x, y, c, s, th, _ in head]
+            if self.exc is not None:
+                for row in rows:
+                    self.exc.push(row, self.window)
+            assert self.wls is not None
+            self.wls.prefill(rows)
+        elif head and self.n + len(head) < self.window:  # filling: no wrap, no test
+            for x, y, c, s, th, _ in head:
+                r2 = self.res(x, y, c, s, th)  # type: ignore[misc]
+                self.ss = self.ss + r2
+                self.ring[self.head] = r2
+                self.head += 1
+            self.n += len(head)
+        else:
+            for x, y, c, s, th, _ in head:
+                self.update(x, y, c, s, th)
+        return self.update(last[0], last[1], last[2], last[3], last[4])
+
+    def record(self, role: str, subtask: int) -> TestRecord:
+        """This test's state, for the segmenter's per-sample report."""
+        return TestRecord(
+            role, subtask, self.contact, self.kind, self.fit, self.ss, self.cond, self.ok,
+            self.model, self.q,
+        )  # fmt: skip
+
+
+class Hypothesis:
+    """All contact tests of one subtask.
+
+    With ``consistency`` (the subtask's own estimates so far), each fitted contact whose
+    estimate is known is also tested by its residual against that estimate; its window fit
+    is then advisory — fed only when ``details`` is on (for the report), never deciding.
+
+    Parameters
+    ----------
+    spec
+        The subtask.
+    known
+        Property values substituted into its tests (SI).
+    config, spread
+        As :class:`ContactTest`.
+    consistency
+        The subtask's own estimates so far, or None.
+    details
+        Keep the advisory fits fed.
+    reuse
+        Tests to keep, with their windows (the same substituted values).
+    """
+
+    def __init__(
+        self,
+        spec: SubtaskSpec,
+        known: dict[str, float],
+        config: SegmenterConfig,
+        spread: Spread,
+        consistency: dict[str, float] | None = None,
+        details: bool = True,
+        reuse: list[ContactTest] | None = None,
+    ) -> None:
+        self.spec = spec
+        self.known = dict(known)
+        if reuse is not None:
+            self.tests = list(reuse)
+        else:
+            self.tests = [
+                ContactTest(c, c in spec.fitted, known, config, spread) for c in spec.contacts
+            ]
+        #: Fitted contacts tested against their own estimate (their fits are advisory).
+        self._gated: set[str] = set()
+        if consistency is not None:
+            for c in spec.fitted:
+                if all(k in consistency for k in MODELS[c].residual_needs):
+                    t = ContactTest(c, False, consistency, config, spread)
+                    t.kind = "consistency"
+                    t.moving = MODELS[c].kind == "single"
+                    self.tests.append(t)
+                    self._gated.add(c.value)
+        self._details = details
+        self.index()
+        self.accepted = False
+        #: Committed samples when this hypothesis was built (it is rebuilt as they double).
+        self.ready_n = 0
+
+    def index(self) -> None:
+        """Sort the tests into those that decide acceptance and the advisory fits."""
+        self.gates = [t for t in self.tests if t.res is not None or t.contact not in self._gated]
+        self.advisory = [t for t in self.tests if t not in self.gates] if self._details else []
+
+    def update(self, x: float, y: float, c: float, s: float, th: float) -> bool:
+        """Feed one sample to every test; True when every deciding test passes."""
+        ok = True
+        for t in self.gates:
+            if not t.update(x, y, c, s, th):
+                ok = False
+        for t in self.advisory:
+            t.update(x, y, c, s, th)
+        self.accepted = ok
+        return ok
+
+    def replay(self, pts: Sequence[Pose]) -> bool:
+        """``update`` on each buffered sample in turn, test by test (the tests are
+        independent, and the spread they may read is the current window's throughout)."""
+        ok = True
+        for t in self.gates:
+            if not t.replay(pts):
+                ok = False
+        for t in self.advisory:
+            t.replay(pts)
+        self.accepted = ok
+        return ok
+
+    def records(self, role: str) -> list[TestRecord]:
+        return [t.record(role, self.spec.index) for t in self.tests]

@@ -1,0 +1,102 @@
+"""The segmenter's estimators: one accumulator per (subtask, fitted contact, attempt).
+
+Each attempt at a subtask gets its own accumulators (core/ident/estimator.py). At each
+subtask exit its attempts are pooled: those statistically consistent with the latest
+*excited* attempt are merged, inconsistent ones dropped and counted — two attempts are never
+averaged blindly. The store gives the property values for substitution (paper §III-A step 6;
+fast, no uncertainty, cached until a commit or a pooling changes them) and the combined
+estimates with uncertainty.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from propid.core.ident.commit import Accumulators
+from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.estimator import (
+    Estimates,
+    LSAccumulator,
+    combine,
+    combined_values,
+    pool,
+)
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import MODELS
+from propid.core.model.task import SubtaskSpec, TaskDecomposition
+
+
+class EstimateStore:
+    """Accumulators of every subtask, attempt and cycle since reset."""
+
+    def __init__(self, task: TaskDecomposition, config: SegmenterConfig) -> None:
+        self.task = task
+        self.config = config
+        self.accumulators: dict[tuple[int, Contact], list[LSAccumulator]] = {}
+        self._memo: dict[Any, Any] = {}  # combined_values' per-accumulator memo
+        self._known: tuple[tuple[int, int], dict[str, float]] | None = None
+        #: Attempts dropped by pooling as inconsistent.
+        self.dropped = 0
+
+    def open_attempt(self, spec: SubtaskSpec, known: dict[str, float]) -> Accumulators:
+        """New accumulators for an attempt at ``spec``, at the substituted values ``known``."""
+        out = []
+        for cc in spec.fitted:
+            m = MODELS[cc]
+            acc = LSAccumulator(m.n_params, tuple(known[q] for q in m.needs))
+            self.accumulators.setdefault((spec.index, cc), []).append(acc)
+            out.append((m, acc))
+        return out
+
+    def earlier_samples(self, spec: SubtaskSpec) -> int:
+        """Samples committed to ``spec`` by earlier attempts (the fewest over its contacts)."""
+        return min(
+            (sum(a.n for a in self.accumulators[(spec.index, cc)][:-1]) for cc in spec.fitted),
+            default=0,
+        )
+
+    def invalidate(self) -> None:
+        """Samples were committed: the values for substitution must be recomputed."""
+        self._known = None
+
+    def known(self, key: tuple[int, int], upto: int) -> dict[str, float]:
+        """Property values of subtasks 1 … ``upto`` for substitution, cached under ``key``
+        (the current subtask and attempt) until :meth:`invalidate`."""
+        if self._known is None or self._known[0] != key:
+            cfg = self.config
+            values = combined_values(
+                self.task, self.accumulators, self._memo, cfg.attempt_max_cond, upto=upto
+            )
+            self._known = (key, values)
+        return self._known[1]
+
+    def pool_attempts(self, spec: SubtaskSpec, known: Callable[[], dict[str, float]]) -> None:
+        """At a subtask exit: pool its attempts' accumulators into one (module docstring),
+        so the history stays O(1). ``known`` gives the substituted values (called only if
+        some contact has several attempts)."""
+        cfg = self.config
+        values: dict[str, float] | None = None
+        for cc in spec.fitted:
+            key = (spec.index, cc)
+            accs = self.accumulators.get(key, [])
+            if len(accs) < 2:
+                continue
+            if values is None:
+                values = known()
+            m = MODELS[cc]
+            if any(k not in values for k in m.needs):
+                continue
+            q = tuple(values[k] for k in m.needs)
+            pooled, _used, dropped = pool(accs, q, cfg.consistency_prob, cfg.attempt_max_cond)
+            self.dropped += dropped
+            if pooled is not None:
+                self.accumulators[key] = [pooled]
+                self.invalidate()
+
+    def estimates(self) -> Estimates:
+        """The combined estimates (SI) with std over every accepted sample."""
+        cfg = self.config
+        est = combine(self.task, self.accumulators, cfg.consistency_prob, cfg.attempt_max_cond)
+        est.dropped_attempts += self.dropped
+        return est
