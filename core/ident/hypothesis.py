@@ -24,6 +24,7 @@ from propid.core.ident.acceptance import (
     thresholds,
 )
 from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.history import SampleHistory
 from propid.core.ident.inputs import Pose
 from propid.core.ident.records import TestRecord
 from propid.core.ident.window_ls import WindowedLS, WindowFit
@@ -258,3 +259,101 @@ class Hypothesis:
 
     def records(self, role: str) -> list[TestRecord]:
         return [t.record(role, self.spec.index) for t in self.tests]
+
+
+class HypothesisBuilder:
+    """Builds hypotheses and feeds them the buffered window, so a new hypothesis decides
+    at once as if it had been fed every sample.
+
+    Parameters
+    ----------
+    config
+        Window length and thresholds.
+    history
+        The held samples (the window replayed, the spread read).
+    details
+        Feed advisory fits of the current subtask (for the report).
+    """
+
+    def __init__(self, config: SegmenterConfig, history: SampleHistory, details: bool) -> None:
+        self.config = config
+        self.history = history
+        self.details = details
+        self._needs: dict[int, tuple[str, ...]] = {}
+
+    def can_build(self, spec: SubtaskSpec, known: dict[str, float]) -> bool:
+        """Every property the subtask's hypothesis substitutes is known."""
+        needs = self._needs.get(spec.index)
+        if needs is None:
+            union: set[str] = set()
+            for cc in spec.contacts:
+                m = MODELS[cc]
+                union |= set(m.needs if cc in spec.fitted else m.residual_needs)
+            needs = self._needs[spec.index] = tuple(sorted(union))
+        return all(k in known for k in needs)
+
+    def entered(
+        self, spec: SubtaskSpec, known: dict[str, float], retrying: bool, on_run: int
+    ) -> Hypothesis:
+        """The hypothesis of a subtask just entered. On a retry within one task the earlier
+        attempt's estimates constrain the windows from the start (consistency test); a new
+        cycle may be a new geometry."""
+        hyp = Hypothesis(
+            spec,
+            known,
+            self.config,
+            self.history.spread2,
+            consistency=known if retrying else None,
+            details=self.details,
+        )
+        pts = self.history.window()
+        hyp.accepted = (hyp.replay(pts) if pts else False) and on_run >= self.config.window
+        return hyp
+
+    def with_consistency(
+        self, current: Hypothesis, known: dict[str, float], committed: int, on_run: int
+    ) -> Hypothesis:
+        """The current hypothesis with consistency tests against its own estimate so far
+        (windows that fit the contact's model only by other parameters — another
+        constraint's smooth motion — are then refused). Only the new tests are replayed."""
+        keep = [t for t in current.tests if t.kind != "consistency"]
+        hyp = Hypothesis(
+            current.spec,
+            current.known,
+            self.config,
+            self.history.spread2,
+            consistency=known,
+            details=self.details,
+            reuse=keep,
+        )
+        hyp.ready_n = committed
+        return self._replayed(hyp, [t for t in hyp.tests if t.kind == "consistency"], on_run)
+
+    def following(
+        self,
+        spec: SubtaskSpec,
+        known: dict[str, float],
+        old: Hypothesis | None,
+        ready_n: int,
+        on_run: int,
+    ) -> Hypothesis:
+        """The next subtask's hypothesis; tests of ``old`` (the previous one for ``spec``,
+        fed every sample since, or None) whose substituted values did not change keep their
+        windows."""
+        hyp = Hypothesis(spec, known, self.config, self.history.spread2)
+        hyp.ready_n = ready_n
+        fresh = hyp.tests
+        if old is not None and old.spec is spec:
+            for i, (nt, ot) in enumerate(zip(hyp.tests, old.tests, strict=True)):
+                if nt.kind == ot.kind and nt.q == ot.q:
+                    hyp.tests[i] = ot
+            hyp.index()
+            fresh = [t for t in hyp.tests if t not in old.tests]
+        return self._replayed(hyp, fresh, on_run)
+
+    def _replayed(self, hyp: Hypothesis, fresh: list[ContactTest], on_run: int) -> Hypothesis:
+        pts = self.history.window()
+        for t in fresh:
+            t.replay(pts)
+        hyp.accepted = all(t.ok for t in hyp.gates) and on_run >= self.config.window
+        return hyp

@@ -62,14 +62,9 @@ def identify(
             if st.events:
                 events.extend(st.events)
             states.append(st)
-    else:
-        # Segmenter.step without its call frame: the same decisions as update(), without
-        # building each state; this sample's events are then in seg._events.
-        process = seg._process
+    else:  # the same decisions as update(), without building each state
         for sample in samples:
-            process(sample)
+            events.extend(seg.step(sample))
             n += 1
-            if seg._events:
-                events.extend(seg._events)
     est = seg.estimates()
     return IdentifyResult(est.to_dict(), seg.intervals(), events, n, seg.bad_counts, est, states)

@@ -23,12 +23,14 @@ from propid.core.ident.commit import CommitQueue
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.estimator import Estimates
 from propid.core.ident.history import SampleHistory
-from propid.core.ident.hypothesis import ContactTest, Hypothesis
+from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.inputs import InputCheck, Pose
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
 from propid.core.ident.store import EstimateStore
-from propid.core.model.regressors import MODELS, clearance
-from propid.core.model.task import SubtaskSpec, TaskDecomposition, load_task
+from propid.core.ident.timeline import Timeline
+from propid.core.ident.transition import NextSubtask
+from propid.core.model.regressors import clearance
+from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.sample import Sample
 
 __all__ = ["Event", "Interval", "Segmenter", "SegmenterState"]
@@ -71,7 +73,6 @@ class Segmenter:
             and set(sp.contacts) <= set(self._subs[i + 1].contacts)
             for i, sp in enumerate(self._subs)
         ]
-        self._needs: dict[int, tuple[str, ...]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -87,22 +88,21 @@ class Segmenter:
         self._locator = BoundaryLocator(cfg, self._history, depth)
         self._queue = CommitQueue(self._history)
         self._store = EstimateStore(self.task, cfg)
+        build = HypothesisBuilder(cfg, self._history, self.details)
+        self._build = build
+        self._next = NextSubtask(build, self._queue, cfg.min_accepted)
         self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
         self._index = 0  # the current subtask, 0-based
         self._attempt = 1
         self._retrying = False  # an attempt after a lift-off (not a new cycle)
         self._current: Hypothesis | None = None
-        self._next: Hypothesis | None = None
-        self._next_stale = False  # the next hypothesis was not fed: rebuild before use
-        self._next_fail_n = 0  # committed count at which the next could not be built
         self._earlier_n = 0  # samples earlier attempts committed to the current subtask
         self._start_k = 0  # index of the current subtask's first sample
         self._on_run = 0  # consecutive samples with the force gate on
         self._off_run = 0  # … and off
         self._est: Estimates | None = None
-        self._intervals: list[Interval] = []
-        self._events: list[Event] = []
+        self._timeline = Timeline(self._subs)
         self._seq = 0
 
     # -- public --------------------------------------------------------------------------
@@ -115,7 +115,7 @@ class Segmenter:
 
     def intervals(self) -> list[Interval]:
         """Subtask runs so far (the current one with end_ns None)."""
-        return list(self._intervals)
+        return list(self._timeline.intervals)
 
     @property
     def subtask(self) -> int:
@@ -140,20 +140,18 @@ class Segmenter:
         """``update`` without building the state: the same decisions; this sample's events
         (:attr:`bad_counts` has the bad-input counts)."""
         self._process(sample)
-        return self._events
+        return self._timeline.events
 
     # -- per sample ----------------------------------------------------------------------
 
     def _process(self, sample: Sample) -> bool | str:
         """One sample: whether the estimates changed, or why it was skipped."""
-        self._events = []
+        self._timeline.events = []
         admitted = self._input.admit(sample)
         if isinstance(admitted, str):
             return admitted
         pose, fy = admitted
-        if not self._intervals:
-            first = self._subs[0]
-            self._intervals.append(Interval(first.index, first.name, pose[5], None, self._attempt))
+        self._timeline.new_sample(pose[5], self._attempt)
         self._history.push(pose, fy)
         if self._gate.update(fy):
             self._on_run += 1
@@ -190,51 +188,28 @@ class Segmenter:
                 changed = True
                 n = queue.committed
                 if queue.accumulators and n >= self.config.min_accepted and n >= 2 * hc.ready_n:
-                    self._rebuild_current()
+                    self._current = self._build.with_consistency(hc, self._known(), n, self._on_run)
         return self._step_next(pose) or changed
 
     def _step_next(self, pose: Pose) -> bool:
-        """Test the next subtask; True when it is entered. It matters only once the current
-        estimate is ready, and only when its window cannot overlap the last accepted current
-        window (or when the next subtask only adds contacts): otherwise it is not fed, and
-        rebuilt from the buffered window when it matters again."""
-        if not self._ready():
+        """Test the next subtask (core/ident/transition.py); True when it is entered."""
+        nxt = self._next
+        if not nxt.ready(self._earlier_n):
             return False
         k, w = self._history.latest, self._w
         if not (self._adds[self._index] or k - w + 1 > self._queue.last_accepted):
-            self._next_stale = True
+            nxt.stale = True
             return False
-        hn = self._next
-        refresh = self._needs_refresh()
-        if hn is None or self._next_stale or refresh:
-            self._build_next(reuse=hn is not None and not refresh)
-            self._next_stale = False
-            hn = self._next
-            ok = hn is not None and hn.accepted
-        else:
-            ok = hn.update(*pose[:5]) and self._on_run >= w
-        if ok and hn is not None:
+        following = self._index + 1
+        spec = self._subs[following] if following < len(self._subs) else None
+        if spec is not None and not spec.has_contact:
+            spec = None
+        if nxt.test(spec, self._known, pose, self._on_run):
+            assert nxt.hyp is not None
             start = max(k - w + 1, self._queue.entry_k + 1)
-            self._enter(hn.spec.index - 1, start, pose[5], "accepted")
+            self._enter(nxt.hyp.spec.index - 1, start, pose[5], "accepted")
             return True
         return False
-
-    def _ready(self) -> bool:
-        """The current subtask has enough committed samples (this attempt and earlier ones
-        together) to substitute its estimates."""
-        if not self._queue.accumulators:
-            return True
-        n = self._earlier_n + self._queue.committed
-        return n >= self.config.min_accepted and n >= 2 * self._next_fail_n
-
-    def _needs_refresh(self) -> bool:
-        """The committed count doubled since the next hypothesis was built."""
-        hn = self._next
-        return (
-            hn is not None
-            and bool(self._queue.accumulators)
-            and self._queue.committed >= 2 * max(hn.ready_n, 1)
-        )
 
     def _commit(self, upto: int) -> None:
         self._queue.commit(upto)
@@ -252,83 +227,16 @@ class Segmenter:
         upto = self._subs[self._index].index + 1
         return self._store.known((self._index, self._attempt), upto)
 
-    def _needs_known(self, spec: SubtaskSpec, known: dict[str, float]) -> bool:
-        """Every property the subtask's hypothesis substitutes is known."""
-        needs = self._needs.get(spec.index)
-        if needs is None:
-            union: set[str] = set()
-            for cc in spec.contacts:
-                m = MODELS[cc]
-                union |= set(m.needs if cc in spec.fitted else m.residual_needs)
-            needs = self._needs[spec.index] = tuple(sorted(union))
-        return all(k in known for k in needs)
-
-    def _build_next(self, reuse: bool = False) -> None:
-        """(Re)build the next hypothesis from the buffered window; ``reuse`` keeps the
-        substituted values of the stale one (refreshed only as the committed count doubles);
-        tests whose substituted values did not change keep their windows."""
-        nxt = self._index + 1
-        if nxt >= len(self._subs) or not self._subs[nxt].has_contact:
-            self._next = None
-            return
-        spec, old = self._subs[nxt], self._next
-        known = old.known if reuse and old is not None else self._known()
-        if not self._needs_known(spec, known):
-            self._next = None
-            self._next_fail_n = max(
-                1, min((a.n for _, a in self._queue.accumulators), default=10**9)
-            )
-            return
-        hyp = Hypothesis(spec, known, self.config, self._history.spread2)
-        hyp.ready_n = old.ready_n if reuse and old is not None else self._queue.committed
-        fresh = hyp.tests
-        if old is not None and not self._next_stale and old.spec is spec:
-            for i, (nt, ot) in enumerate(zip(hyp.tests, old.tests, strict=True)):
-                if nt.kind == ot.kind and nt.q == ot.q:
-                    hyp.tests[i] = ot
-            hyp.index()
-            fresh = [t for t in hyp.tests if t not in old.tests]
-        self._next = self._replayed(hyp, fresh)
-
-    def _rebuild_current(self) -> None:
-        """The current hypothesis with a consistency test against its own committed
-        estimate, rebuilt whenever the committed count doubles: windows that fit the
-        contact's model only by other parameters (another constraint's smooth motion) are
-        no longer accepted. Only the new tests need the buffered window."""
-        hc = self._current
-        assert hc is not None
-        keep = [t for t in hc.tests if t.kind != "consistency"]
-        hyp = Hypothesis(
-            hc.spec,
-            hc.known,
-            self.config,
-            self._history.spread2,
-            consistency=self._known(),
-            details=self.details,
-            reuse=keep,
-        )
-        hyp.ready_n = self._queue.committed
-        self._current = self._replayed(hyp, [t for t in hyp.tests if t.kind == "consistency"])
-
-    def _replayed(self, hyp: Hypothesis, fresh: list[ContactTest]) -> Hypothesis:
-        """``hyp`` after its ``fresh`` tests were fed the buffered window."""
-        pts = self._history.window()
-        for t in fresh:
-            t.replay(pts)
-        hyp.accepted = all(t.ok for t in hyp.gates) and self._on_run >= self._w
-        return hyp
-
     # -- transitions ---------------------------------------------------------------------
 
     def _emit(self, kind: str, idx: int, stamp: int, detected: int, reason: str = "") -> None:
-        name = self._subs[idx].name
-        self._events.append(Event(kind, idx + 1, name, stamp, detected, self._attempt, reason))
+        self._timeline.emit(kind, idx, stamp, detected, self._attempt, reason)
 
     def _located_contact(self, start_k: int) -> int:
         """Boundary of an accepted transition: only the contacts the new subtask adds mark
         where it begins (one that carries over says nothing, and its residual level may
         drift through both)."""
-        hn = self._next
+        hn = self._next.hyp
         tests = None
         if hn is not None:
             old = {c.value for c in self._subs[self._index].contacts}
@@ -367,9 +275,7 @@ class Segmenter:
         if self._queue.accumulators:
             self._store.pool_attempts(self._subs[self._index], self._known)
         self._emit("exit", self._index, boundary, detected, reason)
-        if self._intervals:
-            self._intervals[-1].end_ns = boundary
-            self._intervals[-1].data_end_ns = self._history.stamp(data_k)
+        self._timeline.close(boundary, self._history.stamp(data_k))
 
     def _begin(self, new: int, start_k: int, detected: int, reason: str) -> None:
         """Enter subtask ``new`` at sample ``start_k``: its interval, accumulators and
@@ -378,30 +284,17 @@ class Segmenter:
         self._index = new
         spec = self._subs[new]
         self._emit("enter", new, boundary, detected, reason)
-        self._intervals.append(Interval(spec.index, spec.name, boundary, None, self._attempt))
-        self._next = None
-        self._next_stale = False
-        self._next_fail_n = 0
+        self._timeline.open(new, boundary, self._attempt)
+        self._next.clear()
         entry_k = start_k + (self._guard if reason == "accepted" else 0)
         if not spec.has_contact:
             self._queue.begin([], entry_k)
             self._current = None
             return
         known = self._known()
-        # On a retry within one task the earlier attempt's estimates constrain the windows
-        # from the start (consistency test); a new cycle may be a new geometry.
-        hyp = Hypothesis(
-            spec,
-            known,
-            self.config,
-            self._history.spread2,
-            consistency=known if self._retrying else None,
-            details=self.details,
-        )
+        hyp = self._build.entered(spec, known, self._retrying, self._on_run)
         self._queue.begin(self._store.open_attempt(spec, known), entry_k)
         self._earlier_n = self._store.earlier_samples(spec)
-        pts = self._history.window()
-        hyp.accepted = (hyp.replay(pts) if pts else False) and self._on_run >= self._w
         self._current = hyp
         if hyp.accepted:
             self._queue.mark(self._history.latest - self._w + 1, self._history.latest)
@@ -432,7 +325,7 @@ class Segmenter:
         subs = self._subs
         while nxt < len(subs) and subs[nxt].has_contact and not subs[nxt].estimates:
             nxt += 1
-        if nxt < len(subs) and not subs[nxt].has_contact and self._ready():
+        if nxt < len(subs) and not subs[nxt].has_contact and self._next.ready(self._earlier_n):
             self._enter(nxt, self._located_force(start, on=False), stamp, "force_gate")
             return True
         h = clearance(x, y, c, s, self._known())
@@ -443,7 +336,7 @@ class Segmenter:
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
         self._retrying = True
-        self._intervals[-1].attempt = self._attempt
+        self._timeline.set_attempt(self._attempt)
         return True
 
     # -- reporting -----------------------------------------------------------------------
@@ -458,11 +351,11 @@ class Segmenter:
     def _state(self, stamp: int, changed: bool) -> SegmenterState:
         spec = self._subs[self._index]
         tests: list[TestRecord] = []
-        hc, hn = self._current, self._next
+        hc, hn = self._current, self._next.hyp
         if self.details:
             if hc is not None:
                 tests.extend(hc.records("current"))
-            if hn is not None and not self._next_stale:
+            if hn is not None and not self._next.stale:
                 tests.extend(hn.records("next"))
         self._seq += 1
         inp = self._input
@@ -475,7 +368,7 @@ class Segmenter:
             self._gate.value,
             hc.accepted if hc is not None else False,
             tuple(tests),
-            self._events,
+            self._timeline.events,
             changed,
             inp.counts,
             inp.total,
