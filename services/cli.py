@@ -10,8 +10,10 @@ Common flags (every subcommand): ``--config FILE`` (else $PROPID_CONFIG), ``--se
 section.key=value`` (repeatable), ``--rig``, ``--mode peer|client``, ``--connect EP``,
 ``--listen EP`` (repeatable or comma-separated), ``--port``, ``--log-level``,
 ``--print-config`` (print the effective config as JSON and exit).
-Exit codes: the entry point's, 2 for a config error, 1 when the Zenoh session cannot be
-opened (e.g. no router in client mode), 130 on a second Ctrl-C.
+Exit codes: the entry point's, 2 for a config error (also ``--set common.password``: secrets
+never come from the command line) or a router that refuses this host's credentials or
+certificate (services/netcheck.py names which), 1 when the Zenoh session cannot be opened
+otherwise (e.g. no router reachable in client mode), 130 on a second Ctrl-C.
 """
 
 from __future__ import annotations
@@ -307,6 +309,19 @@ register(
 )
 register(
     Command(
+        name="router",
+        help="the lab's Zenoh router (mutual TLS, user/password, access control; deploy/)",
+        section="router",
+        config_cls="propid.services.router:Config",
+        main="propid.services.router:main",
+        session=False,
+        flags=(
+            Flag(("--router-config",), "router.config", {"help": "Zenoh JSON5 router file"}),
+        ),
+    )
+)
+register(
+    Command(
         name="demo",
         help="one simulated trial end to end through the real processes; estimates vs truth",
         section="demo",
@@ -444,7 +459,18 @@ def overrides_from_args(cmd: Command, args: argparse.Namespace) -> dict[str, Any
     return out
 
 
+#: Keys never taken from the command line (``ps`` shows it to every user of the host).
+SECRET_KEYS = ("common.password",)
+
+
 def load_command_config(cmd: Command, args: argparse.Namespace) -> Any:
+    for item in args.set:
+        if item.partition("=")[0].strip() in SECRET_KEYS:
+            raise ConfigError(
+                item.partition("=")[0].strip(),
+                "the config file or $PROPID_COMMON_PASSWORD, never the command line",
+                "--set",
+            )
     return cfgmod.load(
         _resolve(cmd.config_cls),
         cmd.section,
@@ -486,8 +512,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             session = open_session(common)
         except zenoh.ZError as e:
-            print(f"propid {cmd.name}: error: cannot open the Zenoh session: {e}", file=sys.stderr)
-            return 1
+            from .netcheck import explain_open_failure
+
+            rc, why = explain_open_failure(common, e)
+            print(f"propid {cmd.name}: error: cannot open the Zenoh session: {why}", file=sys.stderr)
+            return rc
         with session:
             return int(entry(config, session))
     except KeyboardInterrupt:

@@ -81,6 +81,12 @@ class CommonConfig:
     not calibrated (no compensation). They live here, beside the rig name, because they
     describe the rig: the recorder stores them in every archive's metadata, so ``propid
     identify`` of an archive compensates exactly as the live segmenter did.
+
+    Lab network credentials (deploy/README.md): ``user``/``password`` for the router's
+    user/password authentication (the password from the config file or
+    ``PROPID_COMMON_PASSWORD``, never the command line; shown as ``***``), and ``tls_ca``,
+    ``tls_cert``, ``tls_key`` (PEM files) for TLS links (mutual TLS: the certificate is this
+    host's, signed by the lab CA; checked at start, services/tls.py).
     """
 
     rig: str = "rig1"
@@ -93,8 +99,14 @@ class CommonConfig:
     log_level: str = "INFO"
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
+    user: str = ""
+    password: str = field(default="", repr=False)
+    tls_ca: str = ""
+    tls_cert: str = ""
+    tls_key: str = ""
 
     def __post_init__(self) -> None:
+        self._check_credentials()
         if not _RIG_RE.match(self.rig):
             raise ConfigError("common.rig", "letters, digits, '_' or '-' (a key chunk)", self.rig)
         if self.mode not in ("peer", "client"):
@@ -121,6 +133,42 @@ class CommonConfig:
             raise ConfigError(
                 "common.zenoh_config", "an existing Zenoh JSON5 file", self.zenoh_config
             )
+
+    def _check_credentials(self) -> None:
+        """User/password and TLS files (deploy/README.md): both or neither of user and
+        password; the three TLS files together, the certificate valid and signed by the CA."""
+        if bool(self.user) != bool(self.password):
+            missing = "common.password" if self.user else "common.user"
+            raise ConfigError(missing, "set together with the other (user and password)", "")
+        if self.password:
+            self.password = Secret(self.password)
+        tls = {"common.tls_ca": self.tls_ca, "common.tls_cert": self.tls_cert}
+        tls["common.tls_key"] = self.tls_key
+        if any(tls.values()) and not all(tls.values()):
+            unset = [k for k, v in tls.items() if not v]
+            raise ConfigError(unset[0], "set with the other TLS files (ca, cert, key)", "")
+        if all(tls.values()):
+            from .tls import check_certificate
+
+            keys = ("common.tls_cert", "common.tls_key", "common.tls_ca")
+            check_certificate(self.tls_cert, self.tls_key, self.tls_ca, keys=keys)
+        uses_tls = any(ep.startswith(("tls/", "quic/")) for ep in self.connect + self.listen)
+        if uses_tls and not self.tls_ca:
+            raise ConfigError("common.tls_ca", "the lab CA file for tls/ endpoints", "")
+
+
+class Secret(str):
+    """A password: a str for Zenoh, shown as ``***`` by repr and in copies, so
+    ``dataclasses.asdict`` (``--print-config``, archive metadata) never holds it."""
+
+    def __repr__(self) -> str:
+        return "'***'"
+
+    def __deepcopy__(self, _memo: object) -> str:
+        return "***"
+
+    def __copy__(self) -> str:
+        return "***"
 
 
 @dataclass
@@ -228,6 +276,7 @@ SECTIONS: dict[str, type | str | None] = {
     "status": "propid.services.status:Config",
     "up": "propid.services.up:Config",
     "demo": "propid.services.demo:Config",
+    "router": "propid.services.router:Config",
 }
 
 

@@ -105,6 +105,25 @@ def zenoh_settings(common: CommonConfig) -> dict[str, Any]:
         # a client needs its router: wait up to 10 s at open, then fail with a clear error
         s["connect/timeout_ms"] = 10_000
         s["connect/exit_on_failure"] = True
+    s.update(credential_settings(common))
+    return s
+
+
+def credential_settings(common: CommonConfig) -> dict[str, Any]:
+    """The authentication entries for ``common``: user/password and the TLS files (this
+    host's certificate both to connect and, in peer mode, to listen; mutual TLS)."""
+    s: dict[str, Any] = {}
+    if common.user:
+        s["transport/auth/usrpwd/user"] = common.user
+        s["transport/auth/usrpwd/password"] = str.__str__(common.password)
+    if common.tls_ca:
+        tls = "transport/link/tls/"
+        s[tls + "root_ca_certificate"] = common.tls_ca
+        s[tls + "connect_certificate"] = common.tls_cert
+        s[tls + "connect_private_key"] = common.tls_key
+        s[tls + "listen_certificate"] = common.tls_cert
+        s[tls + "listen_private_key"] = common.tls_key
+        s[tls + "enable_mtls"] = True
     return s
 
 
@@ -114,7 +133,7 @@ def zenoh_config(common: CommonConfig) -> zenoh.Config:
     settings = zenoh_settings(common)
     if common.zenoh_config:
         # the file decides everything the user did not set explicitly
-        explicit = {"mode"}
+        explicit = {"mode", *credential_settings(common)}
         if common.connect:
             explicit |= {k for k in settings if k.startswith("connect/")}
         if common.listen:
