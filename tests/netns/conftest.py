@@ -61,6 +61,7 @@ class Proc:
         self.name = name
         self.log = log
         self._f = log.open("w")
+        self.stopped = False
         self.p = subprocess.Popen(argv, stdout=self._f, stderr=subprocess.STDOUT, env=env)
 
     @property
@@ -68,6 +69,7 @@ class Proc:
         return self.p.pid
 
     def stop(self, timeout: float = 15.0) -> int:
+        self.stopped = True
         if self.p.poll() is None:
             self.p.send_signal(signal.SIGTERM)
             try:
@@ -79,7 +81,8 @@ class Proc:
         return int(self.p.returncode)
 
     def output(self) -> str:
-        self._f.flush()
+        if not self._f.closed:
+            self._f.flush()
         return self.log.read_text(errors="replace")
 
     def summary(self) -> dict[str, Any]:
@@ -230,7 +233,7 @@ class Lab:
         last: dict[str, Any] = {}
         for _ in range(1000):
             for p in self.procs:
-                if p.name != "controller" and p.p.poll() is not None and p.name != "-":
+                if p.name != "controller" and not p.stopped and p.p.poll() is not None:
                     raise AssertionError(f"{p.name} exited ({p.p.returncode}):\n{p.output()}")
             last = self.status()
             if last and pred(last):

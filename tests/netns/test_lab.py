@@ -179,10 +179,13 @@ def test_partition_of_the_ws_host_for_5_s(lab: Any) -> None:
     )
     samples1, gaps1, pid1 = _segmenter(lab)
     lab.link("ws", up=False)
+    cut = time.monotonic()
     try:
-        threading.Event().wait(5.0)  # the fault itself: 5 s without the ws link
+        during = lab.status()  # the viewer hears no segmenter health while ws is cut off
+        threading.Event().wait(max(0.0, 5.0 - (time.monotonic() - cut)))  # the 5 s fault
     finally:
         lab.link("ws", up=True)
+    assert during and "segmenter" not in during.get("health", {}), during
     lab.wait_status(
         lambda s: lab.counts(s, "segmenter").get("samples", 0) > samples1 + 10 * SAMPLE_HZ,
         120,
