@@ -315,9 +315,7 @@ register(
         config_cls="propid.services.router:Config",
         main="propid.services.router:main",
         session=False,
-        flags=(
-            Flag(("--router-config",), "router.config", {"help": "Zenoh JSON5 router file"}),
-        ),
+        flags=(Flag(("--router-config",), "router.config", {"help": "Zenoh JSON5 router file"}),),
     )
 )
 register(
@@ -515,7 +513,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .netcheck import explain_open_failure
 
             rc, why = explain_open_failure(common, e)
-            print(f"propid {cmd.name}: error: cannot open the Zenoh session: {why}", file=sys.stderr)
+            print(
+                f"propid {cmd.name}: error: cannot open the Zenoh session: {why}", file=sys.stderr
+            )
             return rc
         with session:
             return int(entry(config, session))

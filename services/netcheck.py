@@ -15,6 +15,7 @@ config names) and returns an exit code and a one-line reason:
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import ssl
 
@@ -41,10 +42,8 @@ def _tls_probe(common: CommonConfig, host: str, sock: socket.socket) -> str | No
     try:
         with ctx.wrap_socket(sock, server_hostname=host) as tls:
             tls.settimeout(0.5)
-            try:
+            with contextlib.suppress(TimeoutError):
                 tls.recv(1)  # TLS 1.3: a refused client certificate arrives as an alert
-            except (TimeoutError, socket.timeout):
-                pass
     except ssl.SSLCertVerificationError as e:
         return f"the router's certificate is not accepted ({e.verify_message})"
     except ssl.SSLError as e:

@@ -48,7 +48,9 @@ class Config:
     def __post_init__(self) -> None:
         _check_endpoints("router.listen", self.listen)
         if not (math.isfinite(self.health_period_s) and self.health_period_s > 0):
-            raise ConfigError("router.health_period_s", "a positive number (s)", self.health_period_s)
+            raise ConfigError(
+                "router.health_period_s", "a positive number (s)", self.health_period_s
+            )
 
 
 register_section("router", Config)
@@ -60,7 +62,9 @@ def router_zenoh_config(config: Config) -> zenoh.Config:
     try:
         conf = zenoh.Config.from_file(config.config)
     except zenoh.ZError as e:
-        raise ConfigError("router.config", f"a valid Zenoh JSON5 config ({e})", config.config)
+        raise ConfigError(
+            "router.config", f"a valid Zenoh JSON5 config ({e})", config.config
+        ) from None
     if config.listen:
         conf.insert_json5("listen/endpoints", json.dumps(config.listen))
     return conf
@@ -101,7 +105,9 @@ def main(config: Config, stop: threading.Event | None = None) -> int:
     restore = install_stop_signals(stop)
     with session:
         counts = _Counts(session)
-        health = Health(session, config.common.rig, PROCESS, counts.snapshot, config.health_period_s)
+        health = Health(
+            session, config.common.rig, PROCESS, counts.snapshot, config.health_period_s
+        )
         try:
             health.start()
             _log.info("router %s up (%s)", session.info.zid(), config.config)

@@ -62,9 +62,11 @@ def check_certificate(
         _handshake(client, server)
     except ssl.SSLCertVerificationError as e:
         reason = _REASONS.get(e.verify_code, e.verify_message)
-        raise ConfigError(k_cert, f"a certificate valid now and signed by {ca}: {reason}", cert)
+        raise ConfigError(
+            k_cert, f"a certificate valid now and signed by {ca}: {reason}", cert
+        ) from None
     except ssl.SSLError as e:
-        raise ConfigError(k_cert, f"a certificate usable for TLS ({e.reason or e})", cert)
+        raise ConfigError(k_cert, f"a certificate usable for TLS ({e.reason or e})", cert) from None
 
 
 def _handshake(client_ctx: ssl.SSLContext, server_ctx: ssl.SSLContext) -> None:

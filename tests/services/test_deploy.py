@@ -51,7 +51,9 @@ def etc(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (etc / "router-users.txt").write_text("viewer:pw-viewer\n")
     text = (DEPLOY / "router.json5").read_text().replace("/etc/propid", str(etc))
     (etc / "router.json5").write_text(text)
-    (etc / "lab.toml").write_text((DEPLOY / "router.toml").read_text().replace("/etc/propid", str(etc)))
+    (etc / "lab.toml").write_text(
+        (DEPLOY / "router.toml").read_text().replace("/etc/propid", str(etc))
+    )
     return etc
 
 
@@ -181,7 +183,9 @@ def test_wrong_password_is_refused_with_the_cause(router: dict[str, Any], etc: P
     assert r.returncode == 2 and "refused user 'viewer'" in _last_line(r), r.stderr[-2000:]
 
 
-def test_foreign_or_expired_client_certificate_is_refused(router: dict[str, Any], etc: Path) -> None:
+def test_foreign_or_expired_client_certificate_is_refused(
+    router: dict[str, Any], etc: Path
+) -> None:
     for cert, cause in (("foreign/viewer", "foreign"), ("tls/expired", "has expired")):
         p = _viewer_toml(etc, router["port"], router["rig"], cert=cert)
         r = _cli("status", "--config", str(p), env={"PROPID_COMMON_PASSWORD": "pw-viewer"})
