@@ -27,7 +27,9 @@ from typing import Any
 
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.history import SampleHistory
+from propid.core.ident.hypothesis import Hypothesis
 from propid.core.ident.inputs import Pose
+from propid.core.model.properties import Contact
 
 __all__ = ["BoundaryLocator", "force_start", "residual_check", "walk_back"]
 
@@ -149,16 +151,22 @@ class BoundaryLocator:
         """Index of the oldest sample a boundary may be located at."""
         return self.history.oldest(self.depth)
 
-    def contact(self, start_k: int, first_k: int, tests: Sequence[Any] | None) -> int:
+    def contact(
+        self, start_k: int, first_k: int, hyp: Hypothesis | None, carried: Sequence[Contact]
+    ) -> int:
         """Boundary of an accepted (contact → contact) transition decided at window start
-        ``start_k``: the earliest sample ≥ ``first_k`` from which ``tests`` (the contacts the
-        new subtask adds, after their window passed) explain every held sample; ``start_k``
-        when location is off or impossible."""
+        ``start_k``: the earliest sample ≥ ``first_k`` from which the new subtask's
+        hypothesis ``hyp`` (after its window passed) explains every held sample; ``start_k``
+        when location is off or impossible. Only the contacts it adds to the ``carried``
+        ones mark where it begins: one that carries over says nothing about the boundary,
+        and its residual level may drift through both subtasks."""
         base = self.base()
         start_k = max(start_k, base)
         cfg = self.config
-        if cfg.locate_sigma <= 0.0 or tests is None:
+        if cfg.locate_sigma <= 0.0 or hyp is None:
             return start_k
+        old = {c.value for c in carried}
+        tests = [t for t in hyp.gates if t.contact not in old] or hyp.gates
         hist = self.history
         held = hist.poses(base)
         ok = residual_check(tests, held, cfg.locate_sigma, cfg.locate_floor, hist.window_size // 2)

@@ -25,10 +25,22 @@ Accumulators = Sequence[tuple[ContactModel, LSAccumulator]]
 
 
 class CommitQueue:
-    """Marked samples waiting to be committed to the current subtask's accumulators."""
+    """Marked samples waiting to be committed to the current subtask's accumulators.
 
-    def __init__(self, history: SampleHistory) -> None:
+    Parameters
+    ----------
+    history
+        The held samples (marked samples are read from it).
+    lag
+        Samples a marked sample waits before it is committed (``commit_lag``).
+    guard
+        Samples left out of both subtasks at a boundary (``boundary_guard``).
+    """
+
+    def __init__(self, history: SampleHistory, lag: int, guard: int) -> None:
         self._history = history
+        self.lag = lag
+        self.guard = guard
         self.begin([], 0)
 
     def begin(self, accumulators: Accumulators, entry_k: int) -> None:
@@ -60,17 +72,21 @@ class CommitQueue:
             self._pending.append((j, self._history.pose(j)))
         self.last_marked = k
 
-    def trim_run_end(self, guard: int) -> None:
+    def trim_run_end(self) -> None:
         """The windows just stopped passing: drop the newest ``guard`` samples of the last
         accepted window from the queue (module docstring)."""
-        lo = self.last_accepted - guard + 1
+        lo = self.last_accepted - self.guard + 1
         pend = self._pending
         while pend and pend[-1][0] >= lo:
             pend.pop()
 
-    def due(self, upto: int) -> bool:
-        """Some queued sample has index ≤ ``upto``."""
-        return bool(self._pending) and self._pending[0][0] <= upto
+    def commit_due(self, k: int) -> bool:
+        """Commit the samples at least ``lag`` older than sample ``k``; whether any were."""
+        upto = k - self.lag
+        if not (self._pending and self._pending[0][0] <= upto):
+            return False
+        self.commit(upto)
+        return True
 
     @property
     def waiting(self) -> bool:
@@ -85,7 +101,8 @@ class CommitQueue:
             for row, acc in self._rows:
                 acc.add_row(row(x, y, c, s, th))  # [φ | τ, ∂τ/∂q] at the entry's q0
 
-    def flush(self, boundary_k: int) -> None:
-        """At a subtask exit: commit queued samples before ``boundary_k``, drop the rest."""
-        self.commit(boundary_k - 1)
+    def flush(self, data_k: int) -> None:
+        """At a subtask exit: commit queued samples before ``data_k`` less the guard, drop
+        the rest."""
+        self.commit(data_k - self.guard - 1)
         self._pending.clear()

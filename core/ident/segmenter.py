@@ -17,11 +17,11 @@ retries, cycles) and why each rule is there.
 
 from __future__ import annotations
 
-from propid.core.ident.acceptance import ForceGate
 from propid.core.ident.boundary import BoundaryLocator
 from propid.core.ident.commit import CommitQueue
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.estimator import Estimates
+from propid.core.ident.gate import ContactGate
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.inputs import InputCheck, Pose
@@ -65,14 +65,8 @@ class Segmenter:
         self.task = task if task is not None else load_task(None)
         self.config = config if config is not None else SegmenterConfig()
         self._subs = self.task.subtasks
-        # The next subtask only adds contacts to this one: its data also fit this hypothesis,
-        # so the transition need not wait for this one's windows to fail.
-        self._adds = [
-            i + 1 < len(self._subs)
-            and bool(sp.contacts)
-            and set(sp.contacts) <= set(self._subs[i + 1].contacts)
-            for i, sp in enumerate(self._subs)
-        ]
+        # the next subtask's data also fit this one's: a transition need not wait for a fail
+        self._adds = [self.task.only_adds_contacts(i) for i in range(len(self._subs))]
         self.reset()
 
     def reset(self) -> None:
@@ -82,25 +76,22 @@ class Segmenter:
         self._input = InputCheck(
             _inverse(cfg.arm_stiffness_n_per_m), _inverse(cfg.arm_stiffness_nm_per_rad)
         )
-        self._gate = ForceGate(cfg.force_cutoff_hz, cfg.sample_period_s, cfg.force_threshold)
+        self._gate = ContactGate(cfg)
         depth = cfg.locate_history if cfg.locate_history is not None else 4 * w
         self._history = SampleHistory(w, depth, cfg.spread_lever)
         self._locator = BoundaryLocator(cfg, self._history, depth)
-        self._queue = CommitQueue(self._history)
+        lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
+        guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
+        self._queue = CommitQueue(self._history, lag, guard)
         self._store = EstimateStore(self.task, cfg)
-        build = HypothesisBuilder(cfg, self._history, self.details)
-        self._build = build
-        self._next = NextSubtask(build, self._queue, cfg.min_accepted)
-        self._lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
-        self._guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
+        self._build = HypothesisBuilder(cfg, self._history, self.details)
+        self._next = NextSubtask(self._build, self._queue, cfg.min_accepted)
         self._index = 0  # the current subtask, 0-based
         self._attempt = 1
         self._retrying = False  # an attempt after a lift-off (not a new cycle)
         self._current: Hypothesis | None = None
         self._earlier_n = 0  # samples earlier attempts committed to the current subtask
         self._start_k = 0  # index of the current subtask's first sample
-        self._on_run = 0  # consecutive samples with the force gate on
-        self._off_run = 0  # … and off
         self._est: Estimates | None = None
         self._timeline = Timeline(self._subs)
         self._seq = 0
@@ -131,14 +122,14 @@ class Segmenter:
         """Process one 50 Hz sample; never raises on data (bad samples are skipped and
         counted, the state says why)."""
         out = self._process(sample)
+        stamp = self._input.last_stamp
         if isinstance(out, str):
-            return self._skipped(out)
-        assert self._input.last_stamp is not None
-        return self._state(self._input.last_stamp, out)
+            return self._state(stamp if stamp is not None else 0, False, out)
+        assert stamp is not None
+        return self._state(stamp, out)
 
     def step(self, sample: Sample) -> list[Event]:
-        """``update`` without building the state: the same decisions; this sample's events
-        (:attr:`bad_counts` has the bad-input counts)."""
+        """``update`` without building the state (the same decisions): this sample's events."""
         self._process(sample)
         return self._timeline.events
 
@@ -153,17 +144,12 @@ class Segmenter:
         pose, fy = admitted
         self._timeline.new_sample(pose[5], self._attempt)
         self._history.push(pose, fy)
-        if self._gate.update(fy):
-            self._on_run += 1
-            self._off_run = 0
-        else:
-            self._on_run = 0
-            self._off_run += 1
+        self._gate.update(fy)
         if not self._subs[self._index].has_contact:
-            changed = self._on_run > 0
+            changed = self._gate.on_run > 0
             if changed:
                 self._leave_free(pose[5])
-        elif self._off_run >= self.config.liftoff_samples and self._lift_off(pose):
+        elif self._gate.off_run >= self.config.liftoff_samples and self._lift_off(pose):
             changed = True
         else:
             changed = self._contact_step(pose)
@@ -177,18 +163,20 @@ class Segmenter:
         changed = False
         hc, queue = self._current, self._queue
         if hc is not None:
-            ok = hc.update(*pose[:5]) and self._on_run >= w
+            ok = hc.update(*pose[:5]) and self._gate.on_run >= w
             hc.accepted = ok
             if ok:
                 queue.accept(k)
             elif queue.last_accepted == k - 1 and queue.waiting:
-                queue.trim_run_end(self._guard)
-            if queue.due(k - self._lag):
-                self._commit(k - self._lag)
+                queue.trim_run_end()
+            if queue.commit_due(k):
+                self._invalidate()
                 changed = True
                 n = queue.committed
                 if queue.accumulators and n >= self.config.min_accepted and n >= 2 * hc.ready_n:
-                    self._current = self._build.with_consistency(hc, self._known(), n, self._on_run)
+                    self._current = self._build.with_consistency(
+                        hc, self._known(), n, self._gate.on_run
+                    )
         return self._step_next(pose) or changed
 
     def _step_next(self, pose: Pose) -> bool:
@@ -202,18 +190,17 @@ class Segmenter:
             return False
         following = self._index + 1
         spec = self._subs[following] if following < len(self._subs) else None
-        if spec is not None and not spec.has_contact:
-            spec = None
-        if nxt.test(spec, self._known, pose, self._on_run):
+        if nxt.test(
+            spec if spec is not None and spec.has_contact else None,
+            self._known,
+            pose,
+            self._gate.on_run,
+        ):
             assert nxt.hyp is not None
             start = max(k - w + 1, self._queue.entry_k + 1)
             self._enter(nxt.hyp.spec.index - 1, start, pose[5], "accepted")
             return True
         return False
-
-    def _commit(self, upto: int) -> None:
-        self._queue.commit(upto)
-        self._invalidate()
 
     def _invalidate(self) -> None:
         self._est = None
@@ -232,22 +219,6 @@ class Segmenter:
     def _emit(self, kind: str, idx: int, stamp: int, detected: int, reason: str = "") -> None:
         self._timeline.emit(kind, idx, stamp, detected, self._attempt, reason)
 
-    def _located_contact(self, start_k: int) -> int:
-        """Boundary of an accepted transition: only the contacts the new subtask adds mark
-        where it begins (one that carries over says nothing, and its residual level may
-        drift through both)."""
-        hn = self._next.hyp
-        tests = None
-        if hn is not None:
-            old = {c.value for c in self._subs[self._index].contacts}
-            tests = [t for t in hn.gates if t.contact not in old] or hn.gates
-        first = max(self._start_k + 1, self._queue.entry_k + 1)
-        return self._locator.contact(start_k, first, tests)
-
-    def _located_force(self, start_k: int, on: bool) -> int:
-        """Boundary of a force-gated transition."""
-        return self._locator.force(start_k, self._start_k + 1, on)
-
     def _enter(self, new: int, start_k: int, detected: int, reason: str) -> None:
         """Leave the current subtask at sample ``start_k`` (an ``accepted`` transition is
         located first) and enter ``new`` there."""
@@ -258,7 +229,9 @@ class Segmenter:
         data_k = -1
         if reason == "accepted":
             data_k = max(start_k, self._history.latest - self._w + 1, 0)
-            start_k = self._located_contact(start_k)
+            first = max(self._start_k + 1, self._queue.entry_k + 1)
+            carried = self._subs[self._index].contacts
+            start_k = self._locator.contact(start_k, first, self._next.hyp, carried)
         start_k = max(start_k, base, 0)
         if data_k < 0:
             data_k = start_k
@@ -270,7 +243,7 @@ class Segmenter:
         its attempts, end its interval at the boundary ``start_k``."""
         boundary = self._history.stamp(start_k)
         self._start_k = start_k
-        self._queue.flush(data_k - self._guard)
+        self._queue.flush(data_k)
         self._invalidate()
         if self._queue.accumulators:
             self._store.pool_attempts(self._subs[self._index], self._known)
@@ -286,13 +259,13 @@ class Segmenter:
         self._emit("enter", new, boundary, detected, reason)
         self._timeline.open(new, boundary, self._attempt)
         self._next.clear()
-        entry_k = start_k + (self._guard if reason == "accepted" else 0)
+        entry_k = start_k + (self._queue.guard if reason == "accepted" else 0)
         if not spec.has_contact:
             self._queue.begin([], entry_k)
             self._current = None
             return
         known = self._known()
-        hyp = self._build.entered(spec, known, self._retrying, self._on_run)
+        hyp = self._build.entered(spec, known, self._retrying, self._gate.on_run)
         self._queue.begin(self._store.open_attempt(spec, known), entry_k)
         self._earlier_n = self._store.earlier_samples(spec)
         self._current = hyp
@@ -303,13 +276,11 @@ class Segmenter:
     def _leave_free(self, stamp: int) -> None:
         """Contact began in a contact-free subtask: the next contact subtask starts (after
         release: a new cycle at the first one)."""
-        nxt = self._index + 1
-        while nxt < len(self._subs) and not self._subs[nxt].has_contact:
-            nxt += 1
-        start = self._located_force(self._history.latest, on=True)
-        if nxt >= len(self._subs):
+        nxt = self.task.next_contact_subtask(self._index)
+        start = self._locator.force(self._history.latest, self._start_k + 1, on=True)
+        if nxt is None:
             self._attempt += 1
-            nxt = next(i for i, sp in enumerate(self._subs) if sp.has_contact)
+            nxt = self.task.first_contact_subtask()
             self._emit("cycle", self._index, stamp, stamp, "contact after release")
             self._retrying = False
         self._enter(nxt, start, stamp, "force_gate")
@@ -320,18 +291,17 @@ class Segmenter:
         otherwise a retry — but only once the peg is clear of the table (the force can drop
         for a while as the peg tips into the hole). False: not a lift-off (yet)."""
         x, y, c, s, _, stamp = pose
-        start = self._history.latest - self._off_run + 1
-        nxt = self._index + 1
-        subs = self._subs
-        while nxt < len(subs) and subs[nxt].has_contact and not subs[nxt].estimates:
-            nxt += 1
-        if nxt < len(subs) and not subs[nxt].has_contact and self._next.ready(self._earlier_n):
-            self._enter(nxt, self._located_force(start, on=False), stamp, "force_gate")
+        start = self._history.latest - self._gate.off_run + 1
+        nxt = self.task.release_after(self._index)
+        if nxt is not None and self._next.ready(self._earlier_n):
+            self._enter(
+                nxt, self._locator.force(start, self._start_k + 1, False), stamp, "force_gate"
+            )
             return True
         h = clearance(x, y, c, s, self._known())
         if h is not None and h < self.config.liftoff_clearance:
             return False
-        start = self._located_force(start, on=False)
+        start = self._locator.force(start, self._start_k + 1, on=False)
         self._emit("retry", self._index, self._history.stamp(start), stamp, "lift_off")
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
@@ -341,14 +311,7 @@ class Segmenter:
 
     # -- reporting -----------------------------------------------------------------------
 
-    def _skipped(self, reason: str) -> SegmenterState:
-        stamp = self._input.last_stamp
-        st = self._state(stamp if stamp is not None else 0, False)
-        st.skipped = True
-        st.skip_reason = reason
-        return st
-
-    def _state(self, stamp: int, changed: bool) -> SegmenterState:
+    def _state(self, stamp: int, changed: bool, skipped: str | None = None) -> SegmenterState:
         spec = self._subs[self._index]
         tests: list[TestRecord] = []
         hc, hn = self._current, self._next.hyp
@@ -364,8 +327,8 @@ class Segmenter:
             spec.index,
             spec.name,
             self._attempt,
-            self._on_run > 0,
-            self._gate.value,
+            self._gate.on_run > 0,
+            self._gate.force,
             hc.accepted if hc is not None else False,
             tuple(tests),
             self._timeline.events,
@@ -373,5 +336,7 @@ class Segmenter:
             inp.counts,
             inp.total,
             inp.last_reason,
-            seq=self._seq,
+            skipped is not None,
+            skipped,
+            self._seq,
         )

@@ -66,6 +66,35 @@ class TaskDecomposition:
     def names(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.subtasks)
 
+    def only_adds_contacts(self, i: int) -> bool:
+        """Subtask ``i + 1`` (0-based) keeps every contact of subtask ``i`` and adds some, as
+        2-contact insertion does to 1-contact insertion: its data also fit subtask ``i``."""
+        subs = self.subtasks
+        return (
+            i + 1 < len(subs)
+            and bool(subs[i].contacts)
+            and set(subs[i].contacts) <= set(subs[i + 1].contacts)
+        )
+
+    def next_contact_subtask(self, i: int) -> int | None:
+        """The first subtask with contacts after ``i`` (0-based), None if there is none."""
+        return next(
+            (j for j in range(i + 1, len(self.subtasks)) if self.subtasks[j].has_contact), None
+        )
+
+    def first_contact_subtask(self) -> int:
+        """The first subtask with contacts (0-based): where a new cycle starts."""
+        return next(i for i, sp in enumerate(self.subtasks) if sp.has_contact)
+
+    def release_after(self, i: int) -> int | None:
+        """The contact-free subtask that ends subtask ``i``'s run when nothing is left to
+        estimate before it (contact subtasks without estimates skipped), or None."""
+        subs = self.subtasks
+        j = i + 1
+        while j < len(subs) and subs[j].has_contact and not subs[j].estimates:
+            j += 1
+        return j if j < len(subs) and not subs[j].has_contact else None
+
 
 def _schema() -> dict[str, Any]:
     text = resources.files("propid.schemas").joinpath("task.schema.json").read_text()
