@@ -31,7 +31,7 @@ from segmenter import _stream  # noqa: E402  (bench/segmenter.py)
 from propid.core.ident.config import SegmenterConfig, TestMode  # noqa: E402
 from propid.core.ident.identify import identify  # noqa: E402
 from propid.core.ident.refine import RefineConfig  # noqa: E402
-from propid.core.ident.refiner import Refiner
+from propid.core.ident.refiner import Refiner  # noqa: E402
 from propid.core.ident.segmenter import Segmenter  # noqa: E402
 from propid.core.sim.trial import TrialConfig, run_trial  # noqa: E402
 from propid.core.sim.world import sim_arm_compliance  # noqa: E402

@@ -1,7 +1,9 @@
-"""Offline identification: the live segmenter run over an iterable of samples.
+"""Offline identification: the live segmenter (and joint refinement) over a stream.
 
-``identify(samples, task=None, config=None, keep_states=False) -> IdentifyResult`` — replay and
-reports use exactly the code the live service runs (core/segmenter.py).
+``identify(samples, task=None, config=None, keep_states=False, refine=None)`` — replay and
+reports use exactly the code the live service runs: ``Segmenter.update``/``step``
+(core/ident/segmenter.py) and, with ``refine``, the stepped ``Refiner``
+(core/ident/refiner.py) fed each sample's state.
 """
 
 from __future__ import annotations
@@ -12,14 +14,18 @@ from typing import Any
 
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.estimator import Estimates
+from propid.core.ident.refine import RefineConfig, RefineResult
+from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Event, Interval, Segmenter, SegmenterState
 from propid.core.model.task import TaskDecomposition
+from propid.core.stream.sample import Sample
 
 
 @dataclass
 class IdentifyResult:
     """Estimates ``{KEY: {"value", "std", ...}}`` (SI), subtask intervals, events, bad-input
-    counts, and the per-sample states when asked for."""
+    counts, the per-sample states when asked for, and the joint refinement when asked for
+    (``refined``; publish ``final_estimates(estimates, refined)``, core/ident/refine.py)."""
 
     estimates: dict[str, dict[str, Any]]
     intervals: list[Interval]
@@ -28,6 +34,7 @@ class IdentifyResult:
     bad_counts: dict[str, int]
     final: Estimates
     states: list[SegmenterState] | None = field(default=None, repr=False)
+    refined: RefineResult | None = None
 
     def interval_of(self, subtask: int) -> list[tuple[int, int | None]]:
         """(start_ns, end_ns) runs of one subtask (1-based)."""
@@ -44,32 +51,44 @@ class IdentifyResult:
 
 
 def identify(
-    samples: Iterable[Any],
+    samples: Iterable[Sample],
     task: TaskDecomposition | None = None,
     config: SegmenterConfig | None = None,
     keep_states: bool = False,
+    refine: RefineConfig | None = None,
 ) -> IdentifyResult:
-    """Segment a whole stream and estimate the properties (paper §III-A, offline)."""
+    """Segment a whole stream and estimate the properties (paper §III-A, offline).
+
+    Parameters
+    ----------
+    samples : the 50 Hz samples, in order.
+    task, config : the segmenter's (None: the packaged task, defaults).
+    keep_states : keep every sample's ``SegmenterState`` (with the hypothesis records).
+    refine : run the joint refinement over the accepted samples (``refined``); the
+        recorder takes the segmenter's window and boundary guard.
+    """
     seg = Segmenter(task, config, details=keep_states)
-    events: list[Event] = []
+    rec = None
+    if refine is not None:
+        rec = Refiner(seg.task, refine, seg.config.window, seg.config.boundary_guard)
     states: list[SegmenterState] | None = [] if keep_states else None
+    per_state = keep_states or rec is not None
+    events: list[Event] = []
     n = 0
-    if states is not None:
-        update = seg.update
-        for sample in samples:
-            st = update(sample)
-            n += 1
-            if st.events:
-                events.extend(st.events)
-            states.append(st)
-    else:
-        # Segmenter.step without its call frame: the same decisions as update(), without
-        # building each state; this sample's events are then in seg._events.
-        process = seg._process
-        for sample in samples:
-            process(sample)
-            n += 1
-            if seg._events:
-                events.extend(seg._events)
+    for sample in samples:
+        n += 1
+        if per_state:
+            st = seg.update(sample)
+            new = st.events
+            if states is not None:
+                states.append(st)
+            if rec is not None:
+                rec.update(sample, st)
+        else:
+            new = seg.step(sample)  # the same decisions as update(), no state built
+        if new:
+            events.extend(new)
     est = seg.estimates()
-    return IdentifyResult(est.to_dict(), seg.intervals(), events, n, seg.bad_counts, est, states)
+    intervals = seg.intervals()
+    refined = rec.result(intervals) if rec is not None else None
+    return IdentifyResult(est.to_dict(), intervals, events, n, seg.bad_counts, est, states, refined)

@@ -25,10 +25,8 @@ locked onto the wrong mode and dragged the table parameters). Covariance = (Jᵀ
 weighted problem, plus ``std_floor`` in quadrature. Hole width
 W_h = (ρ − α − Mβ)/√(1+M²) with first-order propagation.
 
-Accepted samples are taken from ``identify(..., keep_states=True)``: a state with
-``accepted`` marks its whole window (the last ``window`` good samples) for its subtask and
-attempt, clipped to the subtask's interval less ``boundary_guard`` samples at each end, as
-the segmenter commits them (core/segmenter.py docstring, point 4).
+The accepted samples are chosen by core/ident/accepted.py (the one selector), over kept
+states here (:func:`refine`) or by the stepped recorder (core/ident/refiner.py).
 """
 
 from __future__ import annotations
@@ -36,15 +34,40 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from propid.core.errors import ConfigError
+from propid.core.ident.accepted import (
+    N_VALUES,
+    accepted_indices,
+    contact_rows,
+    data_end,
+    select_accepted,
+    state_arrays,
+)
 from propid.core.model.properties import PROPERTY_KEYS, Contact
 from propid.core.model.regressors import hole_width, rho_j
 from propid.core.model.task import TaskDecomposition, load_task
+from propid.core.stream.sample import Sample
+
+if TYPE_CHECKING:
+    from propid.core.ident.identify import IdentifyResult
+
+__all__ = [
+    "PARAMS",
+    "RefineConfig",
+    "RefineResult",
+    "accepted_indices",
+    "data_end",
+    "final_estimates",
+    "lowest_corner_depth",
+    "refine",
+    "refine_data",
+    "task_contacts",
+]
 
 #: Parameter vector order (property keys).
 PARAMS: tuple[str, ...] = (
@@ -188,49 +211,6 @@ def _finite_entry(e: Mapping[str, Any]) -> bool:
         return math.isfinite(float(v)) and math.isfinite(float(s)) and float(s) >= 0.0  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return False
-
-
-# ----------------------------------------------------------------------- accepted samples
-
-
-def data_end(d: Mapping[str, Any]) -> int | None:
-    """Where an interval's own accepted samples end (``Interval.data_end_ns``, else its end;
-    intervals archived before boundary location have no ``data_end_ns``)."""
-    v = d.get("data_end_ns")
-    return d["end_ns"] if v is None else v
-
-
-def accepted_indices(
-    states: Sequence[Any], intervals: Sequence[Any], window: int, guard: int
-) -> dict[tuple[int, int], list[int]]:
-    """(subtask, attempt) → sorted indices (into ``states``) of the samples the segmenter
-    accepted there: every accepted state's window of ``window`` good samples, clipped to
-    its interval less ``guard`` good samples at each end (its end: :func:`data_end`)."""
-    good = [i for i, s in enumerate(states) if not getattr(s, "skipped", False)]
-    pos = {i: j for j, i in enumerate(good)}
-    stamps = [states[i].stamp_ns for i in good]
-    bounds: dict[tuple[int, int], list[tuple[int, int]]] = {}
-    for iv in intervals:
-        d = iv if isinstance(iv, Mapping) else iv.__dict__
-        lo = int(np.searchsorted(stamps, d["start_ns"], side="left")) + guard
-        end = data_end(d)
-        hi = int(np.searchsorted(stamps, end, side="left")) if end is not None else len(good)
-        bounds.setdefault((int(d["subtask"]), int(d["attempt"])), []).append((lo, hi - guard))
-    marks: dict[tuple[int, int], set[int]] = {}
-    for i in good:
-        st = states[i]
-        if not st.accepted:
-            continue
-        key = (int(st.subtask), int(st.attempt))
-        j = pos[i]
-        spans = bounds.get(key, [])
-        for lo, hi in spans:
-            if lo <= j < hi + guard:
-                a, b = max(j - window + 1, lo), min(j, hi - 1)
-                if b >= a:
-                    marks.setdefault(key, set()).update(range(a, b + 1))
-                break
-    return {k: sorted(good[j] for j in v) for k, v in marks.items()}
 
 
 # ----------------------------------------------------------------------- residuals
@@ -437,44 +417,31 @@ def _num_jac(fun: Any, x: np.ndarray) -> np.ndarray:
     return jac
 
 
-def contact_data(
-    samples: Sequence[Any],
-    states: Sequence[Any],
-    intervals: Sequence[Any],
-    task: TaskDecomposition | None = None,
-    window: int = 30,
-    guard: int | None = None,
-) -> dict[Contact, np.ndarray]:
-    """Rows [x, y, cos θ, sin θ, θ, fx, fy, τ] of the accepted samples per active contact."""
-    task = task if task is not None else load_task(None)
-    g = window // 2 if guard is None else guard
-    by_sub = {sp.index: sp for sp in task.subtasks}
-    rows: dict[Contact, list[tuple[float, ...]]] = {}
-    for (sub, _att), idx in accepted_indices(states, intervals, window, g).items():
-        spec = by_sub.get(sub)
-        if spec is None:
-            continue
-        for i in idx:
-            s = samples[i]
-            th = float(s.theta)
-            r = (float(s.x), float(s.y), math.cos(th), math.sin(th), th,
-                 float(s.fx), float(s.fy), float(s.torque))  # fmt: skip
-            for cc in spec.contacts:
-                rows.setdefault(cc, []).append(r)
-    return {c: np.array(v, float) for c, v in rows.items()}
-
-
 def refine(
-    samples: Sequence[Any],
-    result: Any,
+    samples: Sequence[Sample],
+    result: IdentifyResult,
     task: TaskDecomposition | None = None,
     config: RefineConfig | None = None,
 ) -> RefineResult:
-    """Refine an ``identify(samples, keep_states=True)`` result over the same samples."""
+    """Refine an ``identify(samples, keep_states=True)`` result over the same samples (the
+    samples core/ident/accepted.py selects, as the stepped Refiner does)."""
     cfg = config or RefineConfig()
-    if result.states is None or len(result.states) != len(samples):
+    states = result.states
+    if states is None or len(states) != len(samples):
         raise ConfigError("refine.result", "identify(..., keep_states=True) on these samples",
-                          None if result.states is None else len(result.states))  # fmt: skip
-    data = contact_data(samples, result.states, result.intervals, task, cfg.window,
-                        cfg.boundary_guard)  # fmt: skip
-    return refine_data(data, cfg)
+                          None if states is None else len(states))  # fmt: skip
+    task = task if task is not None else load_task(None)
+    guard = cfg.window // 2 if cfg.boundary_guard is None else cfg.boundary_guard
+    good, stamps, meta = state_arrays(states)
+    values = np.array(
+        [(float(s.x), float(s.y), float(s.theta), float(s.fx), float(s.fy), float(s.torque))
+         for s in (samples[i] for i in good)],
+        dtype=float,
+    ).reshape(-1, N_VALUES)  # fmt: skip
+    marks = select_accepted(stamps, meta, result.intervals, cfg.window, guard)
+    return refine_data(contact_rows(values, marks, task_contacts(task)), cfg)
+
+
+def task_contacts(task: TaskDecomposition) -> dict[int, tuple[Contact, ...]]:
+    """Subtask index → its active contacts."""
+    return {sp.index: tuple(sp.contacts) for sp in task.subtasks}

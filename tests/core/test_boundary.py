@@ -104,14 +104,16 @@ def test_old_subtask_data_end_at_the_decided_boundary() -> None:
 def test_refinement_reads_intervals_without_data_end() -> None:
     """Intervals archived before boundary location (no ``data_end_ns``) end at ``end_ns``."""
     from propid.core.ident.refine import accepted_indices, data_end
+    from propid.core.ident.segmenter import Interval
 
-    assert data_end({"end_ns": 5}) == 5
-    assert data_end({"end_ns": 5, "data_end_ns": None}) == 5
-    assert data_end({"end_ns": 5, "data_end_ns": 9}) == 9
+    assert data_end(Interval(1, "carry", 0, 5, 1)) == 5
+    assert data_end(Interval(1, "carry", 0, 5, 1, data_end_ns=None)) == 5
+    assert data_end(Interval(1, "carry", 0, 5, 1, data_end_ns=9)) == 9
     tr = kinematic_trial(KinematicConfig(seed=1, noise=True))
     res = identify(tr.samples, keep_states=True)
-    new = [iv.to_dict() for iv in res.intervals]
-    old = [{k: v for k, v in d.items() if k != "data_end_ns"} for d in new]
+    new = res.intervals
+    old = [Interval(**{k: v for k, v in iv.to_dict().items() if k != "data_end_ns"})
+           for iv in new]  # fmt: skip
     a = accepted_indices(res.states, new, 30, 15)
     b = accepted_indices(res.states, old, 30, 15)
     # without data_end the old subtasks lose the samples between the located and decided

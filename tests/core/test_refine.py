@@ -18,6 +18,7 @@ from propid.core.ident.refine import (
     refine,
     refine_data,
 )
+from propid.core.ident.segmenter import Interval
 from propid.core.model.properties import Contact, Geometry
 from propid.core.model.task import load_task
 from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
@@ -105,8 +106,8 @@ def test_accepted_indices_follow_windows_intervals_and_guard() -> None:
     st = [SimpleNamespace(stamp_ns=i, subtask=1 if i < 20 else 2, attempt=1,
                           accepted=(i == 30 or i == 45), skipped=(i == 27))
           for i in range(60)]  # fmt: skip
-    iv = [{"subtask": 1, "start_ns": 0, "end_ns": 20, "attempt": 1},
-          {"subtask": 2, "start_ns": 20, "end_ns": 50, "attempt": 1}]  # fmt: skip
+    iv = [Interval(subtask=1, name="a", start_ns=0, end_ns=20, attempt=1),
+          Interval(subtask=2, name="b", start_ns=20, end_ns=50, attempt=1)]  # fmt: skip
     got = accepted_indices(st, iv, window=10, guard=2)
     # window of 10 good samples ending at 30 (27 skipped) → 20..30 less 27, clipped at 22;
     # window ending at 45 → 36..45, clipped at the end guard (< 48)

@@ -70,12 +70,11 @@ def test_result_equals_batch_refine(which: str, compliance: bool, request) -> No
     _same(batch, ref)
 
 
-def test_live_segmenter_states_and_mapping_samples(kin_samples: list) -> None:
+def test_live_segmenter_states(kin_samples: list) -> None:
     seg = Segmenter()
     rec = Refiner()
     for s in kin_samples:
-        d = dataclasses.asdict(s)
-        rec.update(d, seg.update(d))
+        rec.update(s, seg.update(s))
     batch = refine(kin_samples, identify(kin_samples, keep_states=True))
     _same(batch, rec.result(seg.intervals()))
     assert rec.nbytes == len(kin_samples) * BYTES_PER_SAMPLE == len(kin_samples) * 68
