@@ -125,14 +125,16 @@ def _spans(
 
 def contact_rows(
     values: np.ndarray,
+    stamps: np.ndarray,
     marks: Sequence[tuple[int, int, np.ndarray]],
     contacts: Mapping[int, Sequence[Contact]],
 ) -> dict[Contact, np.ndarray]:
-    """Rows [x, y, cos θ, sin θ, θ, fx, fy, τ] per active contact.
+    """Rows [x, y, cos θ, sin θ, θ, fx, fy, τ, t] per active contact (t in s).
 
     Parameters
     ----------
     values : (n, 6) x, y, θ, fx, fy, τ of the good samples (SI).
+    stamps : (n,) their stamps (ns); t counts from each group's first sample.
     marks : :func:`select_accepted`'s groups.
     contacts : subtask index → its active contacts.
     """
@@ -145,7 +147,8 @@ def contact_rows(
         th = v[:, 2]
         c = np.fromiter(map(math.cos, th.tolist()), float, th.size)
         s = np.fromiter(map(math.sin, th.tolist()), float, th.size)
-        block = np.column_stack((v[:, 0], v[:, 1], c, s, th, v[:, 3], v[:, 4], v[:, 5]))
+        t = (stamps[idx] - stamps[idx[0]]) * 1e-9  # s from the group's first sample
+        block = np.column_stack((v[:, 0], v[:, 1], c, s, th, v[:, 3], v[:, 4], v[:, 5], t))
         for cc in active:
             parts.setdefault(cc, []).append(block)
     return {cc: np.concatenate(b) for cc, b in parts.items()}

@@ -32,9 +32,9 @@ states here (:func:`refine`) or by the stepped recorder (core/ident/refiner.py).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -48,6 +48,7 @@ from propid.core.ident.accepted import (
     select_accepted,
     state_arrays,
 )
+from propid.core.ident.friction import autocorr_inflation, table_friction
 from propid.core.model.properties import PROPERTY_KEYS, Contact
 from propid.core.model.regressors import hole_width, rho_j
 from propid.core.model.task import TaskDecomposition, load_task
@@ -68,6 +69,8 @@ __all__ = [
     "refine_data",
     "task_contacts",
 ]
+
+_rho_j = cast(Callable[..., np.ndarray], rho_j)  # elementwise over numpy rows
 
 #: Parameter vector order (property keys).
 PARAMS: tuple[str, ...] = (
@@ -92,40 +95,65 @@ _USES: dict[Contact, tuple[str, ...]] = {
 }
 
 
+#: Largest plausible arm compliance (m/N): a value above is surely in mm/N.
+MAX_COMPLIANCE = 1.0e-2
+#: Largest plausible angular compliance (rad/(N·m)).
+MAX_ANGULAR_COMPLIANCE = 10.0
+#: PHANToM-class priors (mean, std) of an uncalibrated arm: uniform on 0–0.5 mm/N, and on
+#: 0–0.125 rad/(N·m) (the simulated arm's angular-to-linear ratio, 250 rad·m⁻¹).
+COMPLIANCE_PRIOR = (0.25e-3, 0.5e-3 / math.sqrt(12.0))
+ANGULAR_COMPLIANCE_PRIOR = (0.0625, 0.125 / math.sqrt(12.0))
+
+
 @dataclass(frozen=True)
 class RefineConfig:
-    """``trim_sigma``: drop residuals beyond this many σ_c and refit (``passes`` fits in
-    all); ``min_samples``: a contact with fewer accepted samples is left out; ``autocorr``:
-    weight by the autocorrelation inflation f_c; ``std_floor`` (m; for the slope over a
-    50 mm lever) is added in quadrature to every std: the encoder count (30 µm/√12 ≈ 9 µm)
-    is a bias slow motion does not average out; ``window``/``boundary_guard``: the
-    segmenter's (samples); ``compliance`` (m/N) and ``angular_compliance`` (rad/(N·m)): arm
-    compliance compensation, the tip taken at X − c·fx, Y − c·fy, θ − c_θ·τ (the encoders
-    lag the tip by the contact force over the arm stiffness, and the controller output
-    balances the contact force); 0 = off (the default: a lab sets its arm's calibrated
-    values; core/sim/world.py ``sim_arm_compliance`` gives the simulated arm's);
-    ``max_samples``: the stepped recorder's bound (core/refiner.py; oldest dropped)."""
+    """The joint refinement's settings (SI).
 
-    # 3σ × 6 passes against 4σ × 3 on 30 simulated trials (seeds 0-29, compliance
-    # compensated): ±2σ coverage ≥ 0.96 (was 0.88-0.97), p95 |error| ≤ 0.24 mm (was ≤ 0.81)
+    Parameters
+    ----------
+    trim_sigma, passes : drop residuals beyond ``trim_sigma`` σ_c and refit, ``passes``
+        fits in all.
+    min_samples : a contact with fewer accepted samples is left out.
+    autocorr : weight each contact by its autocorrelation inflation f_c.
+    window, boundary_guard : the segmenter's (samples).
+    compliance : arm compliance c (m/N): the tip is at X − c·fx, Y − c·fy (the encoders lag
+        the tip by the contact force over the arm stiffness; the controller output balances
+        the contact force). None: unknown, estimated with ``compliance_prior``.
+    compliance_std : std (m/N) of a given ``compliance``; 0 holds it fixed (a calibrated
+        rig), > 0 makes it the prior of an estimated c.
+    compliance_prior : (mean, std) (m/N) of an unknown c.
+    angular_compliance, angular_compliance_std, angular_compliance_prior : the same for
+        c_θ (rad/(N·m)): the tip angle is θ − c_θ·τ.
+    std_floor : added in quadrature to every length std (m; the slope's over a 50 mm lever):
+        the encoder count is a bias slow motion does not average out.
+    max_samples : the stepped recorder's bound (core/ident/refiner.py; oldest dropped).
+    """
+
     trim_sigma: float = 3.0
     passes: int = 6
     min_samples: int = 10
     autocorr: bool = True
     window: int = 30
     boundary_guard: int | None = None
-    compliance: float = 0.0
-    angular_compliance: float = 0.0
+    compliance: float | None = None
+    compliance_std: float = 0.0
+    compliance_prior: tuple[float, float] = COMPLIANCE_PRIOR
+    angular_compliance: float | None = None
+    angular_compliance_std: float = 0.0
+    angular_compliance_prior: tuple[float, float] = ANGULAR_COMPLIANCE_PRIOR
     std_floor: float = 1.0e-5
-    max_samples: int = 360_000  # 2 h at 50 Hz (core/refiner.py Refiner; ≈ 68 B/sample)
+    max_samples: int = 360_000  # 2 h at 50 Hz (≈ 68 B/sample)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_samples, int) and self.max_samples >= 1):
             raise ConfigError("refine.max_samples", "an integer ≥ 1 (samples)", self.max_samples)
-        for key in ("compliance", "angular_compliance", "std_floor"):
-            v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"refine.{key}", "a finite number ≥ 0 (m/N, rad/(N·m))", v)
+        _check_compliance("compliance", "m/N", MAX_COMPLIANCE, self.compliance,
+                          self.compliance_std, self.compliance_prior)  # fmt: skip
+        _check_compliance("angular_compliance", "rad/(N·m)", MAX_ANGULAR_COMPLIANCE,
+                          self.angular_compliance, self.angular_compliance_std,
+                          self.angular_compliance_prior)  # fmt: skip
+        if not _nonneg(self.std_floor):
+            raise ConfigError("refine.std_floor", "a finite number ≥ 0 (m)", self.std_floor)
         if not (self.trim_sigma > 1.0 and math.isfinite(self.trim_sigma)):
             raise ConfigError("refine.trim_sigma", "a number > 1 (σ)", self.trim_sigma)
         if not (isinstance(self.passes, int) and self.passes >= 1):
@@ -141,6 +169,50 @@ class RefineConfig:
                 "refine.boundary_guard", "None or an integer ≥ 0", self.boundary_guard
             )
 
+    def compliance_terms(self) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
+        """(fixed values, priors (mean, std) of the estimated ones), keyed
+        ``arm_compliance`` / ``arm_angular_compliance``."""
+        fixed: dict[str, float] = {}
+        priors: dict[str, tuple[float, float]] = {}
+        for key, v, sd, prior in (
+            ("arm_compliance", self.compliance, self.compliance_std, self.compliance_prior),
+            ("arm_angular_compliance", self.angular_compliance, self.angular_compliance_std,
+             self.angular_compliance_prior),
+        ):  # fmt: skip
+            if v is None:
+                priors[key] = (float(prior[0]), float(prior[1]))
+            elif sd > 0.0:
+                priors[key] = (float(v), float(sd))
+            else:
+                fixed[key] = float(v)
+        return fixed, priors
+
+
+def _nonneg(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+
+
+def _check_compliance(
+    key: str, unit: str, limit: float, value: float | None, std: float, prior: object
+) -> None:
+    """ConfigError unless value (None or 0..limit), std (≥ 0) and prior ((mean, std > 0),
+    mean 0..limit) are plausible; a value over ``limit`` is in the wrong unit."""
+    hint = f"a finite number 0..{limit:g} ({unit}; a larger value is in the wrong unit)"
+    if value is not None and not (_nonneg(value) and value <= limit):
+        raise ConfigError(f"refine.{key}", hint, value)
+    if not (_nonneg(std) and std <= limit):
+        raise ConfigError(f"refine.{key}_std", hint, std)
+    ok = (
+        isinstance(prior, tuple)
+        and len(prior) == 2
+        and _nonneg(prior[0])
+        and prior[0] <= limit
+        and _nonneg(prior[1])
+        and 0.0 < prior[1] <= limit
+    )
+    if not ok:
+        raise ConfigError(f"refine.{key}_prior", f"(mean, std > 0), each ≤ {limit:g} {unit}", prior)
+
 
 @dataclass
 class RefineResult:
@@ -149,7 +221,8 @@ class RefineResult:
     ``inflation`` f_c per contact; ``cost`` the final weighted cost; ``ok`` False when
     there was nothing to refine (then estimates is empty), with the reason in ``message``;
     ``n_samples`` good samples the recorder held and ``dropped`` the oldest it dropped
-    (core/refiner.py; 0 from :func:`refine`)."""
+    (core/refiner.py; 0 from :func:`refine`); ``notes``: what the data could not tell
+    (e.g. a missing or constant force channel: the compliance from its prior only)."""
 
     estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
@@ -160,6 +233,7 @@ class RefineResult:
     message: str = ""
     n_samples: int = 0
     dropped: int = 0
+    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``{"estimates": {KEY: {"value", "std", "n"}}`` (SI) and the status
@@ -175,6 +249,7 @@ class RefineResult:
             "cost": self.cost if math.isfinite(self.cost) else None,
             "n_samples": self.n_samples,
             "dropped": self.dropped,
+            "notes": list(self.notes),
         }
 
 
@@ -227,7 +302,7 @@ def _residuals(contact: Contact, p: Mapping[str, float], d: np.ndarray) -> np.nd
     if contact is Contact.HOLE_CORNER_ON_PEG_SIDE:
         return x * c + y * s - 0.5 * w - (p["hole_corner_x"] * c + p["hole_corner_y"] * s)
     if contact is Contact.PEG_CORNER_ON_RIGHT_WALL:
-        return rho_j(x, y, c, s, w, length, m) - p["hole_right_wall"]
+        return _rho_j(x, y, c, s, w, length, m) - p["hole_right_wall"]
     if contact is Contact.PEG_SIDE_ON_RIGHT_WALL:
         hx = (p["hole_right_wall"] - m * b0) / (1.0 + m * m)
         hy = m * hx + b0
@@ -291,77 +366,92 @@ def _init(data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
     return p
 
 
-def _compensate(d: np.ndarray, cfg: RefineConfig) -> np.ndarray:
-    """Rows with the arm deflection removed (RefineConfig.compliance)."""
-    if (cfg.compliance == 0.0 and cfg.angular_compliance == 0.0) or d.shape[1] < 8:
-        return d
+_COMPLIANCE_KEYS = ("arm_compliance", "arm_angular_compliance")
+#: Smallest residual RMS σ_c (m) a contact is weighted by (exact data).
+_SIGMA_MIN = 1e-10
+
+
+def _deflect(d: np.ndarray, cx: float, ct: float) -> np.ndarray:
+    """Rows with the arm deflection removed: X − c·fx, Y − c·fy, θ − c_θ·τ (MODEL.md,
+    sensing)."""
     out = d.copy()
-    out[:, 0] -= cfg.compliance * d[:, 5]
-    out[:, 1] -= cfg.compliance * d[:, 6]
-    th = d[:, 4] - cfg.angular_compliance * d[:, 7]
+    out[:, 0] -= cx * d[:, 5]
+    out[:, 1] -= cx * d[:, 6]
+    th = d[:, 4] - ct * d[:, 7]
     out[:, 2], out[:, 3], out[:, 4] = np.cos(th), np.sin(th), th
     return out
 
 
-def _inflation(r: np.ndarray) -> float:
-    """Integrated autocorrelation time 1 + 2 Σ ρ_k of a residual series (ρ_k summed while
-    > 0.05, k < n/4): the variance inflation of a mean of serially correlated samples."""
-    n = r.size
-    if n < 8:
-        return 1.0
-    z = r - r.mean()
-    den = float(z @ z)
-    if den <= 0:
-        return 1.0
-    tau = 1.0
-    for k in range(1, n // 4):
-        rho = float(z[k:] @ z[:-k]) / den
-        if rho < 0.05:
-            break
-        tau += 2.0 * rho
-    return tau
+def _at(p: Mapping[str, float], d: np.ndarray) -> np.ndarray:
+    """Rows at the parameters' compliance (estimated ones in p), else as given."""
+    cx, ct = p.get("arm_compliance"), p.get("arm_angular_compliance")
+    if cx is None and ct is None:
+        return d
+    return _deflect(d, cx or 0.0, ct or 0.0)
 
 
-# ----------------------------------------------------------------------- the fit
+def _prepare(
+    data: Mapping[Contact, np.ndarray], cfg: RefineConfig
+) -> tuple[dict[Contact, np.ndarray], dict[str, tuple[float, float]], list[str]]:
+    """Rows with ≥ 8 columns (a missing force channel as zeros) and the fixed compliance
+    removed; the priors of the estimated compliances; notes on the force channel."""
+    fixed, priors = cfg.compliance_terms()
+    notes: list[str] = []
+    out: dict[Contact, np.ndarray] = {}
+    missing = False
+    for c, d0 in data.items():
+        d = np.asarray(d0, float)
+        if len(d) < cfg.min_samples:
+            continue
+        if d.shape[1] < 8:
+            missing = True
+            d = np.column_stack((d[:, :5], np.zeros((len(d), 3))))
+        cx, ct = fixed.get("arm_compliance", 0.0), fixed.get("arm_angular_compliance", 0.0)
+        out[c] = _deflect(d, cx, ct) if (cx != 0.0 or ct != 0.0) else d
+    if priors and out:
+        f = np.concatenate([d[:, 5:8] for d in out.values()])
+        if missing:
+            notes.append("force channel missing: arm compliance from its prior only")
+        elif float(np.ptp(f[:, 0]) + np.ptp(f[:, 1])) < 1e-6:
+            notes.append("force channel constant: arm compliance from its prior only")
+        elif float(np.std(f[:, 0]) + np.std(f[:, 1])) < 0.05 * float(np.abs(f[:, :2]).mean()):
+            notes.append("force varies < 5 %: arm compliance mostly from its prior")
+    return out, priors, notes
 
 
-def refine_data(
-    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
-) -> RefineResult:
-    """Joint fit over rows [x, y, cos θ, sin θ, θ(, fx, fy, τ)] per contact (module
-    docstring); forces are needed only with compliance compensation."""
-    cfg = config or RefineConfig()
-    data = {
-        c: _compensate(np.asarray(d, float), cfg)
-        for c, d in data.items()
-        if len(d) >= cfg.min_samples
-    }
-    p0 = _init(data)
-    if p0 is None:
-        return RefineResult(message="no accepted table-contact samples")
-    keys = [k for k in PARAMS if k in p0]
-    data = {c: d for c, d in data.items() if set(_USES[c]) <= set(keys)}
-    x0 = np.array([p0[k] for k in keys])
+def _fit(
+    data: Mapping[Contact, np.ndarray],
+    keys: list[str],
+    x0: np.ndarray,
+    priors: Mapping[str, tuple[float, float]],
+    cfg: RefineConfig,
+) -> tuple[Any, Any, dict[Contact, np.ndarray], dict[Contact, float], dict[str, float]]:
+    """Trimmed, weighted joint fit: (solution, weighted residual function, kept rows, f_c,
+    σ_c per contact). The priors enter as residuals (value − mean)/std."""
     scale = {c: 1.0 for c in data}
     keep = {c: np.ones(len(d), bool) for c, d in data.items()}
     infl = dict.fromkeys(data, 1.0)
-    sol = None
+    prior_idx = [(keys.index(k), mu, sd) for k, (mu, sd) in priors.items()]
 
     def fun(xv: np.ndarray) -> np.ndarray:
         p = dict(zip(keys, xv, strict=True))
-        return np.concatenate([_residuals(c, p, d[keep[c]]) / scale[c] for c, d in data.items()])
+        parts = [_residuals(c, p, _at(p, d[keep[c]])) / scale[c] for c, d in data.items()]
+        if prior_idx:
+            parts.append(np.array([(xv[i] - mu) / sd for i, mu, sd in prior_idx]))
+        return np.concatenate(parts)
 
+    sol = None
     for _ in range(cfg.passes):
         # weights from the residuals at the current point, then trim, then fit
         p = dict(zip(keys, x0, strict=True))
         for c, d in data.items():
-            r = _residuals(c, p, d)
+            r = _residuals(c, p, _at(p, d))
             kept = r[keep[c]]
-            sig = max(float(np.sqrt(np.mean(kept**2))) if kept.size else 0.0, 1e-7)
+            sig = max(float(np.sqrt(np.mean(kept**2))) if kept.size else 0.0, _SIGMA_MIN)
             keep[c] = np.abs(r) <= cfg.trim_sigma * sig
             if keep[c].sum() < cfg.min_samples:
                 keep[c] = np.ones(len(d), bool)
-            infl[c] = _inflation(r[keep[c]]) if cfg.autocorr else 1.0
+            infl[c] = autocorr_inflation(r[keep[c]]) if cfg.autocorr else 1.0
             scale[c] = sig * math.sqrt(infl[c])
         sol = least_squares(fun, x0, method="lm", x_scale="jac")
         x0 = sol.x
@@ -370,26 +460,72 @@ def refine_data(
     p = dict(zip(keys, sol.x, strict=True))
     sig_out = {}
     for c, d in data.items():
-        r = _residuals(c, p, d[keep[c]])
-        s = max(float(np.sqrt(np.mean(r**2))), 1e-7)
+        r = _residuals(c, p, _at(p, d[keep[c]]))
+        s = max(float(np.sqrt(np.mean(r**2))), _SIGMA_MIN)
         sig_out[c.value] = s
-        infl[c] = _inflation(r) if cfg.autocorr else 1.0
+        infl[c] = autocorr_inflation(r) if cfg.autocorr else 1.0
         scale[c] = s * math.sqrt(infl[c])
+    return sol, fun, keep, infl, sig_out
+
+
+# ----------------------------------------------------------------------- the fit
+
+
+def refine_data(
+    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
+) -> RefineResult:
+    """Joint fit over rows [x, y, cos θ, sin θ, θ(, fx, fy, τ(, t))] per contact (module
+    docstring), the compliances RefineConfig leaves unknown among the unknowns, and the
+    table's friction over the slide (core/ident/friction.py; needs t, s)."""
+    cfg = config or RefineConfig()
+    data, priors, notes = _prepare(data, cfg)
+    mean = {k: mu for k, (mu, _sd) in priors.items()}
+    p0 = _init({c: _at(mean, d) for c, d in data.items()})
+    if p0 is None:
+        return RefineResult(message="no accepted table-contact samples", notes=notes)
+    keys = [k for k in PARAMS if k in p0]
+    data = {c: d for c, d in data.items() if set(_USES[c]) <= set(keys)}
+    keys += list(priors)
+    x0 = np.array([p0.get(k, mean.get(k, 0.0)) for k in keys])
+    sol, fun, keep, infl, sig_out = _fit(data, keys, x0, priors, cfg)
     jac = _num_jac(fun, sol.x)
     try:
         cov = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
-        return RefineResult(message="singular normal matrix")
+        return RefineResult(message="singular normal matrix", notes=notes)
     n = {c.value: int(keep[c].sum()) for c in data}
+    est = _estimates(keys, sol.x, cov, sum(n.values()), cfg)
+    p = dict(zip(keys, sol.x, strict=True))
+    table = data.get(Contact.CORNER_ON_TABLE)
+    if table is not None:
+        fr = table_friction(
+            _at(p, table[keep[Contact.CORNER_ON_TABLE]]),
+            p["table_slope"], p["peg_width"], p["peg_length"],
+        )  # fmt: skip
+        if fr is not None:
+            est["table_friction"] = {"value": fr.mu, "std": fr.std, "n": fr.n}
+    return RefineResult(
+        est, n, sig_out, {c.value: float(f) for c, f in infl.items()}, float(sol.cost), True,
+        notes=notes,
+    )  # fmt: skip
+
+
+def _estimates(
+    keys: list[str], x: np.ndarray, cov: np.ndarray, n: int, cfg: RefineConfig
+) -> dict[str, dict[str, Any]]:
+    """Entries {value, std, n} per parameter, and the hole width W_h = (ρ − α − Mβ)/√(1+M²)
+    with first-order propagation."""
     est: dict[str, dict[str, Any]] = {}
     for i, k in enumerate(keys):
-        floor = cfg.std_floor / (_SLOPE_LEVER if k == "table_slope" else 1.0)
-        est[k] = {"value": float(sol.x[i]), "std": math.sqrt(max(cov[i, i], 0.0) + floor**2),
-                  "n": sum(n.values())}  # fmt: skip
+        if k in _COMPLIANCE_KEYS:
+            floor = 0.0
+        else:
+            floor = cfg.std_floor / (_SLOPE_LEVER if k == "table_slope" else 1.0)
+        est[k] = {"value": float(x[i]), "std": math.sqrt(max(cov[i, i], 0.0) + floor**2), "n": n}
     if {"hole_right_wall", "hole_corner_x", "hole_corner_y"} <= set(keys):
         idx = [keys.index(k) for k in ("hole_right_wall", "hole_corner_x", "hole_corner_y",
                                        "table_slope")]  # fmt: skip
-        v = np.array([sol.x[i] for i in idx])
+        v = np.array([x[i] for i in idx])
         g = np.zeros(len(keys))
         for j, i in enumerate(idx):
             h = 1e-7
@@ -399,10 +535,8 @@ def refine_data(
             g[i] = (hole_width(*vp) - hole_width(*vm)) / (2 * h)
         est["hole_width"] = {"value": float(hole_width(*v)),
                              "std": math.sqrt(max(float(g @ cov @ g), 0.0) + cfg.std_floor**2),
-                             "n": sum(n.values())}  # fmt: skip
-    return RefineResult(
-        est, n, sig_out, {c.value: float(f) for c, f in infl.items()}, float(sol.cost), True
-    )
+                             "n": n}  # fmt: skip
+    return est
 
 
 def _num_jac(fun: Any, x: np.ndarray) -> np.ndarray:
@@ -439,7 +573,7 @@ def refine(
         dtype=float,
     ).reshape(-1, N_VALUES)  # fmt: skip
     marks = select_accepted(stamps, meta, result.intervals, cfg.window, guard)
-    return refine_data(contact_rows(values, marks, task_contacts(task)), cfg)
+    return refine_data(contact_rows(values, stamps, marks, task_contacts(task)), cfg)
 
 
 def task_contacts(task: TaskDecomposition) -> dict[int, tuple[Contact, ...]]:

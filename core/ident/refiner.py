@@ -141,7 +141,7 @@ class Refiner:
         marks = select_accepted(
             stamps, meta, intervals, self.window, self.guard, clipped=self.dropped > 0
         )
-        return contact_rows(values, marks, self._contacts)
+        return contact_rows(values, stamps, marks, self._contacts)
 
 
 def _interval_key(iv: Interval) -> tuple[Any, ...]:

@@ -12,6 +12,7 @@ import pytest
 from propid.core.errors import ConfigError
 from propid.core.ident.identify import identify
 from propid.core.ident.refine import (
+    ANGULAR_COMPLIANCE_PRIOR,
     RefineConfig,
     accepted_indices,
     lowest_corner_depth,
@@ -55,7 +56,11 @@ def test_exact_data_recovers_every_property() -> None:
     trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False))
     res = refine_data(_truth_data(trial), RefineConfig(std_floor=1e-12))
     assert res.ok, res.message
-    truth = GEOMETRY.as_properties()
+    # the kinematic arm is rigid: its compliance (unknown by default) comes out 0; exact
+    # data have no torque, so the angular one stays at its prior (mean, std)
+    truth = {**GEOMETRY.as_properties(), "arm_compliance": 0.0}
+    ang = res.estimates.pop("arm_angular_compliance")
+    assert (ang["value"], ang["std"]) == pytest.approx(ANGULAR_COMPLIANCE_PRIOR, rel=1e-9)
     assert set(res.estimates) == set(truth)
     for k, t in truth.items():
         assert abs(res.estimates[k]["value"] - t) < 1e-9, k
@@ -90,7 +95,7 @@ def test_compliance_compensation_removes_the_deflection() -> None:
     for d in data.values():
         d[:, 0] += c * d[:, 5]
         d[:, 1] += c * d[:, 6]
-    off = refine_data(data, RefineConfig(std_floor=1e-12))
+    off = refine_data(data, RefineConfig(std_floor=1e-12, compliance=0.0))  # a rigid arm
     on = refine_data(data, RefineConfig(std_floor=1e-12, compliance=c))
     err_off = abs(off.estimates["table_offset"]["value"] - GEOMETRY.table_offset)
     err_on = abs(on.estimates["table_offset"]["value"] - GEOMETRY.table_offset)

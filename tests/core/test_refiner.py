@@ -157,7 +157,7 @@ def test_to_dict_is_json_ready(kin_samples: list) -> None:
     json.dumps(d, allow_nan=False)
     assert d["ok"] is True and d["estimates"] == ref.estimates
     assert set(d) == {"estimates", "ok", "message", "counts", "sigma", "inflation", "cost",
-                      "n_samples", "dropped"}  # fmt: skip
+                      "n_samples", "dropped", "notes"}  # fmt: skip
     assert all(set(e) == {"value", "std", "n"} for e in d["estimates"].values())
     assert RefineResult().to_dict()["cost"] is None
 
@@ -174,7 +174,7 @@ def test_sim_arm_compliance_reads_the_arm() -> None:
 
 def test_defaults_and_config_checks() -> None:
     cfg = RefineConfig()
-    assert cfg.compliance == 0.0 and cfg.angular_compliance == 0.0
+    assert cfg.compliance is None and cfg.angular_compliance is None  # unknown: estimated
     assert cfg.max_samples >= 3600 * 50
     for bad in (0, -5, 1.5):
         with pytest.raises(ConfigError):

@@ -1,0 +1,106 @@
+"""The table's Coulomb friction coefficient from the slide (issue 9).
+
+While c_left slides on the table (corner_on_table, MODEL.md), the controller's force F
+balances the table's reaction N n − μ N sgn(v_c) t and the arm's own viscous drag b v_tip
+(quasi-static; n, t the table's normal and tangent, v_c the corner's and v_tip the tip's
+velocity along t). With N = −F·n and T = F·t:
+
+    T = μ · N sgn(v_c) + b · v_tip                                          (friction fit)
+
+fitted by least squares over the samples that slide (|v_c| ≥ ``min_speed``) under load
+(N ≥ ``min_normal``); velocities are central differences of the compliance-corrected poses
+of consecutive samples. The std is the fit's, inflated by the residuals' autocorrelation time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Slower corner speeds (m/s) are not taken as sliding (stiction, sign noise).
+MIN_SPEED = 2.0e-3
+#: Lighter loads (N) are not taken as in contact.
+MIN_NORMAL = 0.05
+#: Fewest sliding samples for an estimate.
+MIN_SAMPLES = 20
+
+
+@dataclass(frozen=True)
+class FrictionFit:
+    """μ and its std, the viscous drag b (N·s/m) and the samples used."""
+
+    mu: float
+    std: float
+    drag: float
+    n: int
+
+
+def autocorr_inflation(r: np.ndarray) -> float:
+    """Integrated autocorrelation time 1 + 2 Σ ρ_k of a residual series (ρ_k summed while
+    > 0.05, k < n/4): the variance inflation of a mean of serially correlated samples."""
+    n = r.size
+    if n < 8:
+        return 1.0
+    z = r - r.mean()
+    den = float(z @ z)
+    if den <= 0:
+        return 1.0
+    tau = 1.0
+    for k in range(1, n // 4):
+        rho = float(z[k:] @ z[:-k]) / den
+        if rho < 0.05:
+            break
+        tau += 2.0 * rho
+    return tau
+
+
+def table_friction(
+    rows: np.ndarray, slope: float, peg_width: float, peg_length: float
+) -> FrictionFit | None:
+    """μ from table-contact rows [x, y, cos θ, sin θ, θ, fx, fy, τ, t] (poses already
+    compliance-corrected; t in s), or None when too few samples slide under load.
+
+    Parameters
+    ----------
+    rows : accepted samples of the slide, in time order.
+    slope : table slope M.
+    peg_width, peg_length : w, L (m), for the corner c_left = tip + R(θ)(−w/2, −L).
+    """
+    if rows.ndim != 2 or rows.shape[0] < 3 or rows.shape[1] < 9:
+        return None
+    k = math.sqrt(1.0 + slope * slope)
+    tx, ty = 1.0 / k, slope / k
+    x, y, c, s, t = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 8]
+    u_tip = x * tx + y * ty
+    cxl = x - 0.5 * peg_width * c + peg_length * s
+    cyl = y - 0.5 * peg_width * s - peg_length * c
+    u_c = cxl * tx + cyl * ty
+    dt = np.diff(t)
+    step = float(np.median(dt)) if dt.size else 0.0
+    if not step > 0.0:
+        return None
+    # central differences where both neighbours are the next/previous sample
+    ok = (dt[:-1] > 0) & (dt[:-1] < 1.5 * step) & (dt[1:] > 0) & (dt[1:] < 1.5 * step)
+    span = t[2:] - t[:-2]
+    v_c = (u_c[2:] - u_c[:-2]) / np.where(ok, span, 1.0)
+    v_tip = (u_tip[2:] - u_tip[:-2]) / np.where(ok, span, 1.0)
+    f = rows[1:-1]
+    normal = -(f[:, 5] * -ty + f[:, 6] * tx)
+    tangential = f[:, 5] * tx + f[:, 6] * ty
+    use = ok & (np.abs(v_c) >= MIN_SPEED) & (normal >= MIN_NORMAL)
+    n = int(use.sum())
+    if n < MIN_SAMPLES:
+        return None
+    a = np.column_stack((normal[use] * np.sign(v_c[use]), v_tip[use]))
+    b = tangential[use]
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    r = b - a @ sol
+    dof = max(n - 2, 1)
+    var = float(r @ r) / dof * autocorr_inflation(r)
+    try:
+        cov = np.linalg.inv(a.T @ a) * var
+    except np.linalg.LinAlgError:
+        return None
+    return FrictionFit(float(sol[0]), math.sqrt(max(float(cov[0, 0]), 0.0)), float(sol[1]), n)
