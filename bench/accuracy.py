@@ -159,7 +159,98 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
     out["switch_overlap"] = scoring.overlap_share(
         truth_runs, scoring.switch_runs(presses, truth_runs)
     )
+    if opt.get("uncalibrated", True):
+        out.update(_uncalibrated(seed, opt))
     out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+#: The uncalibrated rig (issue 9): compliance drawn per trial (m/N), angular in proportion
+#: (the simulated arm's ratio, rad/(N·m) per m/N), push varying, friction on the slide.
+UNCAL_COMPLIANCE = (0.0, 0.3e-3)
+UNCAL_ANGULAR_RATIO = 250.0
+UNCAL_PUSH_VARIATION = (0.2, 0.5)
+UNCAL_PUSH_FREQUENCY_HZ = (0.2, 0.8)
+UNCAL_FRICTION = (0.1, 0.4)
+
+
+def uncalibrated_config(seed: int) -> tuple[TrialConfig, float, float, float]:
+    """(trial, compliance m/N, angular rad/(N·m), μ) of the uncalibrated variant's trial."""
+    rng = np.random.default_rng([seed, 9])
+    c = max(float(rng.uniform(*UNCAL_COMPLIANCE)), 1e-7)
+    ct = c * UNCAL_ANGULAR_RATIO
+    mu = float(rng.uniform(*UNCAL_FRICTION))
+    base = TrialConfig()
+    tcfg = TrialConfig(
+        seed=seed,
+        randomise=True,
+        arm=replace(base.arm, stiffness=1.0 / c, angular_stiffness=1.0 / ct),
+        contact=replace(base.contact, friction=mu),
+        operator=replace(base.operator, push_variation=UNCAL_PUSH_VARIATION,
+                         push_frequency_hz=UNCAL_PUSH_FREQUENCY_HZ),
+    )  # fmt: skip
+    return tcfg, c, ct, mu
+
+
+def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
+    """The uncalibrated variant (R² test): no compliance given to propid, which estimates
+    it (default RefineConfig: unknown with its PHANToM-class prior)."""
+    tcfg, c, ct, mu = uncalibrated_config(seed)
+    dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
+    samples = []
+    geometry = None
+    for raw, truth in run_trial(tcfg):
+        samples.extend(dec.update(raw))
+        geometry = truth.geometry
+    assert geometry is not None
+    cfg = replace(SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"]), **opt["seg"])
+    rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
+    sg = Segmenter(None, cfg, details=False)
+    rec = Refiner(sg.task, rc)
+    names = []
+    for smp in samples:
+        st = sg.update(smp)
+        rec.update(smp, st)
+        if st.events:
+            names.extend(e.subtask for e in st.events if e.kind == "enter")
+    res = rec.result(sg.intervals())
+    final = final_estimates(sg.estimates().to_dict(), res)
+    out = {"uncal/final": _score(final, geometry.as_properties())}
+    e = res.estimates if res.ok else {}
+    out["uncal/compliance"] = {
+        "truth": (c, ct, mu),
+        "est": tuple(e.get(k, {}).get("value") for k in
+                     ("arm_compliance", "arm_angular_compliance", "table_friction")),
+        "std": tuple(e.get(k, {}).get("std") for k in
+                     ("arm_compliance", "arm_angular_compliance", "table_friction")),
+    }  # fmt: skip
+    out["uncal/entered"] = sorted(set(names))
+    return out
+
+
+def _uncal_summary(results: list[dict[str, Any]]) -> dict[str, float]:
+    """Print the compliance and friction errors; return the compliance's median relative
+    error."""
+    print("\n== uncalibrated: arm compliance, angular compliance, table friction ==")
+    print(f"{'property':<24} {'median rel err':>14} {'p95 rel err':>11} {'cov±2σ':>7} {'ident':>6}")
+    out = {}
+    for j, k in enumerate(("arm_compliance", "arm_angular_compliance", "table_friction")):
+        rel, cov, n = [], [], 0
+        for r in results:
+            d = r["uncal/compliance"]
+            t, v, sd = d["truth"][j], d["est"][j], d["std"][j]
+            if v is None or t <= 0:
+                continue
+            n += 1
+            rel.append(abs(v - t) / t)
+            cov.append(abs(v - t) <= 2 * sd)
+        med, p95 = scoring.median_p95(rel)
+        print(f"{k:<24} {_fmt(med):>14} {_fmt(p95):>11} {_fmt(scoring.share(cov), 2):>7} "
+              f"{_fmt(n / len(results), 2):>6}")  # fmt: skip
+        out[k] = med
+    entered = [r["uncal/entered"] for r in results]
+    shares = [f"{s}: {sum(s in e for e in entered) / len(entered):.2f}" for s in range(2, 8)]
+    print("subtask entered in share of trials: " + ", ".join(shares))
     return out
 
 
@@ -199,7 +290,7 @@ def _variant_table(results: list[dict[str, Any]], variant: str) -> dict[str, Any
         f"(≤ {TARGET_SLOPE}), worst coverage {_fmt(worst_cov, 2)} (≥ {TARGET_COVERAGE}), "
         f"all identified {_fmt(share_all, 2)} (≥ {TARGET_IDENTIFIED})"
     )
-    return {"med": worst_med, "cov": worst_cov, "share": share_all}
+    return {"med": worst_med, "cov": worst_cov, "share": share_all, "p95": worst_p95}
 
 
 def _delay_table(results: list[dict[str, Any]], mode: str) -> None:
@@ -273,6 +364,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="another SegmenterConfig value, e.g. force_cutoff_hz=10 (repeatable)",
     )
     p.add_argument("--no-chi2", action="store_true", help="skip the χ² comparison")
+    p.add_argument(
+        "--no-uncalibrated", action="store_true", help="skip the uncalibrated-rig variant"
+    )
     return p.parse_args(argv)
 
 
@@ -288,7 +382,8 @@ def main(argv: list[str] | None = None) -> int:
     modes = ["r2"] if a.no_chi2 else ["r2", "chi2"]
     seg_over = _seg_overrides(a.seg)
     opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
-           "compliance": comp, "modes": modes, "seg": seg_over}  # fmt: skip
+           "compliance": comp, "modes": modes, "seg": seg_over,
+           "uncalibrated": not a.no_uncalibrated}  # fmt: skip
     print(f"accuracy study: {a.trials} trials, seeds {a.seed}..{a.seed + a.trials - 1}, "
           f"{a.workers} workers, window {a.window}, alpha_r {a.alpha_r}, decimator "
           f"{a.decimation}, refine compliance {comp}, segmenter overrides {seg_over}")  # fmt: skip
@@ -306,7 +401,9 @@ def main(argv: list[str] | None = None) -> int:
         results = [run_one(j) for j in jobs]
     elapsed = time.perf_counter() - t0
     variants = [
-        k for k in results[0] if k.count("/") == 1 and not k.endswith(("delays", "overlap"))
+        k
+        for k in results[0]
+        if k.count("/") == 1 and not k.endswith(("delays", "overlap", "compliance", "entered"))
     ]
     summ = {v: _variant_table(results, v) for v in variants}
     for mode in modes:
@@ -336,6 +433,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"worst_median_error_mm: {live['med']:.3f}")
     print(f"worst_calibration: {live['cov']:.2f}")
     print(f"identified_share: {live['share']:.2f}")
+    if not a.no_uncalibrated:
+        un = _uncal_summary(results)
+        uf = summ["uncal/final"]
+        print(
+            "summary of uncal/final (uncalibrated rig: compliance 0-0.3 mm/N per trial not "
+            "given, push varying 20-50 % at 0.2-0.8 Hz, friction 0.1-0.4):"
+        )
+        print(f"uncalibrated_worst_median_error_mm: {uf['med']:.3f}")
+        print(f"uncalibrated_worst_p95_error_mm: {uf['p95']:.3f}")
+        print(f"uncalibrated_worst_calibration: {uf['cov']:.2f}")
+        print(f"uncalibrated_identified_share: {uf['share']:.2f}")
+        print(f"compliance_median_rel_error: {un['arm_compliance']:.3f}")
     return 0
 
 

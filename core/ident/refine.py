@@ -127,6 +127,11 @@ class RefineConfig:
     std_floor : added in quadrature to every length std (m; the slope's over a 50 mm lever):
         the encoder count is a bias slow motion does not average out.
     max_samples : the stepped recorder's bound (core/ident/refiner.py; oldest dropped).
+    force_smoothing : centred moving average (samples, odd; ≤ 1 off) of the force channel
+        where an estimated compliance deflects the pose and in the friction fit, over runs
+        of consecutive samples (rows with t): the deflection follows the contact force,
+        smooth at the push's 0.2–0.8 Hz, while the force estimate's broadband noise would
+        bias c and μ low (errors in the regressor).
     """
 
     trim_sigma: float = 3.0
@@ -143,6 +148,7 @@ class RefineConfig:
     angular_compliance_prior: tuple[float, float] = ANGULAR_COMPLIANCE_PRIOR
     std_floor: float = 1.0e-5
     max_samples: int = 360_000  # 2 h at 50 Hz (≈ 68 B/sample)
+    force_smoothing: int = 7
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_samples, int) and self.max_samples >= 1):
@@ -152,6 +158,9 @@ class RefineConfig:
         _check_compliance("angular_compliance", "rad/(N·m)", MAX_ANGULAR_COMPLIANCE,
                           self.angular_compliance, self.angular_compliance_std,
                           self.angular_compliance_prior)  # fmt: skip
+        if not (isinstance(self.force_smoothing, int) and self.force_smoothing >= 0):
+            raise ConfigError("refine.force_smoothing", "an integer ≥ 0 (samples)",
+                              self.force_smoothing)  # fmt: skip
         if not _nonneg(self.std_floor):
             raise ConfigError("refine.std_floor", "a finite number ≥ 0 (m)", self.std_floor)
         if not (self.trim_sigma > 1.0 and math.isfinite(self.trim_sigma)):
@@ -382,6 +391,28 @@ def _deflect(d: np.ndarray, cx: float, ct: float) -> np.ndarray:
     return out
 
 
+def smooth_forces(d: np.ndarray, width: int) -> np.ndarray:
+    """Rows with fx, fy, τ (columns 5–7) averaged over ``width`` centred samples within
+    each run of consecutive samples (column 8, t in s; rows without t are returned as
+    they are)."""
+    if width <= 1 or d.shape[1] < 9 or len(d) < 3:
+        return d
+    t = d[:, 8]
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    cuts = np.flatnonzero(~((dt > 0) & (dt < 1.5 * step))) + 1
+    out = d.copy()
+    h = width // 2
+    kernel = np.ones(2 * h + 1)
+    for run in np.split(np.arange(len(d)), cuts):
+        if run.size < 2:
+            continue
+        count = np.convolve(np.ones(run.size), kernel, mode="same")
+        for j in (5, 6, 7):
+            out[run, j] = np.convolve(d[run, j], kernel, mode="same") / count
+    return out
+
+
 def _at(p: Mapping[str, float], d: np.ndarray) -> np.ndarray:
     """Rows at the parameters' compliance (estimated ones in p), else as given."""
     cx, ct = p.get("arm_compliance"), p.get("arm_angular_compliance")
@@ -407,7 +438,8 @@ def _prepare(
             missing = True
             d = np.column_stack((d[:, :5], np.zeros((len(d), 3))))
         cx, ct = fixed.get("arm_compliance", 0.0), fixed.get("arm_angular_compliance", 0.0)
-        out[c] = _deflect(d, cx, ct) if (cx != 0.0 or ct != 0.0) else d
+        d = _deflect(d, cx, ct) if (cx != 0.0 or ct != 0.0) else d
+        out[c] = smooth_forces(d, cfg.force_smoothing) if priors else d
     if priors and out:
         f = np.concatenate([d[:, 5:8] for d in out.values()])
         if missing:

@@ -34,6 +34,10 @@ from propid.core.sim.contact import TableFrame
 from propid.core.sim.plan import seat_angle, smoothstep, tip_for, wall_depth
 
 _DEG = math.pi / 180.0
+#: How the operator straightens the seated peg: ``slide`` (the lowest corner slides along the
+#: bottom, the right side on the wall: MODEL.md's seat), ``pivot`` (turning about the bottom
+#: corner), ``slow`` (``seat_slowdown`` × longer), ``pauses`` (holding still twice).
+SEAT_STYLES = ("slide", "pivot", "slow", "pauses")
 _TREMOR_RATE = 1000.0  # Hz: the tremor is drawn at 1 kHz
 _TREMOR_SECONDS = 60.0
 
@@ -64,6 +68,10 @@ class OperatorConfig:
     tremor_deg: float = 0.05
     slip_probability: float = 0.3
     retry_back_mm: tuple[float, float] = (8.0, 15.0)
+    push_variation: tuple[float, float] = (0.0, 0.0)
+    push_frequency_hz: tuple[float, float] = (0.2, 0.8)
+    seat_style: str = "slide"
+    seat_slowdown: float = 2.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -76,8 +84,13 @@ class OperatorConfig:
                 )
                 if not ok:
                     raise ConfigError(f"operator.{f.name}", "a range (lo, hi), 0 <= lo <= hi", v)
+            elif f.name == "seat_style":
+                if v not in SEAT_STYLES:
+                    raise ConfigError("operator.seat_style", f"one of {SEAT_STYLES}", v)
             elif not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"operator.{f.name}", "a finite number >= 0", v)
+        if self.push_variation[1] >= 1:
+            raise ConfigError("operator.push_variation", "fractions < 1", self.push_variation)
         if self.slip_probability > 1:
             raise ConfigError(
                 "operator.slip_probability", "a probability in [0, 1]", self.slip_probability
@@ -117,13 +130,14 @@ class SimOperator:
         self.speed = u(c.slide_speed_mm_s) * 1e-3
         self.speed_freq = float(rng.uniform(0.2, 0.4))
         self.distance = u(c.slide_distance_mm) * 1e-3
-        self.press = u(c.press_force_n) * self.press_compliance
+        self.press0 = u(c.press_force_n) * self.press_compliance
+        self.press = self.press0
         self.durations = {
             "approach": u(c.approach_s),
             "lower": u(c.lower_s),
             "insert_one": u(c.insert_one_s),
             "insert_two": u(c.insert_two_s),
-            "seat": u(c.seat_s),
+            "seat": u(c.seat_s) * (c.seat_slowdown if c.seat_style == "slow" else 1.0),
             "complete": u(c.complete_s),
             "lift": u(c.lift_s),
         }
@@ -151,6 +165,12 @@ class SimOperator:
         self._n_switch = 0
         self.wants_release = False
         self.slipped = False
+        # drawn last and only when asked for: the default trials' draws are unchanged
+        self.push_var = self.push_freq = self.push_phase = 0.0
+        if c.push_variation[1] > 0.0:
+            self.push_var = u(c.push_variation)
+            self.push_freq = u(c.push_frequency_hz)
+            self.push_phase = float(rng.uniform(0.0, 2.0 * math.pi))
         self._last = self._world(*self._c_left_target(self.start_c[0], self.start_c[1], self.tilt))
 
     def start_pose(self) -> tuple[float, float, float]:
@@ -191,6 +211,8 @@ class SimOperator:
         while ev and ev[0][0] <= t:
             self._perceived = ev.popleft()[1]
         self._transition(t, pose)
+        w = 2.0 * math.pi * self.push_freq
+        self.press = self.press0 * (1.0 + self.push_var * math.sin(w * t + self.push_phase))
         if self._phase != "done":
             self._last = self._world(*self._target(t - self._t0))
         k = min(step // 10, len(self._tremor[0]) - 1)
@@ -311,8 +333,10 @@ class SimOperator:
             tu, tv = tip_for(0.0, 0.0, psi, -hw, wall_depth(g, psi) - g.peg_length)
             return tu + 0.5 * press, tv - press, psi
         if ph == "seat":
-            s = smoothstep(tau / d["seat"])
+            s = smoothstep(self._seat_progress(tau / d["seat"]))
             psi = p["psi"] + (1.0 * _DEG - p["psi"]) * s
+            if self.config.seat_style == "pivot":
+                return self._pivoted(p["psi"], psi, press)
             return self._seated(psi, press)
         if ph == "complete":
             psi = 1.0 * _DEG - 3.5 * _DEG * smoothstep(tau / 0.4)
@@ -327,6 +351,25 @@ class SimOperator:
         g = self.geometry
         tu, tv = tip_for(0.0, 0.0, psi, -0.5 * g.peg_width, dd - g.peg_length)
         return tu - 0.5 * press * math.cos(psi), tv - press * (0.5 * math.sin(psi) + 0.7), psi
+
+    def _seat_progress(self, r: float) -> float:
+        """Share of the seat done at r of its duration; ``pauses``: held at 1/3 and 2/3 for
+        a sixth of the duration each (progress in the other two thirds)."""
+        if self.config.seat_style != "pauses":
+            return r
+        r = min(max(r, 0.0), 1.0)
+        for lo, hi, at in ((2 / 9, 3 / 9, 2 / 9), (6 / 9, 7 / 9, 5 / 9)):
+            if lo <= r < hi:
+                return at * 9 / 7
+        held = (min(max(r - 2 / 9, 0.0), 1 / 9)) + (min(max(r - 6 / 9, 0.0), 1 / 9))
+        return (r - held) * 9 / 7
+
+    def _pivoted(self, psi0: float, psi: float, press: float) -> tuple[float, float, float]:
+        """Turning about the lowest corner where it met the bottom (at ψ0), pressed down."""
+        g = self.geometry
+        cu = g.hole_width - g.peg_width * math.cos(psi0)
+        tu, tv = tip_for(cu, -g.hole_depth, psi, -0.5 * g.peg_width, -g.peg_length)
+        return tu + 0.2 * press, tv - press, psi
 
     def _seated(self, psi: float, press: float) -> tuple[float, float, float]:
         g = self.geometry
