@@ -39,13 +39,21 @@ def rig_refine_config(
     compliance: float | None = None,
     angular_compliance: float | None = None,
 ) -> RefineConfig:
-    """``refine`` with the rig's compliance (:func:`rig_compliance`) where known."""
+    """``refine`` with the rig's compliance (:func:`rig_compliance`) where known: fixed, or
+    the prior of an estimated one where ``common`` gives ``arm_compliance_std`` /
+    ``arm_angular_compliance_std``; unknown (estimated with RefineConfig's PHANToM-class
+    prior) where the rig says nothing."""
     c, a = rig_compliance(common, compliance, angular_compliance)
-    changes = {}
+    changes: dict[str, Any] = {}
     if c is not None:
         changes["compliance"] = c
     if a is not None:
         changes["angular_compliance"] = a
+    for key, field in (("arm_compliance_std", "compliance_std"),
+                       ("arm_angular_compliance_std", "angular_compliance_std")):  # fmt: skip
+        v = common.get(key) if isinstance(common, dict) else getattr(common, key, None)
+        if v is not None:
+            changes[field] = float(v)
     return dataclasses.replace(refine, **changes) if changes else refine
 
 
@@ -58,7 +66,7 @@ def rig_segmenter_config(
     """``core`` with arm stiffness 1/compliance from the rig where known (a compliance of 0
     means a rigid arm: no correction); stiffness set explicitly in ``core`` is kept."""
     c, a = rig_compliance(common, compliance, angular_compliance)
-    changes: dict[str, float | None] = {}
+    changes: dict[str, Any] = {}
     if core.arm_stiffness_n_per_m is None and c is not None:
         changes["arm_stiffness_n_per_m"] = 1.0 / c if c > 0 else None
     if core.arm_stiffness_nm_per_rad is None and a is not None:

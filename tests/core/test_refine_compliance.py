@@ -1,0 +1,144 @@
+"""Arm compliance, angular compliance and table friction as identified properties (issue 9):
+exact data recover them to 1e-9, a constant push leaves c to its prior and widens the
+geometry's std, bad force input and wrong-unit priors are refused or noted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_refine import GEOMETRY, _truth_data  # tests/core/test_refine.py
+
+from propid.core.errors import ConfigError
+from propid.core.ident.friction import table_friction
+from propid.core.ident.refine import RefineConfig, refine_data
+from propid.core.model.properties import Contact
+from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
+
+C, CT = 1.7e-4, 0.04  # m/N, rad/(N·m)
+EXACT = RefineConfig(std_floor=0.0, force_smoothing=0)
+
+
+def _deflected(varying: bool) -> dict[Contact, np.ndarray]:
+    """Exact rows whose measured pose is the tip displaced by c·F (θ by c_θ·τ), with a
+    push varying ±40 % at 0.5 Hz (or constant)."""
+    data = _truth_data(kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False)))
+    out = {}
+    for k, (c, d) in enumerate(data.items()):
+        d = d.copy()
+        n = len(d)
+        ph = np.arange(n) * 0.02 * 2 * math.pi * 0.5 + k
+        gain = 1.0 + (0.4 * np.sin(ph) if varying else 0.0)
+        d[:, 5] = -0.3 * gain * (1 if varying else 1.0)
+        d[:, 6] = -1.0 * gain
+        d[:, 7] = 0.02 * (np.cos(1.3 * ph) if varying else 1.0)
+        d[:, 0] += C * d[:, 5]
+        d[:, 1] += C * d[:, 6]
+        th = d[:, 4] + CT * d[:, 7]
+        d[:, 2], d[:, 3], d[:, 4] = np.cos(th), np.sin(th), th
+        out[c] = d
+    return out
+
+
+def test_exact_data_recover_compliances_and_geometry_to_1e_9() -> None:
+    res = refine_data(_deflected(True), EXACT)
+    assert res.ok, res.message
+    truth = {**GEOMETRY.as_properties(), "arm_compliance": C, "arm_angular_compliance": CT}
+    assert set(res.estimates) == set(truth)
+    for k, t in truth.items():
+        assert res.estimates[k]["value"] == pytest.approx(t, abs=1e-9), k
+    assert res.notes == []
+
+
+def test_constant_push_leaves_c_to_its_prior_and_widens_the_std() -> None:
+    data = _deflected(False)
+    prior = (1.0e-4, 0.5e-4)
+    res = refine_data(data, RefineConfig(std_floor=0.0, force_smoothing=0,
+                                         compliance_prior=prior))  # fmt: skip
+    known = refine_data(data, RefineConfig(std_floor=0.0, force_smoothing=0, compliance=C,
+                                           angular_compliance=CT))  # fmt: skip
+    assert res.ok and known.ok
+    assert any("constant" in n for n in res.notes)
+    c = res.estimates["arm_compliance"]
+    assert c["std"] == pytest.approx(prior[1], rel=0.05)  # nothing learned: the prior's spread
+    # the offset absorbs c·fy: its std grows to about the prior's spread × |fy| (1 N)
+    s_unknown = res.estimates["table_offset"]["std"]
+    s_known = known.estimates["table_offset"]["std"]
+    assert s_known < 1e-9 and s_unknown > 0.5 * prior[1] * 1.0
+    err = abs(res.estimates["table_offset"]["value"] - GEOMETRY.table_offset)
+    assert err <= 3 * s_unknown  # honest: the prior's bias is inside the error bar
+    assert known.estimates["table_offset"]["value"] == pytest.approx(GEOMETRY.table_offset,
+                                                                     abs=1e-9)  # fmt: skip
+
+
+def test_missing_force_channel_is_noted_and_geometry_still_identified() -> None:
+    data = {c: d[:, :5] for c, d in _deflected(False).items()}
+    res = refine_data(data, RefineConfig(force_smoothing=0))
+    assert res.ok and any("missing" in n for n in res.notes)
+    assert res.estimates["arm_compliance"]["std"] == pytest.approx(
+        RefineConfig().compliance_prior[1], rel=1e-6
+    )
+    assert "peg_width" in res.estimates
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"compliance": 0.2},  # 0.2 mm/N given as m/N
+        {"compliance": -1e-4},
+        {"compliance_std": 0.5},
+        {"compliance_prior": (0.25, 0.1)},  # mm/N
+        {"compliance_prior": (1e-4, 0.0)},
+        {"angular_compliance": 50.0},
+        {"force_smoothing": -1},
+    ],
+)
+def test_wrong_units_and_bad_priors_are_config_errors(bad: dict) -> None:
+    with pytest.raises(ConfigError):
+        RefineConfig(**bad)
+
+
+def test_given_compliance_with_std_is_a_prior_and_without_is_fixed() -> None:
+    fixed, priors = RefineConfig(compliance=2e-4).compliance_terms()
+    assert fixed == {"arm_compliance": 2e-4} and set(priors) == {"arm_angular_compliance"}
+    fixed, priors = RefineConfig(compliance=2e-4, compliance_std=5e-5).compliance_terms()
+    assert priors["arm_compliance"] == (2e-4, 5e-5) and "arm_compliance" not in fixed
+
+
+def _slide(mu: float, drag: float, n: int = 400) -> np.ndarray:
+    """Exact slide rows on y = Mx + B: the corner moves back and forth along the table,
+    T = μ N sgn(v) + b v_tip with a varying normal load."""
+    m, w, length = 0.03, 0.012, 0.05
+    k = math.sqrt(1 + m * m)
+    t = np.arange(n) * 0.02
+    u = 0.02 * np.sin(2 * math.pi * 0.3 * t)  # along the table
+    th = np.full(n, 0.4)
+    c, s = np.cos(th), np.sin(th)
+    cx, cy = u / k, m * u / k  # the corner on the table (B = 0)
+    x = cx + 0.5 * w * c - length * s
+    y = cy + 0.5 * w * s + length * c
+    # the velocity along the table as the estimator measures it: central differences
+    v = np.gradient(u, t)
+    normal = 0.6 * (1 + 0.3 * np.sin(2 * math.pi * 0.7 * t))
+    tang = mu * normal * np.sign(v) + drag * v
+    fx = tang / k - normal * (-m / k)
+    fy = tang * m / k - normal * (1 / k)
+    rows = np.column_stack((x, y, c, s, th, fx, fy, np.zeros(n), t))
+    return rows, m, w, length
+
+
+def test_table_friction_from_exact_slide_to_1e_9() -> None:
+    rows, m, w, length = _slide(0.27, 0.4)
+    fit = table_friction(rows, m, w, length)
+    assert fit is not None
+    assert fit.mu == pytest.approx(0.27, abs=1e-9) and fit.drag == pytest.approx(0.4, abs=1e-9)
+    assert fit.std < 1e-9
+
+
+def test_table_friction_needs_sliding_samples() -> None:
+    rows, m, w, length = _slide(0.2, 0.0)
+    still = rows.copy()
+    still[:, 0:2] = still[0, 0:2]
+    assert table_friction(still, m, w, length) is None
+    assert table_friction(rows[:, :8], m, w, length) is None  # no time column
