@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from propid.core.ident.segmenter import Interval
+from propid.core.ident.records import Interval
 from propid.core.model.properties import Contact
 
 #: Columns of the per-sample value array: x, y, θ, fx, fy, τ.

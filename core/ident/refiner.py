@@ -31,8 +31,8 @@ import numpy as np
 
 from propid.core.ident.accepted import N_VALUES, contact_rows, select_accepted
 from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.records import Interval, SegmenterState
 from propid.core.ident.refine import RefineConfig, RefineResult, refine_data, task_contacts
-from propid.core.ident.segmenter import Interval, SegmenterState
 from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.sample import Sample
 
