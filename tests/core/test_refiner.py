@@ -70,12 +70,11 @@ def test_result_equals_batch_refine(which: str, compliance: bool, request) -> No
     _same(batch, ref)
 
 
-def test_live_segmenter_states_and_mapping_samples(kin_samples: list) -> None:
+def test_live_segmenter_states(kin_samples: list) -> None:
     seg = Segmenter()
     rec = Refiner()
     for s in kin_samples:
-        d = dataclasses.asdict(s)
-        rec.update(d, seg.update(s))
+        rec.update(s, seg.update(s))
     batch = refine(kin_samples, identify(kin_samples, keep_states=True))
     _same(batch, rec.result(seg.intervals()))
     assert rec.nbytes == len(kin_samples) * BYTES_PER_SAMPLE == len(kin_samples) * 68
@@ -158,7 +157,7 @@ def test_to_dict_is_json_ready(kin_samples: list) -> None:
     json.dumps(d, allow_nan=False)
     assert d["ok"] is True and d["estimates"] == ref.estimates
     assert set(d) == {"estimates", "ok", "message", "counts", "sigma", "inflation", "cost",
-                      "n_samples", "dropped"}  # fmt: skip
+                      "n_samples", "dropped", "notes"}  # fmt: skip
     assert all(set(e) == {"value", "std", "n"} for e in d["estimates"].values())
     assert RefineResult().to_dict()["cost"] is None
 
@@ -175,7 +174,7 @@ def test_sim_arm_compliance_reads_the_arm() -> None:
 
 def test_defaults_and_config_checks() -> None:
     cfg = RefineConfig()
-    assert cfg.compliance == 0.0 and cfg.angular_compliance == 0.0
+    assert cfg.compliance is None and cfg.angular_compliance is None  # unknown: estimated
     assert cfg.max_samples >= 3600 * 50
     for bad in (0, -5, 1.5):
         with pytest.raises(ConfigError):
