@@ -32,8 +32,8 @@ Numerics (MODEL.md, "Segmentation tests"):
   the Gram matrix are recomputed from the ring buffer (numpy, O(n p²); the rows are whitened
   before their Gram matrix is formed), bounding the slow rounding drift of T and the sums
   over days of streaming; a constant column that changes triggers one at once.
-- Speed: the add/drop/solve step is straight-line float code generated once per
-  (p, intercept column); numpy's per-call overhead would dominate at p ≤ 6.
+- Speed: the add/drop/solve step is plain Python float arithmetic over small lists (numpy's
+  per-call overhead would dominate at p ≤ 6); the refactorisation uses numpy.
 
 Measured on realistic slide windows (cond of the column-scaled Φ 1e3–1e4): equal to batch
 lstsq to ≤ 2e-10 relative in θ, 1e-12 in R² (bench/rls_speed.py, tests).
@@ -50,10 +50,11 @@ returns None for that call. The window is otherwise unaffected.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cached_property
 from itertools import chain
+from typing import NamedTuple
 
 import numpy as np
 
@@ -74,21 +75,19 @@ _CANCEL = 1e-5
 #: Singular-value ratio below which ``cond`` reports inf rather than a rounding artefact.
 _SV_TOL = 1e-15
 
-_NAN = math.nan
-_DEFICIENT = "deficient"
-_hypot = math.hypot
-_add_reduce = np.add.reduce
+Rows = tuple[tuple[float, ...], ...]
+Matrix = list[list[float]]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class WindowFit:
     """Least-squares fit over one full window (paper eq. 6–7, MODEL.md).
 
     ``theta`` in the regressors' order; ``r2`` = 1 − SS_res/SS_tot with SS_tot centred on the
     window mean of τ (NaN when SS_tot == 0); ``sigma`` = sqrt(SS_res / (n − p)) (0.0 when
-    p == n), in τ's unit. ``cond`` (a property: computed on first access with one small SVD,
-    ~20 µs, then cached) is the 2-norm condition number of the column-scaled window Φ, the
-    excitation measure — inf when rank-deficient.
+    p == n), in τ's unit; ``rows`` the window's rows (φ..., τ) in ring order. ``cond``
+    (computed on first access with one small SVD, then cached) is the 2-norm condition
+    number of the column-scaled window Φ, the excitation measure — inf when rank-deficient.
     """
 
     theta: tuple[float, ...]
@@ -97,19 +96,46 @@ class WindowFit:
     ss_res: float
     ss_tot: float
     n: int
-    #: The window's rows (φ..., τ) in ring order, kept for ``cond``; None if not available.
-    _rows: tuple[tuple[float, ...], ...] | None = field(default=None, repr=False, compare=False)
-    _cond: float = field(default=_NAN, repr=False, compare=False)
+    rows: Rows = field(default=(), repr=False, compare=False)
 
-    @property
+    @cached_property
     def cond(self) -> float:
-        """Condition number of the column-scaled window Φ (lazy, cached)."""
-        c = self._cond
-        if c != c:  # NaN: not computed yet
-            rows = self._rows
-            c = _scaled_cond(rows, len(self.theta)) if rows else math.inf
-            object.__setattr__(self, "_cond", c)
-        return c
+        """Condition number of the column-scaled window Φ (inf for a deficient window)."""
+        if not self.rows or any(math.isnan(v) for v in self.theta):
+            return math.inf
+        return _scaled_cond(self.rows, len(self.theta))
+
+
+class _Whitened(NamedTuple):
+    """The sliding state between refactorisations (q fitted columns J).
+
+    ``gram``: centred Gram matrix of z = ((φ_J − mean) T, τ − tau_mean), (q+1)×(q+1),
+    symmetric, its fitted block ≈ I; ``mean``: window means of the raw fitted columns;
+    ``tau_mean``: τ̄; ``t``: T, q×q upper triangular.
+    """
+
+    gram: Matrix
+    mean: list[float]
+    tau_mean: float
+    t: Matrix
+
+
+_EMPTY = _Whitened([], [], 0.0, [])
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """What a refactorisation fixes until the next one: the fitted columns, the intercept
+    column (None: none) and its value, and the window's constants."""
+
+    p: int
+    cols: tuple[int, ...]
+    intercept: int | None
+    intercept_value: float
+    nf: float  # n
+    inv: float  # 1/n
+    half: float  # ½ (1 − 1/n), the sliding Welford weight
+    dof: float  # n − p
 
 
 class WindowedLS:
@@ -143,12 +169,12 @@ class WindowedLS:
         """Empty the window (the rejected-row count is kept)."""
         self._rows: list[tuple[float, ...]] = []  # (φ..., τ); a ring buffer once full
         self._head = 0  # slot of the oldest row once full
-        self._state: list[float] = []  # kernel state: whitened centred Gram, means, T
-        self._mode: int | str | None = None  # intercept column, None (none) or _DEFICIENT
+        self._state = _EMPTY
+        self._layout: _Layout | None = None  # None: no valid state (deficient, or not yet)
+        self._deficient = False  # two constant columns, a zero constant, ...: until one changes
         self._const: tuple[int, ...] = ()  # columns that must stay equal to _ref
         self._ref: tuple[float, ...] = ()
-        self._step: Callable[..., tuple[list[float], WindowFit]] | None = None
-        self._ctx: tuple[float, ...] = ()
+        self._intercept: int | None = None  # the constant non-zero column, if one
         self._since = 0
 
     @property
@@ -189,7 +215,7 @@ class WindowedLS:
     def update_row(self, row: tuple[float, ...]) -> WindowFit | None:
         """``update`` for a caller that already holds the row as a tuple (φ..., τ) of
         ``n_params + 1`` floats (the segmenter); non-finite or huge values are still refused."""
-        if not _hypot(*row) <= _BIG:  # NaN, ±inf or a huge value
+        if not _in_range(row):
             return self._reject("non-finite or out-of-range value (|x| > 1e100)")
         rows = self._rows
         if len(rows) < self._n:
@@ -202,21 +228,16 @@ class WindowedLS:
         old = rows[h]
         rows[h] = row
         self._since += 1
-        if self._const:
-            ref = self._ref
-            for j in self._const:
-                if row[j] != ref[j]:
-                    return self._refactor()
+        if any(row[j] != self._ref[j] for j in self._const):
+            return self._refactor()
         if self._since >= self._every:
             return self._refactor()
-        if self._step is None:
-            if self._mode == _DEFICIENT:  # constant columns: deficient until one changes
+        if self._layout is None:
+            if self._deficient:  # constant columns: deficient until one changes
                 return _deficient(self._p, tuple(rows))
             return self._refactor()  # whitening failed: retry on the new window
-        self._state, fit = self._step(self._state, row, old, self._ctx, tuple(rows))
-        if fit.ss_res < _CANCEL * fit.ss_tot:
-            _direct_ss(fit, self._n - self._p)
-        return fit
+        self._state = _slide(self._state, row, old, self._layout)
+        return self._solve(tuple(rows))
 
     def prefill(self, rows: Sequence[tuple[float, ...]]) -> None:
         """``update_row`` on each row in turn, fits discarded; rows that do not complete the
@@ -226,7 +247,7 @@ class WindowedLS:
         for row in rows:
             if len(buf) >= last:
                 self.update_row(row)
-            elif not _hypot(*row) <= _BIG:
+            elif not _in_range(row):
                 self._reject("non-finite or out-of-range value (|x| > 1e100)")
             else:
                 buf.append(row)
@@ -238,64 +259,82 @@ class WindowedLS:
 
     # -- numerics ----------------------------------------------------------------------
 
+    def _detect_constant_columns(self, rows: Rows) -> None:
+        """Set the intercept column (one constant non-zero column) or the deficient flag."""
+        first = rows[0]
+        consts = [j for j in range(self._p) if all(r[j] == first[j] for r in rows)]
+        self._const = tuple(consts)
+        self._deficient = len(consts) > 1 or (len(consts) == 1 and first[consts[0]] == 0.0)
+        self._intercept = consts[0] if len(consts) == 1 and not self._deficient else None
+
     def _refactor(self, detect: bool = False) -> WindowFit:
         """Recompute everything from the ring buffer (O(n p²)), then solve.
 
         Constant columns are re-detected unless an intercept column is established (it is
-        checked on every row; another column becoming constant makes ``whiten`` fail, and the
+        checked on every row; another column becoming constant makes whitening fail, and the
         refactorisation is then retried with detection).
         """
         self._since = 0
         p, n = self._p, self._n
         rows = tuple(self._rows)
+        lay = self._layout
+        if detect or lay is None or lay.intercept is None:
+            detect = True
+            self._detect_constant_columns(rows)
+        else:
+            self._intercept = lay.intercept
+        self._layout = None
         a = np.fromiter(chain.from_iterable(rows), float, n * (p + 1)).reshape(n, p + 1)
-        mode = self._mode
-        detect = detect or not isinstance(mode, int) or self._step is None
-        if detect:
-            first = rows[0]
-            consts = [j for j in range(p) if all(r[j] == first[j] for r in rows)]
-            if not consts:
-                mode = None
-            elif len(consts) == 1 and first[consts[0]] != 0.0:
-                mode = consts[0]
-            else:
-                mode = _DEFICIENT
-            self._mode = mode
-            self._const = tuple(consts)
-        mean = _add_reduce(a, 0) / n  # = a.sum(axis=0), without its Python wrapper
+        mean = a.sum(axis=0) / n
         ref = mean.tolist()
         for j in self._const:  # exact, for the constant-column check
             ref[j] = rows[0][j]
-        self._ref = ref_t = tuple(ref)
-        self._step = None
-        if mode == _DEFICIENT:
+        self._ref = tuple(ref)
+        if self._deficient:
             return _deficient(p, rows)
+        k = self._intercept
+        cols = tuple(j for j in range(p) if j != k)
         d = a - mean
-        cen = (d.T @ d).ravel().tolist()  # centred Gram matrix, all p + 1 columns
-        whiten, solve, step = _kernels(p, mode)
-        nf = float(n)
-        t_flat = whiten(cen, ref_t, nf)
-        if t_flat is None:  # a fitted column (numerically) constant, or rank-deficient
+        t = _whitener((d.T @ d).tolist(), ref, float(n), cols, centred=k is not None)
+        if t is None:  # a fitted column (numerically) constant, or rank-deficient
             return _deficient(p, rows) if detect else self._refactor(detect=True)
         # Whiten the rows, then form their Gram matrix (≈ I): slightly more accurate than
-        # transforming the raw Gram matrix, which carries the cond² rounding.
-        cols, place, upper = _layout(p, mode)
-        q1 = len(cols) + 1
-        t_full = [0.0] * ((p + 1) * q1)  # row-major (p + 1) × (q + 1)
-        for (i, j), v in zip(place, (*t_flat, 1.0), strict=True):
-            t_full[i * q1 + j] = v
-        z = d @ np.array(t_full).reshape(p + 1, q1)
-        g = (z.T @ z).ravel().tolist()
-        state = [g[k] for k in upper] + [ref_t[j] for j in cols] + [ref_t[p]] + t_flat
-        tail = (nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), float(n - p), n)
-        if mode is not None:
-            tail += (ref_t[mode],)
-        self._ctx = tail
-        self._step = step
-        self._state, fit = solve(state, tail, rows)
-        if fit.ss_res < _CANCEL * fit.ss_tot:
-            _direct_ss(fit, n - p)
-        return fit
+        # transforming the raw Gram matrix, which carries the cond² rounding. The matrix
+        # takes centred raw rows (φ, τ) to z: T in the fitted columns' rows, 1 for τ.
+        q = len(cols)
+        to_z = np.zeros((p + 1, q + 1))
+        for i, c in enumerate(cols):
+            to_z[c, i:q] = t[i][i:]
+        to_z[p, q] = 1.0
+        z = d @ to_z
+        zz = (z.T @ z).tolist()
+        gram = [[zz[min(a, b)][max(a, b)] for b in range(q + 1)] for a in range(q + 1)]
+        self._state = _Whitened(gram, [ref[j] for j in cols], ref[p], t)
+        nf = float(n)
+        self._layout = _Layout(
+            p, cols, k, math.nan if k is None else ref[k],
+            nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), float(n - p),
+        )  # fmt: skip
+        return self._solve(rows)
+
+    def _solve(self, rows: Rows) -> WindowFit:
+        """The fit of the current state (re-whitening it when it has drifted)."""
+        lay = self._layout
+        assert lay is not None
+        state = self._state
+        out = _solve_raw(state, lay) if lay.intercept is None else _solve_centred(state, lay)
+        ss_tot = state.gram[-1][-1]  # c_ττ = Σ (τ − τ̄)²
+        if out is None:
+            return _deficient(lay.p, rows, ss_tot)
+        self._state, theta, ss_res = out
+        ss_res = max(ss_res, 0.0)
+        if ss_res < _CANCEL * ss_tot:
+            ss_res = _direct_ss(rows, theta)
+            r2 = 1.0 - ss_res / ss_tot
+        else:
+            r2 = 1.0 - ss_res / ss_tot if ss_tot > 0.0 else math.nan
+        sigma = math.sqrt(ss_res / lay.dof) if lay.dof > 0.0 else 0.0
+        return WindowFit(theta, r2, sigma, ss_res, ss_tot, len(rows), rows)
 
 
 # -- helpers -------------------------------------------------------------------------------
@@ -305,50 +344,33 @@ def _is_int(x: object) -> bool:
     return isinstance(x, int | np.integer) and not isinstance(x, bool)
 
 
-@cache
-def _layout(p: int, mode: int | None) -> tuple[list[int], list[tuple[int, int]], list[int]]:
-    """The fitted columns; where T's entries (then τ's 1) go in the (p+1)×(q+1) matrix that
-    takes centred raw rows (φ, τ) to z; the flat indices of the upper triangle of zᵀz."""
-    cols = _cols(p, mode)
-    q = len(cols)
-    place = [(cols[i], j) for i in range(q) for j in range(i, q)] + [(p, q)]
-    upper = [a * (q + 1) + b for a in range(q + 1) for b in range(a, q + 1)]
-    return cols, place, upper
+def _in_range(row: tuple[float, ...]) -> bool:
+    """Every value finite with |x| ≤ 1e100 (the Euclidean norm is NaN or inf otherwise)."""
+    return math.hypot(*row) <= _BIG
 
 
-def _cols(p: int, mode: int | None) -> list[int]:
-    """The fitted (non-constant) columns of a kernel mode."""
-    return [j for j in range(p) if j != mode]
-
-
-def _direct_ss(fit: WindowFit, dof: int) -> None:
-    """Replace the Schur-complement SS_res (relative error ~1e-15/(1 − R²)) by the direct
-    sum of squared residuals of the window's rows at θ̂ (O(n p); SS_res is stationary in θ,
-    so θ̂'s own rounding enters only to second order), and R², σ with it. Used when
-    1 − R² < ``_CANCEL``."""
-    rows = fit._rows
-    th = fit.theta
-    if not rows:
-        return
+def _direct_ss(rows: Rows, theta: tuple[float, ...]) -> float:
+    """SS_res summed directly from the window's rows at θ̂ (O(n p); SS_res is stationary in
+    θ, so θ̂'s own rounding enters only to second order), for 1 − R² < ``_CANCEL``, where
+    the Schur complement's relative error ~1e-15/(1 − R²) is too large."""
     ss = 0.0
     for r in rows:
-        e = r[-1] - math.fsum([a * b for a, b in zip(r, th, strict=False)])
+        e = r[-1] - math.fsum([a * b for a, b in zip(r, theta, strict=False)])
         ss += e * e
-    _set_ss_res(fit, ss)
-    _set_r2(fit, 1.0 - ss / fit.ss_tot)
-    _set_sigma(fit, math.sqrt(ss / dof) if dof > 0 else 0.0)
+    return ss
 
 
-def _deficient(p: int, rows: tuple[tuple[float, ...], ...], ss_tot: float = _NAN) -> WindowFit:
+def _deficient(p: int, rows: Rows, ss_tot: float = math.nan) -> WindowFit:
     """The fit of a rank-deficient window: NaN θ, R², σ, SS_res; cond = inf."""
-    if ss_tot != ss_tot:
+    if math.isnan(ss_tot):
         taus = [r[-1] for r in rows]
         mu = math.fsum(taus) / len(taus)
         ss_tot = math.fsum((t - mu) * (t - mu) for t in taus)
-    return WindowFit((_NAN,) * p, _NAN, _NAN, _NAN, ss_tot, len(rows), rows, math.inf)
+    nan = math.nan
+    return WindowFit((nan,) * p, nan, nan, nan, ss_tot, len(rows), rows)
 
 
-def _scaled_cond(rows: tuple[tuple[float, ...], ...], p: int) -> float:
+def _scaled_cond(rows: Rows, p: int) -> float:
     """2-norm condition number of Φ with unit-norm columns (numpy SVD)."""
     a = np.array(rows, dtype=float)[:, :p]
     norms = np.sqrt(np.einsum("ij,ij->j", a, a))
@@ -360,258 +382,233 @@ def _scaled_cond(rows: tuple[tuple[float, ...], ...], p: int) -> float:
     return float(sv[0] / sv[-1])
 
 
-# -- generated kernels ---------------------------------------------------------------------
+# -- the kernels ---------------------------------------------------------------------------
 #
-# A refactorisation hands ``whiten`` the window-centred Gram matrix of the raw rows over all
-# p + 1 columns (row-major, names C{a}_{b}; τ is column p) and the reference row R (window
-# means; the exact value for a constant column). The kernels of mode k (intercept column k,
-# or None) work in whitened coordinates z = ((φ_J − r) T, τ − τ̄): the q fitted columns J at
-# indices 0..q−1, τ at index q. Their state is the upper triangle of the centred Gram matrix
-# of z (c{a}_{b}), the raw window means r of the fitted columns and τ̄ (r{i}, te), and T
-# (upper triangle, row-major, t{i}_{j}). When a row z replaces a row o (n fixed, δ = z − o,
-# z centred before the step): C' = C + w δᵀ + δ wᵀ with w = o + ½(1 − 1/n) δ, and the means
-# move by (φ_new − φ_old)/n in raw coordinates, so z stays centred (no offset cancellation).
+# Plain float loops over q ≤ 6 entries. Sums are accumulated left to right from their first
+# term (``acc = x0; acc += x1; …``), never with ``sum()``, so each result is one fixed
+# sequence of roundings.
 
 
-def _unpack(names: Sequence[str], src: str) -> str:
-    return f"    {', '.join(names)}, = {src}\n" if names else ""
+def _times_upper(u: Sequence[float], t: Matrix) -> list[float]:
+    """The row vector u T for upper-triangular T: (u T)_j = Σ_{i ≤ j} u_i T_ij."""
+    out = []
+    for j in range(len(u)):
+        acc = u[0] * t[0][j]
+        for i in range(1, j + 1):
+            acc += u[i] * t[i][j]
+        out.append(acc)
+    return out
 
 
-def _body(lines: Sequence[str]) -> str:
-    return "".join(f"    {line}\n" for line in lines)
+def _cholesky(a: Sequence[Sequence[float]], q: int, tol: float) -> Matrix | None:
+    """L (lower) with A = L Lᵀ for the leading q×q block of A, read from its lower triangle
+    a[i][j], j ≤ i; None when a pivot L_ii² is not above ``tol``."""
+    low: Matrix = [[0.0] * q for _ in range(q)]
+    for i in range(q):
+        li = low[i]
+        for j in range(i):  # L_ij = (A_ij − Σ_{m<j} L_im L_jm) / L_jj
+            lj = low[j]
+            acc = a[i][j]
+            for m in range(j):
+                acc -= li[m] * lj[m]
+            li[j] = acc / lj[j]
+        acc = a[i][i]  # L_ii² = A_ii − Σ_{m<i} L_im²
+        for m in range(i):
+            acc -= li[m] * li[m]
+        if not acc > tol:
+            return None
+        li[i] = math.sqrt(acc)
+    return low
 
 
-def _tri(prefix: str, q: int) -> list[str]:
-    return [f"{prefix}{i}_{j}" for i in range(q) for j in range(i, q)]
+def _forward(low: Matrix, rhs: Sequence[float]) -> list[float]:
+    """y with L y = rhs (L lower): y_i = (rhs_i − Σ_{m<i} L_im y_m) / L_ii."""
+    y: list[float] = []
+    for i, li in enumerate(low):
+        acc = rhs[i]
+        for m in range(i):
+            acc -= li[m] * y[m]
+        y.append(acc / li[i])
+    return y
 
 
-def _sym(prefix: str, a: int, b: int) -> str:
-    return f"{prefix}{min(a, b)}_{max(a, b)}"
+def _back(low: Matrix, y: Sequence[float]) -> list[float]:
+    """x with Lᵀ x = y (L lower): x_i = (y_i − Σ_{m>i} L_mi x_m) / L_ii."""
+    q = len(y)
+    x = [0.0] * q
+    for i in range(q - 1, -1, -1):
+        acc = y[i]
+        for m in range(i + 1, q):
+            acc -= low[m][i] * x[m]
+        x[i] = acc / low[i][i]
+    return x
 
 
-def _vec(prefix: str, m: int) -> list[str]:
-    return [f"{prefix}{a}" for a in range(m)]
+def _inverse_lower(low: Matrix) -> Matrix:
+    """G = L⁻¹ (lower): G_ii = 1/L_ii, G_ij = −(Σ_{j ≤ m < i} L_im G_mj) G_ii for j < i."""
+    q = len(low)
+    g: Matrix = [[0.0] * q for _ in range(q)]
+    for i in range(q):
+        g[i][i] = 1.0 / low[i][i]
+        for j in range(i - 1, -1, -1):
+            acc = low[i][j] * g[j][j]
+            for m in range(j + 1, i):
+                acc += low[i][m] * g[m][j]
+            g[i][j] = -acc * g[i][i]
+    return g
 
 
-def _state_names(q: int) -> list[str]:
-    return _tri("c", q + 1) + _vec("r", q) + ["te"] + _tri("t", q)
+def _whitener(
+    cen: Matrix, ref: Sequence[float], nf: float, cols: Sequence[int], centred: bool
+) -> Matrix | None:
+    """T (upper triangular) with Tᵀ B T = I, or None if B is singular.
 
-
-def _ctx_names(q: int, mode: int | None) -> list[str]:
-    return ["nf", "inv", "h", "dof", "ni"] + ([] if mode is None else ["rk"])
-
-
-def _full(prefix: str, m: int) -> list[str]:
-    """Names of a symmetric m×m matrix passed row-major (both triangles, same names)."""
-    return [_sym(prefix, a, b) for a in range(m) for b in range(m)]
-
-
-def _whiten_src(p: int, mode: int | None) -> str:
-    """whiten(C, R, nf) → T (upper, row-major) with Tᵀ B T = I, or None if B is singular.
-
-    B is the Gram matrix of the fitted columns: centred with an intercept, raw without. A
-    column whose centred Σ d² is below 1e-24 of its n·mean² is (numerically) constant: None.
+    B is the Gram matrix of the fitted columns: the centred ``cen`` with an intercept, the
+    raw cen + n r rᵀ without. With K = diag(B)^(−½), K B K = L Lᵀ and T = K L⁻ᵀ. A centred
+    column with Σ d² ≤ 1e-24 n r² is (numerically) constant, a raw one must not be zero.
     """
-    cols = _cols(p, mode)
-    q = len(cols)
-    lines = []
     for a in cols:
-        if mode is not None:  # with an intercept, a fitted column must vary
-            test = f"C{a}_{a} > _CTOL * nf * R{a} * R{a}"
-        else:  # without one, it must not be all zero
-            test = f"C{a}_{a} + nf * R{a} * R{a} > 0.0"
-        lines.append(f"if not {test}:\n        return None")
-    for i, a in enumerate(cols):
-        for j, b in enumerate(cols[: i + 1]):
-            extra = "" if mode is not None else f" + nf * R{a} * R{b}"
-            lines.append(f"b{i}_{j} = {_sym('C', a, b)}{extra}")
-    lines += [f"k{i} = 1.0 / _sqrt(b{i}_{i})" for i in range(q)]
-    for i in range(q):  # Cholesky L Lᵀ of the scaled matrix k_i b_ij k_j
-        for j in range(i + 1):
-            terms = [f"b{i}_{j} * k{i} * k{j}"] + [f"l{i}_{m} * l{j}_{m}" for m in range(j)]
-            acc = " - ".join(terms)
-            if i == j:
-                lines += [f"v = {acc}", "if not v > _WTOL:\n        return None"]
-                lines.append(f"l{i}_{i} = _sqrt(v)")
-            else:
-                lines.append(f"l{i}_{j} = ({acc}) / l{j}_{j}")
-    for j in range(q):  # W = (Lᵀ)⁻¹, upper; T = diag(k) W
-        lines.append(f"w{j}_{j} = 1.0 / l{j}_{j}")
-        for i in range(j - 1, -1, -1):
-            acc = " + ".join(f"l{m}_{i} * w{m}_{j}" for m in range(i + 1, j + 1))
-            lines.append(f"w{i}_{j} = -({acc}) / l{i}_{i}")
-    tri = ", ".join(f"w{i}_{j} * k{i}" for i in range(q) for j in range(i, q))
-    lines.append(f"return [{tri}]")
-    head = _unpack(_full("C", p + 1), "C") + _unpack(_vec("R", p + 1), "R")
-    return "def whiten(C, R, nf):\n" + head + _body(lines)
-
-
-def _cholesky(mat: list[list[str]], fac: str, q: int) -> list[str]:
-    """Straight-line Cholesky ``mat`` = L Lᵀ (names {fac}{i}_{j}); a pivot ≤ tol → _FAIL."""
-    lines = []
-    for i in range(q):
-        for j in range(i):
-            acc = " - ".join([mat[i][j]] + [f"{fac}{i}_{m} * {fac}{j}_{m}" for m in range(j)])
-            lines.append(f"{fac}{i}_{j} = ({acc}) / {fac}{j}_{j}")
-        acc = " - ".join([mat[i][i]] + [f"{fac}{i}_{m} * {fac}{i}_{m}" for m in range(i)])
-        lines += [f"v = {acc}", "if not v > tol:\n        return _FAIL", f"{fac}{i}_{i} = _sqrt(v)"]
-    return lines
-
-
-def _forward(fac: str, rhs: list[str], out: str, q: int) -> list[str]:
-    """{out}_i from L {out} = rhs (L lower, names {fac}{i}_{j})."""
-    lines = []
-    for i in range(q):
-        acc = " - ".join([f"({rhs[i]})"] + [f"{fac}{i}_{m} * {out}{m}" for m in range(i)])
-        lines.append(f"{out}{i} = ({acc}) / {fac}{i}_{i}")
-    return lines
-
-
-def _solve_lines(p: int, mode: int | None) -> list[str]:
-    """Lines from the state (c, r, te, t) to the next state ``S2`` and the fit ``f``.
-
-    With an intercept: C_JJ (fitted block of the whitened centred Gram matrix, ≈ I) = L Lᵀ;
-    y = L⁻¹ c_Jτ; SS_res = c_ττ − ‖y‖² (Schur complement); Lᵀ x = y; θ_J = T x and
-    θ_k = (τ̄ − r̄ T x) / φ_k. When a pivot leaves [1/2, 2], re-whitening T ← T L⁻ᵀ makes
-    C_JJ = I again with c_Jτ ← y (then x = y). Without one: (C + n r̄' r̄'ᵀ) x = c_Jτ + n τ̄ r̄'
-    (r̄' = r̄ T) by Cholesky, T kept until the next refactorisation.
-    """
-    cols = _cols(p, mode)
+        if centred and not cen[a][a] > _CONST_TOL * nf * ref[a] * ref[a]:
+            return None
+        if not centred and not cen[a][a] + nf * ref[a] * ref[a] > 0.0:
+            return None
     q = len(cols)
-    names = _state_names(q)
-    lines = [f"rp{j} = " + " + ".join(f"r{m} * t{m}_{j}" for m in range(j + 1)) for j in range(q)]
-    if mode is not None:
-        if q:
-            lines.append("tol = _TOL * (" + " + ".join(f"c{i}_{i}" for i in range(q)) + f") / {q}")
-        lines += _cholesky([[_sym("c", i, j) for j in range(q)] for i in range(q)], "l", q)
-        lines += _forward("l", [f"c{i}_{q}" for i in range(q)], "y", q)
-        # Re-whiten only when C_JJ has drifted from I (a pivot outside [1/4, 4]): every
-        # re-whitening rounds T, so doing it at every step would accumulate that rounding.
-        drift = " or ".join(f"not 0.5 < l{i}_{i} < 2.0" for i in range(q)) or "False"
-        lines.append(f"if {drift}:")
-        sub = []
-        for i in range(q):  # G = L⁻¹ (lower)
-            sub.append(f"k{i}_{i} = 1.0 / l{i}_{i}")
-            for j in range(i - 1, -1, -1):
-                acc = " + ".join(f"l{i}_{m} * k{m}_{j}" for m in range(j, i))
-                sub.append(f"k{i}_{j} = -({acc}) * k{i}_{i}")
-        for i in range(q):  # T ← T Gᵀ (upper; row i right to left reads only its left part)
-            for j in range(q - 1, i - 1, -1):
-                acc = " + ".join(f"t{i}_{m} * k{j}_{m}" for m in range(i, j + 1))
-                sub.append(f"t{i}_{j} = {acc}")
-        sub += [
-            f"rp{j} = " + " + ".join(f"rp{m} * k{j}_{m}" for m in range(j + 1))
-            for j in range(q - 1, -1, -1)
-        ]
-        fresh = {f"c{i}_{j}": ("1.0" if i == j else "0.0") for i in range(q) for j in range(i, q)}
-        fresh.update({f"c{i}_{q}": f"y{i}" for i in range(q)})
-        sub.append("S2 = [" + ", ".join(fresh.get(nm, nm) for nm in names) + "]")
-        sub += [f"x{i} = y{i}" for i in range(q)]
-        lines += [f"    {x}" for x in sub] + ["else:"]
-        sub = ["S2 = [" + ", ".join(names) + "]"]
-        for i in range(q - 1, -1, -1):  # Lᵀ x = y
-            acc = " - ".join([f"y{i}"] + [f"l{m}_{i} * x{m}" for m in range(i + 1, q)])
-            sub.append(f"x{i} = ({acc}) / l{i}_{i}")
-        lines += [f"    {x}" for x in sub]
-        lines.append("ss_res = " + " - ".join([f"c{q}_{q}"] + [f"y{i} * y{i}" for i in range(q)]))
-        acc = " - ".join(["te"] + [f"rp{i} * x{i}" for i in range(q)])
-        lines.append(f"th{mode} = ({acc}) / rk")
-    else:
-        lines.append("S2 = [" + ", ".join(names) + "]")
-        mat = [[f"{_sym('c', i, j)} + nf * rp{i} * rp{j}" for j in range(q)] for i in range(q)]
-        lines.append("tol = _TOL * (" + " + ".join(f"({mat[i][i]})" for i in range(q)) + f") / {q}")
-        lines += _cholesky([[f"({e})" for e in row] for row in mat], "a", q)
-        lines += _forward("a", [f"c{i}_{q} + nf * te * rp{i}" for i in range(q)], "e", q)
-        for i in range(q - 1, -1, -1):
-            acc = " - ".join([f"e{i}"] + [f"a{m}_{i} * x{m}" for m in range(i + 1, q)])
-            lines.append(f"x{i} = ({acc}) / a{i}_{i}")
-        # SS_res = ‖ẽ − Z̃x‖² + n (τ̄ − r̄'ᵀx)², both from centred sums.
-        quad = [f"c{q}_{q}"]
-        for i in range(q):
-            inner = "".join(f" + 2.0 * {_sym('c', i, j)} * x{j}" for j in range(i))
-            quad.append(f"x{i} * (c{i}_{i} * x{i} - 2.0 * c{i}_{q}{inner})")
-        lines.append("quad = " + " + ".join(quad))
-        lines.append("off = te - " + " - ".join(f"rp{i} * x{i}" for i in range(q)))
-        lines.append("if quad < 0.0:\n        quad = 0.0")
-        lines.append("ss_res = quad + nf * off * off")
-    for i, j in enumerate(cols):  # θ = T x (T upper triangular)
-        lines.append(f"th{j} = " + " + ".join(f"t{i}_{m} * x{m}" for m in range(i, q)))
-    lines += [
-        "if ss_res < 0.0:\n        ss_res = 0.0",
-        f"ss_tot = c{q}_{q}",
-        # The frozen dataclass's __init__ costs ~1 µs: fill the slots directly (same object).
-        "f = _new(_Fit)",
-        "_set_theta(f, (" + ", ".join(f"th{j}" for j in range(p)) + ",))",
-        "_set_r2(f, 1.0 - ss_res / ss_tot if ss_tot > 0.0 else _NAN)",
-        "_set_sigma(f, _sqrt(ss_res / dof) if dof > 0.0 else 0.0)",
-        "_set_ss_res(f, ss_res)",
-        "_set_ss_tot(f, ss_tot)",
-        "_set_n(f, ni)",
-        "_set__rows(f, rows)",
-        "_set__cond(f, _NAN)",
-    ]
-    return lines
-
-
-@cache
-def _kernels(p: int, mode: int | None) -> tuple[Callable[..., object], ...]:
-    """(whiten, solve, step) for p regressors with intercept column ``mode``.
-
-    solve(S, ctx, rows) → (new state, WindowFit) from the state S. step(S, row, old, ctx,
-    rows) → (new state, WindowFit): add ``row``, drop ``old`` (raw rows (φ..., τ)), solve.
-    A rank-deficient window returns the un-re-whitened state and a NaN fit.
-    """
-    cols = _cols(p, mode)
-    q = len(cols)
-    names = _state_names(q)
-    ctx = _unpack(_ctx_names(q, mode), "C")
-    fail = f"[{', '.join(names)}], _deficient_fit({p}, rows, c{q}_{q})"
-    solve = _body(_solve_lines(p, mode)).replace("return _FAIL", f"return {fail}")
-    solve_src = "def solve(S, C, rows):\n" + ctx + _unpack(names, "S") + solve
-    solve_src += "    return S2, f\n"
-
-    slide = []
-    for i, j in enumerate(cols):
-        slide += [f"u{i} = x{j} - r{i}", f"v{i} = y{j} - r{i}"]
+    b = [[cen[cols[i]][cols[j]] for j in range(i + 1)] for i in range(q)]  # lower triangle
+    if not centred:
+        b = [[bij + nf * ref[cols[i]] * ref[cols[j]] for j, bij in enumerate(bi)]
+             for i, bi in enumerate(b)]  # fmt: skip
+    k = [1.0 / math.sqrt(b[i][i]) for i in range(q)]
+    scaled = [[bij * k[i] * k[j] for j, bij in enumerate(bi)] for i, bi in enumerate(b)]
+    low = _cholesky(scaled, q, _WHITEN_TOL)
+    if low is None:
+        return None
+    w: Matrix = [[0.0] * q for _ in range(q)]  # W = L⁻ᵀ (upper), column by column
     for j in range(q):
-        slide.append(f"z{j} = " + " + ".join(f"u{i} * t{i}_{j}" for i in range(j + 1)))
-        slide.append(f"o{j} = " + " + ".join(f"v{i} * t{i}_{j}" for i in range(j + 1)))
-    slide += [f"z{q} = x{p} - te", f"o{q} = y{p} - te"]
-    for a in range(q + 1):
-        slide += [f"d{a} = z{a} - o{a}", f"w{a} = o{a} + h * d{a}"]
-    for a in range(q + 1):
-        for b in range(a, q + 1):
-            slide.append(f"c{a}_{b} = c{a}_{b} + w{a} * d{b} + d{a} * w{b}")
-    # Re-centre: the reference follows the window mean, so z stays centred.
-    slide += [f"r{i} = r{i} + (u{i} - v{i}) * inv" for i in range(q)]
-    slide.append(f"te = te + (x{p} - y{p}) * inv")
-    step_src = "def step(S, row, old, C, rows):\n" + ctx + _unpack(names, "S")
-    step_src += _unpack(_vec("x", p + 1), "row") + _unpack(_vec("y", p + 1), "old")
-    step_src += _body(slide) + solve + "    return S2, f\n"
-    return (
-        _compile(_whiten_src(p, mode), "whiten"),
-        _compile(solve_src, "solve"),
-        _compile(step_src, "step"),
-    )
+        w[j][j] = 1.0 / low[j][j]
+        for i in range(j - 1, -1, -1):  # W_ij = −(Σ_{i < m ≤ j} L_mi W_mj) / L_ii
+            acc = low[i + 1][i] * w[i + 1][j]
+            for m in range(i + 2, j + 1):
+                acc += low[m][i] * w[m][j]
+            w[i][j] = -acc / low[i][i]
+    return [[w[i][j] * k[i] if j >= i else 0.0 for j in range(q)] for i in range(q)]
 
 
-_set_ss_res = WindowFit.ss_res.__set__  # type: ignore[attr-defined]
-_set_r2 = WindowFit.r2.__set__  # type: ignore[attr-defined]
-_set_sigma = WindowFit.sigma.__set__  # type: ignore[attr-defined]
+def _slide(s: _Whitened, new: tuple[float, ...], old: tuple[float, ...], lay: _Layout) -> _Whitened:
+    """Replace the window's row ``old`` by ``new`` (raw rows (φ..., τ)), n fixed.
+
+    In z coordinates (centred on the current means), with δ = z_new − z_old and
+    w = z_old + ½(1 − 1/n) δ: C' = C + w δᵀ + δ wᵀ (a sliding Welford update); the means
+    then move by (φ_new − φ_old)/n, so z stays centred (no sum carries the mean).
+    """
+    u = [new[c] - m for c, m in zip(lay.cols, s.mean, strict=True)]
+    v = [old[c] - m for c, m in zip(lay.cols, s.mean, strict=True)]
+    z = _times_upper(u, s.t) + [new[-1] - s.tau_mean]
+    o = _times_upper(v, s.t) + [old[-1] - s.tau_mean]
+    d = [a - b for a, b in zip(z, o, strict=True)]
+    w = [b + lay.half * e for b, e in zip(o, d, strict=True)]
+    gram = [row[:] for row in s.gram]
+    for a in range(len(z)):
+        for b in range(a, len(z)):
+            gram[a][b] = gram[b][a] = s.gram[a][b] + w[a] * d[b] + d[a] * w[b]
+    mean = [m + (a - b) * lay.inv for m, a, b in zip(s.mean, u, v, strict=True)]
+    return _Whitened(gram, mean, s.tau_mean + (new[-1] - old[-1]) * lay.inv, s.t)
 
 
-def _compile(src: str, name: str) -> Callable[..., object]:
-    scope: dict[str, object] = {
-        "_sqrt": math.sqrt,
-        "_TOL": _PIVOT_TOL,
-        "_WTOL": _WHITEN_TOL,
-        "_CTOL": _CONST_TOL,
-        "_NAN": _NAN,
-        "_Fit": WindowFit,
-        "_new": object.__new__,
-        "_deficient_fit": _deficient,
-    }
-    for slot in WindowFit.__slots__:
-        scope[f"_set_{slot}"] = getattr(WindowFit, slot).__set__
-    exec(compile(src, f"<window_ls {name}>", "exec"), scope)  # noqa: S102 - generated code
-    return scope[name]  # type: ignore[return-value]
+def _pivot_tol(diag: Sequence[float]) -> float:
+    """_PIVOT_TOL times the mean of the diagonal ``diag``."""
+    acc = diag[0]
+    for v in diag[1:]:
+        acc += v
+    return _PIVOT_TOL * acc / len(diag)
+
+
+def _solve_centred(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, ...], float] | None:
+    """(state, θ̂, SS_res) with intercept column k, None if deficient (MODEL.md).
+
+    C_JJ = L Lᵀ; y = L⁻¹ c_Jτ; SS_res = c_ττ − ‖y‖² (the Schur complement); Lᵀ x = y;
+    θ_J = T x and θ_k = (τ̄ − r̄ T x) / φ_k. When a pivot of L leaves [1/2, 2] the state is
+    re-whitened (``_rewhiten``): then x = y. Re-whitening rounds T, so it is not done at
+    every step.
+    """
+    g, q = s.gram, len(lay.cols)
+    rp = _times_upper(s.mean, s.t)  # r̄ T
+    low = _cholesky(g, q, _pivot_tol([g[i][i] for i in range(q)]) if q else 0.0)
+    if low is None:
+        return None
+    y = _forward(low, [g[i][q] for i in range(q)])
+    if any(not 0.5 < low[i][i] < 2.0 for i in range(q)):
+        s, rp = _rewhiten(s, low, y, rp)
+        x = y
+    else:
+        x = _back(low, y)
+    ss_res = g[q][q]
+    for yi in y:
+        ss_res -= yi * yi
+    acc = s.tau_mean
+    for rpi, xi in zip(rp, x, strict=True):
+        acc -= rpi * xi
+    theta = [0.0] * lay.p
+    assert lay.intercept is not None
+    theta[lay.intercept] = acc / lay.intercept_value
+    for i, c in enumerate(lay.cols):
+        theta[c] = _upper_row_dot(s.t[i], x, i)
+    return s, tuple(theta), ss_res
+
+
+def _upper_row_dot(ti: list[float], x: Sequence[float], i: int) -> float:
+    """(T x)_i = Σ_{m ≥ i} T_im x_m for upper-triangular T."""
+    acc = ti[i] * x[i]
+    for m in range(i + 1, len(x)):
+        acc += ti[m] * x[m]
+    return acc
+
+
+def _rewhiten(
+    s: _Whitened, low: Matrix, y: list[float], rp: list[float]
+) -> tuple[_Whitened, list[float]]:
+    """T ← T L⁻ᵀ, so that C_JJ = I again and c_Jτ ← y; r̄ T follows (L: C_JJ = L Lᵀ)."""
+    q = len(y)
+    g = _inverse_lower(low)
+    t = [[0.0] * q for _ in range(q)]
+    for i in range(q):  # (T Gᵀ)_ij = Σ_{i ≤ m ≤ j} T_im G_jm
+        for j in range(i, q):
+            acc = s.t[i][i] * g[j][i]
+            for m in range(i + 1, j + 1):
+                acc += s.t[i][m] * g[j][m]
+            t[i][j] = acc
+    rp_new = []
+    for j in range(q):  # (r̄' Gᵀ)_j = Σ_{m ≤ j} r̄'_m G_jm
+        acc = rp[0] * g[j][0]
+        for m in range(1, j + 1):
+            acc += rp[m] * g[j][m]
+        rp_new.append(acc)
+    gram = [[1.0 if a == b else 0.0 for b in range(q)] + [y[a]] for a in range(q)]
+    gram.append([*y, s.gram[q][q]])
+    return _Whitened(gram, s.mean, s.tau_mean, t), rp_new
+
+
+def _solve_raw(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, ...], float] | None:
+    """(state, θ̂, SS_res) without an intercept, None if deficient (MODEL.md).
+
+    With r̄' = r̄ T: (C + n r̄' r̄'ᵀ) x = c_Jτ + n τ̄ r̄' by Cholesky, θ = T x, and
+    SS_res = ‖ẽ − Z̃x‖² + n (τ̄ − r̄'ᵀx)², both parts from centred sums. T is kept until the
+    next refactorisation.
+    """
+    g, q, nf, te = s.gram, len(lay.cols), lay.nf, s.tau_mean
+    rp = _times_upper(s.mean, s.t)
+    a = [[g[i][j] + nf * rp[i] * rp[j] for j in range(i + 1)] for i in range(q)]  # lower
+    low = _cholesky(a, q, _pivot_tol([a[i][i] for i in range(q)]))
+    if low is None:
+        return None
+    x = _back(low, _forward(low, [g[i][q] + nf * te * rp[i] for i in range(q)]))
+    quad = g[q][q]  # ‖ẽ − Z̃x‖² = c_ττ + Σ_i x_i (C_ii x_i − 2 c_iτ + Σ_{j<i} 2 C_ij x_j)
+    for i in range(q):
+        inner = g[i][i] * x[i] - 2.0 * g[i][q]
+        for j in range(i):
+            inner += 2.0 * g[j][i] * x[j]
+        quad += x[i] * inner
+    off = te  # τ̄ − r̄'ᵀx
+    for i in range(q):
+        off -= rp[i] * x[i]
+    ss_res = max(quad, 0.0) + nf * off * off
+    return s, tuple(_upper_row_dot(s.t[i], x, i) for i in range(q)), ss_res
