@@ -23,13 +23,6 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
-try:  # the gufunc behind numpy.linalg.qr (private; the public call is the fallback)
-    from numpy.linalg import _umath_linalg
-
-    _QR_RAW: Any = _umath_linalg.qr_r_raw
-except (ImportError, AttributeError):  # pragma: no cover
-    _QR_RAW = None
-
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import DERIVED, MODELS
 from propid.core.model.task import TaskDecomposition
@@ -101,19 +94,13 @@ class LSAccumulator:
             return
         p = self.p
         # [R | z] stacked over the new rows (more than 8, so at least p + 1 rows and the
-        # factor's row p exists), then the R of its QR: numpy's qr(mode="r") is this very
-        # LAPACK call (geqrf in place) followed by triu; called directly, without the
-        # wrapper's copies (same bits, test_estimator).
+        # factor's row p exists), then the R of its QR (LAPACK geqrf).
         k = p + 1 + self.m
         n = p + len(pend)
         top = [ri + zi for ri, zi in zip(self._r, self._z, strict=True)]
         flat = chain(chain.from_iterable(top), chain.from_iterable(pend))
         a = np.fromiter(flat, float, n * k).reshape(n, k)
-        if _QR_RAW is not None:
-            _QR_RAW(a, signature="d->d")
-            top = a[: p + 1].tolist()
-        else:  # pragma: no cover - numpy without the private gufunc
-            top = np.linalg.qr(a, mode="r")[: p + 1].tolist()
+        top = np.linalg.qr(a, mode="r")[: p + 1].tolist()
         self._r = [[0.0] * i + top[i][i:p] for i in range(p)]
         self._z = [top[i][p:] for i in range(p)]
         self._rss += top[p][p] ** 2
@@ -225,7 +212,7 @@ class LSAccumulator:
         if self.n <= self.p:
             return math.inf
         r = np.array(self.r)
-        norms = np.sqrt(np.add.reduce(r * r, 0))  # = (r * r).sum(axis=0)
+        norms = np.sqrt((r * r).sum(axis=0))
         if not min(norms.tolist()) > 0.0:
             return math.inf
         # numpy.linalg.cond(x) is s[0] / s[-1] of this SVD (same bits, less overhead)

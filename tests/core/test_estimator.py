@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -193,13 +195,10 @@ def test_unexcited_latest_attempt_never_decides() -> None:
     assert "table_offset" not in combined_values(task, {key: [straight]}, max_cond=1e4)
 
 
-def test_block_fold_and_solve_cache_are_the_public_computations(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """The direct LAPACK fold gives numpy.linalg.qr's bits; solve's kept factor and cond()
-    equal a fresh computation (numpy.linalg.cond)."""
-    import propid.core.ident.estimator as est
-
+def test_block_fold_equals_givens_and_solve_cache_is_a_fresh_computation() -> None:
+    """The block Householder fold (numpy.linalg.qr) gives the row-by-row Givens factor
+    (block=1) to rounding; solve's kept factor and cond() equal a fresh computation
+    (numpy.linalg.cond)."""
     rng = np.random.default_rng(3)
     a = rng.normal(size=(150, 4))
     a[:, 1] = 1.0
@@ -208,11 +207,14 @@ def test_block_fold_and_solve_cache_are_the_public_computations(
     fast = LSAccumulator(4, (0.01, 0.02))
     _fill(fast, a, y, d)
     assert fast.rss > 0.0  # folds the last block
-    monkeypatch.setattr(est, "_QR_RAW", None)
-    public = LSAccumulator(4, (0.01, 0.02))
-    _fill(public, a, y, d)
-    assert public.r == fast.r and public.z == fast.z and public.rss == fast.rss
-    monkeypatch.undo()
+    givens = LSAccumulator(4, (0.01, 0.02), block=1)
+    _fill(givens, a, y, d)
+    # R is unique up to the signs of its rows: compare |R| and the sign-fixed z
+    for i, (rf, rg, zf, zg) in enumerate(zip(fast.r, givens.r, fast.z, givens.z, strict=True)):
+        sign = math.copysign(1.0, rf[i]) * math.copysign(1.0, rg[i])
+        assert np.allclose(rf, np.multiply(sign, rg), rtol=1e-12, atol=1e-12)
+        assert np.allclose(zf, np.multiply(sign, zg), rtol=1e-10, atol=1e-12)
+    assert fast.rss == pytest.approx(givens.rss, rel=1e-9)
     for q in [(0.01, 0.02), (0.011, 0.019), (0.01, 0.02)]:
         again = LSAccumulator(4, (0.01, 0.02))
         _fill(again, a, y, d)
