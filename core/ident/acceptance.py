@@ -34,14 +34,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache, lru_cache
-from typing import Any
+from functools import lru_cache
 
 from scipy.stats import beta as beta_dist
 from scipy.stats import chi2
 
 from propid.core.errors import ConfigError
 from propid.core.ident.config import SegmenterConfig, TestMode
+from propid.core.ident.window_ls import cholesky
 
 
 def alpha_from_false_accept(prob: float, n: int, k: int) -> float:
@@ -144,79 +144,17 @@ class ForceGate:
         return self.value < self.threshold
 
 
-def _gram_index(p: int) -> dict[tuple[int, int], int]:
-    idx, k = {}, 0
-    for i in range(p):
-        for j in range(i, p):
-            idx[i, j] = idx[j, i] = k
-            k += 1
-    return idx
-
-
-@cache
-def _push_kernel(p: int) -> Callable[..., list[float]]:
-    """g' = g + φφᵀ − oldᵒˡᵈᵀ (upper triangle), straight-line code for this p."""
-    idx = _gram_index(p)
-    terms = [
-        f"g[{idx[i, j]}] + a[{i}] * a[{j}] - b[{i}] * b[{j}]" for i in range(p) for j in range(i, p)
-    ]
-    src = "def push(g, a, b):\n    return [" + ", ".join(terms) + "]\n"
-    scope: dict[str, Any] = {}
-    exec(compile(src, f"<excitation push {p}>", "exec"), scope)  # noqa: S102 - generated
-    return scope["push"]
-
-
-@cache
-def _bound_kernel(p: int) -> Callable[[list[float]], float]:
-    """Straight-line bound(): C = scaled G, Gershgorin λ_max, Cholesky, ‖L⁻¹‖_F²."""
-    idx = _gram_index(p)
-    lines = []
-    for i in range(p):
-        lines.append(f"d{i} = g[{idx[i, i]}]")
-        lines.append(f"if not d{i} > 0.0:\n        return _INF")
-        lines.append(f"s{i} = 1.0 / _sqrt(d{i})")
-    for i in range(p):
-        for j in range(i + 1, p):
-            lines.append(f"c{i}_{j} = g[{idx[i, j]}] * s{i} * s{j}")
-
-    def cc(i: int, j: int) -> str:
-        return "1.0" if i == j else (f"c{i}_{j}" if i < j else f"c{j}_{i}")
-
-    rows = [" + ".join(f"abs({cc(i, j)})" if i != j else "1.0" for j in range(p)) for i in range(p)]
-    lines.append(f"lmax = max({', '.join(rows)})" if p > 1 else "lmax = 1.0")
-    for i in range(p):  # Cholesky: l_i_j, j ≤ i
-        for j in range(i):
-            acc = " - ".join([cc(i, j)] + [f"l{i}_{m} * l{j}_{m}" for m in range(j)])
-            lines.append(f"l{i}_{j} = ({acc}) / l{j}_{j}")
-        acc = " - ".join(["1.0"] + [f"l{i}_{m} * l{i}_{m}" for m in range(i)])
-        lines.append(f"v = {acc}")
-        lines.append("if not v > 1e-15:\n        return _INF")
-        lines.append(f"l{i}_{i} = _sqrt(v)")
-    terms = []
-    for j in range(p):  # column j of L⁻¹ by forward substitution
-        for i in range(j, p):
-            rhs = "1.0" if i == j else "0.0"
-            acc = " - ".join([rhs] + [f"l{i}_{m} * x{m}_{j}" for m in range(j, i)])
-            lines.append(f"x{i}_{j} = ({acc}) / l{i}_{i}")
-            terms.append(f"x{i}_{j} * x{i}_{j}")
-    lines.append(f"return _sqrt(lmax * ({' + '.join(terms)}))")
-    src = "def bound(g):\n" + "".join(f"    {ln}\n" for ln in lines)
-    scope: dict[str, Any] = {"_sqrt": math.sqrt, "_INF": math.inf}
-    exec(compile(src, f"<excitation bound {p}>", "exec"), scope)  # noqa: S102 - generated
-    return scope["bound"]
-
-
 class ExcitationWindow:
-    """Sliding Gram matrix G = ΦᵀΦ of the window (plain floats, recomputed from the ring
-    every ``refresh`` samples to bound rounding drift); ``bound()`` is a cheap upper bound on
-    the 2-norm condition number of the column-scaled Φ, so a window passing
-    ``bound() ≤ max_cond`` is never ill-conditioned.
+    """Sliding Gram matrix G = ΦᵀΦ of the window (plain floats, its upper triangle row by
+    row in ``g``, recomputed from the ring every ``refresh`` samples to bound rounding
+    drift); ``bound()`` is a cheap upper bound on the 2-norm condition number of the
+    column-scaled Φ, so a window passing ``bound() ≤ max_cond`` is never ill-conditioned.
 
     With C = D⁻¹ᐟ² G D⁻¹ᐟ² (unit diagonal) = L Lᵀ: λ_max ≤ max_i Σ_j |C_ij| (Gershgorin) and
     1/λ_min ≤ trace(C⁻¹) = ‖L⁻¹‖_F², so cond² ≤ Gershgorin · ‖L⁻¹‖_F² (≤ p² cond², in
-    practice within a few per cent). Straight-line code generated once per p."""
+    practice within a few per cent)."""
 
-    __slots__ = ("p", "g", "rows", "head", "count", "refresh", "_push", "_bound", "_zero")
+    __slots__ = ("p", "g", "rows", "head", "count", "refresh", "_pairs", "_zero")
 
     def __init__(self, p: int, window: int) -> None:
         self.p = p
@@ -225,11 +163,11 @@ class ExcitationWindow:
         self.head = 0
         self.count = 0
         self.refresh = 4 * window
-        self._push = _push_kernel(p)
-        self._bound = _bound_kernel(p)
+        self._pairs = [(i, j) for i in range(p) for j in range(i, p)]  # g's (row, column)
         self._zero = (0.0,) * p
 
     def push(self, phi: tuple[float, ...], window: int) -> None:
+        """Add the row φ (its first p entries), dropping the oldest once ``window`` are held."""
         rows = self.rows
         if len(rows) < window:
             rows.append(phi)
@@ -244,15 +182,57 @@ class ExcitationWindow:
                 self.count = 0
                 self._recompute()
                 return
-        self.g = self._push(self.g, phi, old)
+        self.g = self._pushed(self.g, phi, old)
+
+    def _pushed(self, g: list[float], a: tuple[float, ...], b: tuple[float, ...]) -> list[float]:
+        """G + a aᵀ − b bᵀ (upper triangle)."""
+        return [gk + a[i] * a[j] - b[i] * b[j] for gk, (i, j) in zip(g, self._pairs, strict=True)]
 
     def _recompute(self) -> None:
         g = [0.0] * len(self.g)
-        push, zero = self._push, self._zero
         for r in self.rows:
-            g = push(g, r, zero)
+            g = self._pushed(g, r, self._zero)
         self.g = g
 
     def bound(self) -> float:
         """Upper bound on cond(column-scaled Φ); inf when (numerically) singular."""
-        return self._bound(self.g)
+        p = self.p
+        c = [[1.0] * p for _ in range(p)]  # C = D^(-1/2) G D^(-1/2)
+        scale = []
+        for k, (i, j) in enumerate(self._pairs):
+            if i == j:
+                if not self.g[k] > 0.0:
+                    return math.inf
+                scale.append(1.0 / math.sqrt(self.g[k]))
+        for k, (i, j) in enumerate(self._pairs):
+            if i != j:
+                c[i][j] = c[j][i] = self.g[k] * scale[i] * scale[j]
+        lmax = max(_abs_row_sum(ci) for ci in c)  # Gershgorin: λ_max ≤ max_i Σ_j |C_ij|
+        low = cholesky(c, p, 1e-15)
+        if low is None:
+            return math.inf
+        return math.sqrt(lmax * _inverse_frobenius2(low))
+
+
+def _abs_row_sum(row: list[float]) -> float:
+    """Σ_j |row_j|, left to right."""
+    acc = abs(row[0])
+    for v in row[1:]:
+        acc += abs(v)
+    return acc
+
+
+def _inverse_frobenius2(low: list[list[float]]) -> float:
+    """‖L⁻¹‖_F² for lower-triangular L: column j of X = L⁻¹ by forward substitution,
+    X_ij = (δ_ij − Σ_{j ≤ m < i} L_im X_mj) / L_ii, its squares summed column by column."""
+    p = len(low)
+    total = 0.0
+    for j in range(p):
+        col = [0.0] * p  # X_mj, m ≥ j
+        for i in range(j, p):
+            acc = 1.0 if i == j else 0.0
+            for m in range(j, i):
+                acc -= low[i][m] * col[m]
+            col[i] = acc / low[i][i]
+            total += col[i] * col[i]
+    return total

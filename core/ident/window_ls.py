@@ -400,7 +400,7 @@ def _times_upper(u: Sequence[float], t: Matrix) -> list[float]:
     return out
 
 
-def _cholesky(a: Sequence[Sequence[float]], q: int, tol: float) -> Matrix | None:
+def cholesky(a: Sequence[Sequence[float]], q: int, tol: float) -> Matrix | None:
     """L (lower) with A = L Lᵀ for the leading q×q block of A, read from its lower triangle
     a[i][j], j ≤ i; None when a pivot L_ii² is not above ``tol``."""
     low: Matrix = [[0.0] * q for _ in range(q)]
@@ -479,7 +479,7 @@ def _whitener(
              for i, bi in enumerate(b)]  # fmt: skip
     k = [1.0 / math.sqrt(b[i][i]) for i in range(q)]
     scaled = [[bij * k[i] * k[j] for j, bij in enumerate(bi)] for i, bi in enumerate(b)]
-    low = _cholesky(scaled, q, _WHITEN_TOL)
+    low = cholesky(scaled, q, _WHITEN_TOL)
     if low is None:
         return None
     w: Matrix = [[0.0] * q for _ in range(q)]  # W = L⁻ᵀ (upper), column by column
@@ -532,7 +532,7 @@ def _solve_centred(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, 
     """
     g, q = s.gram, len(lay.cols)
     rp = _times_upper(s.mean, s.t)  # r̄ T
-    low = _cholesky(g, q, _pivot_tol([g[i][i] for i in range(q)]) if q else 0.0)
+    low = cholesky(g, q, _pivot_tol([g[i][i] for i in range(q)]) if q else 0.0)
     if low is None:
         return None
     y = _forward(low, [g[i][q] for i in range(q)])
@@ -597,7 +597,7 @@ def _solve_raw(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, ...]
     g, q, nf, te = s.gram, len(lay.cols), lay.nf, s.tau_mean
     rp = _times_upper(s.mean, s.t)
     a = [[g[i][j] + nf * rp[i] * rp[j] for j in range(i + 1)] for i in range(q)]  # lower
-    low = _cholesky(a, q, _pivot_tol([a[i][i] for i in range(q)]))
+    low = cholesky(a, q, _pivot_tol([a[i][i] for i in range(q)]))
     if low is None:
         return None
     x = _back(low, _forward(low, [g[i][q] + nf * te * rp[i] for i in range(q)]))
