@@ -238,6 +238,7 @@ register(
             Flag(("--only-rig",), "identify.rig", {"help": "only this rig's keys"}),
             Flag(("--task-file",), "identify.task_file", {"help": "task TOML"}),
             Flag(("--progress",), "identify.progress", {"choices": ["auto", "on", "off"]}),
+            Flag(("--jobs",), "identify.jobs", {"type": int, "help": "trials in N processes"}),
         ),
         positional=_files_positional,
         positional_overrides=_files_override("identify"),

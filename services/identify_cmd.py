@@ -1,5 +1,5 @@
-"""``propid identify FILE… [--json] [--source sample|raw]``: the identification core run
-in-process over an archive.
+"""``propid identify FILE… [--json] [--source sample|raw] [--jobs N]``: the identification
+core run in-process over an archive.
 
 The archive's 50 Hz samples (recorded, or the raw blocks re-decimated) are split into trials
 exactly as the live segmenter service splits them (core/trials.py, ``trial_gap_s``), and each
@@ -27,6 +27,7 @@ import math
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
@@ -35,10 +36,11 @@ from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import identify_refined
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
-from propid.core.model.task import load_task
+from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.trials import split_trials
 
 from .config import register_section
+from .parallel import map_trials
 
 #: Archives with at least this many messages get a progress bar (unless ``progress`` is off).
 PROGRESS_MIN_MESSAGES = 20_000
@@ -52,7 +54,8 @@ class Config:
     (keep them equal to get the live results), ``progress`` "auto" | "on" | "off";
     ``refine`` the joint refinement's config and ``refine_enabled`` whether to run it;
     ``arm_compliance`` (m/N) / ``arm_angular_compliance`` (rad/(N·m)): None = the rig's, from
-    the archive's metadata (no compensation when the archive has none)."""
+    the archive's metadata (no compensation when the archive has none); ``jobs`` worker
+    processes identifying the trials in parallel (services/parallel.py; same answers)."""
 
     files: list[str] = field(default_factory=list)
     json: bool = False
@@ -66,8 +69,11 @@ class Config:
     refine_enabled: bool = True
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
+    jobs: int = 1
 
     def __post_init__(self) -> None:
+        if not isinstance(self.jobs, int) or isinstance(self.jobs, bool) or self.jobs < 1:
+            raise ConfigError("identify.jobs", "an integer >= 1 (worker processes)", self.jobs)
         if self.source not in ("sample", "raw"):
             raise ConfigError("identify.source", "'sample' or 'raw'", self.source)
         if not (
@@ -123,6 +129,7 @@ def run_identify(
     refine_enabled: bool = True,
     arm_compliance: float | None = None,
     arm_angular_compliance: float | None = None,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read."""
@@ -140,21 +147,9 @@ def run_identify(
     )
     errors: list[str] = []
     samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)
-    trials: list[dict[str, Any]] = []
-    for k, chunk in enumerate(split_trials(samples, int(round(trial_gap_s * 1e9)))):
-        res, refined = identify_refined(chunk, task, core, rcfg)
-        final = final_estimates(res.estimates, refined) if refine_enabled else res.estimates
-        trials.append(
-            {
-                "trial": k,
-                "start_ns": chunk[0].stamp_ns,
-                "n_samples": res.n_samples,
-                "estimates": final,
-                "chained": res.estimates,
-                "refined": refined.to_dict() if refine_enabled else None,
-                "bad_input": dict(res.bad_counts),
-            }
-        )
+    one = partial(_identify_trial, task=task, core=core, rcfg=rcfg, refine=refine_enabled)
+    chunks = split_trials(samples, int(round(trial_gap_s * 1e9)))
+    trials = [{"trial": k, **t} for k, t in enumerate(map_trials(one, chunks, jobs))]
     last = trials[-1] if trials else {}
     out: dict[str, Any] = {
         "estimates": last.get("estimates", {}),
@@ -173,6 +168,25 @@ def run_identify(
     if len(trials) > 1:
         out["trials"] = trials
     return out
+
+
+def _identify_trial(
+    chunk: list[Any],
+    task: TaskDecomposition,
+    core: SegmenterConfig,
+    rcfg: RefineConfig,
+    refine: bool,
+) -> dict[str, Any]:
+    """One trial's entry of the output (without its index)."""
+    res, refined = identify_refined(chunk, task, core, rcfg)
+    return {
+        "start_ns": chunk[0].stamp_ns,
+        "n_samples": res.n_samples,
+        "estimates": final_estimates(res.estimates, refined) if refine else res.estimates,
+        "chained": res.estimates,
+        "refined": refined.to_dict() if refine else None,
+        "bad_input": dict(res.bad_counts),
+    }
 
 
 def archived_common(paths: Iterable[str | Path]) -> dict[str, Any]:
@@ -233,6 +247,7 @@ def main(config: Config) -> int:
             refine_enabled=config.refine_enabled,
             arm_compliance=config.arm_compliance,
             arm_angular_compliance=config.arm_angular_compliance,
+            jobs=config.jobs,
         )
         bar.done()
     except (ArchiveError, OSError) as e:
