@@ -2,7 +2,13 @@
 the reference trial and the R² vs χ² comparison (one run, printed).
 
     python bench/segmenter.py            # an hour of synthetic 50 Hz data (~180 000 samples)
-    python bench/segmenter.py --minutes 5 --repeat 1
+    python bench/segmenter.py --minutes 5 --repeat 1 --jobs 2
+
+``offline_samples_per_s`` is the parallel figure: the stream's trials (1 s apart, so the
+trial splitter separates them) identified by ``--jobs`` worker processes as
+``propid identify --jobs N`` does (services/parallel.py), pool start-up included; beside it
+the single-process figures, for the same trials one after another and for ``identify`` over
+the whole stream without gaps (one segmenter throughout).
 """
 
 from __future__ import annotations
@@ -20,19 +26,59 @@ from propid.core.ident.config import SegmenterConfig, TestMode  # noqa: E402
 from propid.core.ident.identify import identify  # noqa: E402
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS  # noqa: E402
 from propid.core.sim.kinematic import PERIOD_NS, KinematicConfig, kinematic_trial  # noqa: E402
+from propid.core.stream.trials import split_trials  # noqa: E402
+from propid.services.parallel import map_trials  # noqa: E402
 
 
-def _stream(seconds: float) -> list:
-    """Consecutive kinematic trials (every fourth with a retry), continuous stamps."""
+def _stream(seconds: float, gap_ns: int = PERIOD_NS) -> list:
+    """Consecutive kinematic trials (every fourth with a retry), ``gap_ns`` from the last
+    sample of one to the first of the next (default: continuous stamps)."""
     out: list = []
     start = 0
     seed = 0
     while len(out) * PERIOD_NS * 1e-9 < seconds:
         tr = kinematic_trial(KinematicConfig(seed=seed, retry=seed % 4 == 3, start_ns=start))
         out.extend(tr.samples)
-        start = out[-1].stamp_ns + PERIOD_NS
+        start = out[-1].stamp_ns + gap_ns
         seed += 1
     return out
+
+
+def _identify_trial(samples: list) -> dict:
+    return identify(samples).to_dict()
+
+
+def _best_rate(n: int, run, repeat: int) -> tuple[float, list[float], object]:
+    """(best samples/s, all rates, the answer) of ``repeat`` runs; all must agree."""
+    rates, answer = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        got = run()
+        rates.append(n / (time.perf_counter() - t0))
+        if answer is not None and got != answer:
+            raise SystemExit("identify gave different answers on the same stream")
+        answer = got
+    return max(rates), sorted(rates), answer
+
+
+def _parallel(minutes: float, jobs: int, repeat: int) -> None:
+    """The trials of the stream, 1 s apart, by ``jobs`` processes and by one."""
+    samples = _stream(minutes * 60.0, gap_ns=1_000_000_000)
+    trials = list(split_trials(samples))
+    par, par_all, answer = _best_rate(
+        len(samples), lambda: map_trials(_identify_trial, trials, jobs), repeat
+    )
+    ser, _, serial = _best_rate(
+        len(samples), lambda: map_trials(_identify_trial, trials, 1), repeat
+    )
+    if serial != answer:
+        raise SystemExit(f"--jobs {jobs} gave answers different from the serial run")
+    print(f"offline_samples_per_s: {par:.0f}")
+    print(
+        f"  (--jobs {jobs} parallel: {len(trials)} trials in {jobs} processes, "
+        f"services/parallel.py, best of {repeat}: {', '.join(f'{x:.0f}' for x in par_all)}; "
+        f"single-process, the same trials one after another: {ser:.0f}; same answers)"
+    )
 
 
 def _boundaries(trial, result) -> list[float]:
@@ -51,6 +97,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=3, help="identify runs; the best is printed")
+    ap.add_argument("--jobs", type=int, default=2, help="processes for the parallel figure")
     args = ap.parse_args()
 
     rls = measure()
@@ -61,6 +108,7 @@ def main() -> None:
         f"max_rel_diff_theta: {rls['max_rel_diff_theta']:.2e}"
     )
 
+    _parallel(args.minutes, args.jobs, args.repeat)
     samples = _stream(args.minutes * 60.0)
     # The best of ``--repeat`` runs (as timeit reports the minimum): on a shared machine the
     # slower runs measure the neighbours. Every run must give the same answer.
@@ -77,10 +125,11 @@ def main() -> None:
     assert res is not None
     dt = min(walls)
     rates = sorted(len(samples) / w for w in walls)
-    print(f"offline_samples_per_s: {len(samples) / dt:.0f}")
     print(
-        f"  (best of {args.repeat} runs; all runs: {', '.join(f'{x:.0f}' for x in rates)}; "
-        f"process CPU time of the best: {len(samples) / min(cpus):.0f} samples per CPU second)"
+        f"  single-process, identify over the whole stream (continuous stamps): "
+        f"{len(samples) / dt:.0f} samples/s (best of {args.repeat}: "
+        f"{', '.join(f'{x:.0f}' for x in rates)}; "
+        f"{len(samples) / min(cpus):.0f} samples per CPU second)"
     )
     cycles = sum(1 for e in res.events if e.kind == "cycle")
     retries = sum(1 for e in res.events if e.kind == "retry")
