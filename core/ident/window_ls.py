@@ -107,20 +107,19 @@ class WindowFit:
 
 
 class _Whitened(NamedTuple):
-    """The sliding state between refactorisations (q fitted columns J).
+    """The sliding state between refactorisations (q fitted columns J), updated in place.
 
-    ``gram``: centred Gram matrix of z = ((φ_J − mean) T, τ − tau_mean), (q+1)×(q+1),
-    symmetric, its fitted block ≈ I; ``mean``: window means of the raw fitted columns;
-    ``tau_mean``: τ̄; ``t``: T, q×q upper triangular.
+    ``gram``: centred Gram matrix of z = ((φ_J − r̄) T, τ − τ̄), (q+1)×(q+1), symmetric,
+    its fitted block ≈ I; ``mean``: the window means (r̄ of the raw fitted columns, then τ̄);
+    ``t``: T, q×q upper triangular.
     """
 
     gram: Matrix
     mean: list[float]
-    tau_mean: float
     t: Matrix
 
 
-_EMPTY = _Whitened([], [], 0.0, [])
+_EMPTY = _Whitened([], [], [])
 
 
 @dataclass(frozen=True)
@@ -228,15 +227,16 @@ class WindowedLS:
         old = rows[h]
         rows[h] = row
         self._since += 1
-        if any(row[j] != self._ref[j] for j in self._const):
-            return self._refactor()
+        for j in self._const:
+            if row[j] != self._ref[j]:
+                return self._refactor()
         if self._since >= self._every:
             return self._refactor()
         if self._layout is None:
             if self._deficient:  # constant columns: deficient until one changes
                 return _deficient(self._p, tuple(rows))
             return self._refactor()  # whitening failed: retry on the new window
-        self._state = _slide(self._state, row, old, self._layout)
+        _slide(self._state, row, old, self._layout)
         return self._solve(tuple(rows))
 
     def prefill(self, rows: Sequence[tuple[float, ...]]) -> None:
@@ -309,7 +309,7 @@ class WindowedLS:
         z = d @ to_z
         zz = (z.T @ z).tolist()
         gram = [[zz[min(a, b)][max(a, b)] for b in range(q + 1)] for a in range(q + 1)]
-        self._state = _Whitened(gram, [ref[j] for j in cols], ref[p], t)
+        self._state = _Whitened(gram, [ref[j] for j in cols] + [ref[p]], t)
         nf = float(n)
         self._layout = _Layout(
             p, cols, k, math.nan if k is None else ref[k],
@@ -322,11 +322,12 @@ class WindowedLS:
         lay = self._layout
         assert lay is not None
         state = self._state
-        out = _solve_raw(state, lay) if lay.intercept is None else _solve_centred(state, lay)
         ss_tot = state.gram[-1][-1]  # c_ττ = Σ (τ − τ̄)²
-        if out is None:
+        centred = lay.intercept is not None
+        solved = _solve_centred(state, lay) if centred else _solve_raw(state, lay)
+        if solved is None:
             return _deficient(lay.p, rows, ss_tot)
-        self._state, theta, ss_res = out
+        theta, ss_res = solved
         ss_res = max(ss_res, 0.0)
         if ss_res < _CANCEL * ss_tot:
             ss_res = _direct_ss(rows, theta)
@@ -390,9 +391,9 @@ def _scaled_cond(rows: Rows, p: int) -> float:
 
 
 def _times_upper(u: Sequence[float], t: Matrix) -> list[float]:
-    """The row vector u T for upper-triangular T: (u T)_j = Σ_{i ≤ j} u_i T_ij."""
+    """The row vector u T for q×q upper-triangular T: (u T)_j = Σ_{i ≤ j} u_i T_ij."""
     out = []
-    for j in range(len(u)):
+    for j in range(len(t)):
         acc = u[0] * t[0][j]
         for i in range(1, j + 1):
             acc += u[i] * t[i][j]
@@ -403,9 +404,9 @@ def _times_upper(u: Sequence[float], t: Matrix) -> list[float]:
 def cholesky(a: Sequence[Sequence[float]], q: int, tol: float) -> Matrix | None:
     """L (lower) with A = L Lᵀ for the leading q×q block of A, read from its lower triangle
     a[i][j], j ≤ i; None when a pivot L_ii² is not above ``tol``."""
-    low: Matrix = [[0.0] * q for _ in range(q)]
+    low: Matrix = []
     for i in range(q):
-        li = low[i]
+        li = [0.0] * q
         for j in range(i):  # L_ij = (A_ij − Σ_{m<j} L_im L_jm) / L_jj
             lj = low[j]
             acc = a[i][j]
@@ -418,6 +419,7 @@ def cholesky(a: Sequence[Sequence[float]], q: int, tol: float) -> Matrix | None:
         if not acc > tol:
             return None
         li[i] = math.sqrt(acc)
+        low.append(li)
     return low
 
 
@@ -444,17 +446,43 @@ def _back(low: Matrix, y: Sequence[float]) -> list[float]:
     return x
 
 
+def _times_vector(t: Matrix, x: Sequence[float]) -> list[float]:
+    """T x for upper-triangular T: (T x)_i = Σ_{m ≥ i} T_im x_m."""
+    out = []
+    for i, ti in enumerate(t):
+        acc = ti[i] * x[i]
+        for m in range(i + 1, len(x)):
+            acc += ti[m] * x[m]
+        out.append(acc)
+    return out
+
+
+def _pivot_tol(a: Sequence[Sequence[float]], q: int) -> float:
+    """_PIVOT_TOL times the mean of A's first q diagonal entries."""
+    trace = a[0][0]
+    for i in range(1, q):
+        trace += a[i][i]
+    return _PIVOT_TOL * trace / q
+
+
+def _drifted(low: Matrix) -> bool:
+    """A pivot of L (C_JJ = L Lᵀ, ≈ I) outside [1/2, 2]."""
+    return any(not 0.5 < li[i] < 2.0 for i, li in enumerate(low))
+
+
 def _inverse_lower(low: Matrix) -> Matrix:
     """G = L⁻¹ (lower): G_ii = 1/L_ii, G_ij = −(Σ_{j ≤ m < i} L_im G_mj) G_ii for j < i."""
     q = len(low)
-    g: Matrix = [[0.0] * q for _ in range(q)]
+    g: Matrix = []
     for i in range(q):
-        g[i][i] = 1.0 / low[i][i]
+        gi = [0.0] * q
+        gi[i] = 1.0 / low[i][i]
         for j in range(i - 1, -1, -1):
             acc = low[i][j] * g[j][j]
             for m in range(j + 1, i):
                 acc += low[i][m] * g[m][j]
-            g[i][j] = -acc * g[i][i]
+            gi[j] = -acc * gi[i]
+        g.append(gi)
     return g
 
 
@@ -493,111 +521,108 @@ def _whitener(
     return [[w[i][j] * k[i] if j >= i else 0.0 for j in range(q)] for i in range(q)]
 
 
-def _slide(s: _Whitened, new: tuple[float, ...], old: tuple[float, ...], lay: _Layout) -> _Whitened:
-    """Replace the window's row ``old`` by ``new`` (raw rows (φ..., τ)), n fixed.
+def _slide(s: _Whitened, new: tuple[float, ...], old: tuple[float, ...], lay: _Layout) -> None:
+    """Replace the window's row ``old`` by ``new`` (raw rows (φ..., τ)) in place, n fixed.
 
     In z coordinates (centred on the current means), with δ = z_new − z_old and
     w = z_old + ½(1 − 1/n) δ: C' = C + w δᵀ + δ wᵀ (a sliding Welford update); the means
     then move by (φ_new − φ_old)/n, so z stays centred (no sum carries the mean).
     """
-    u = [new[c] - m for c, m in zip(lay.cols, s.mean, strict=True)]
-    v = [old[c] - m for c, m in zip(lay.cols, s.mean, strict=True)]
-    z = _times_upper(u, s.t) + [new[-1] - s.tau_mean]
-    o = _times_upper(v, s.t) + [old[-1] - s.tau_mean]
-    d = [a - b for a, b in zip(z, o, strict=True)]
-    w = [b + lay.half * e for b, e in zip(o, d, strict=True)]
-    gram = [row[:] for row in s.gram]
-    for a in range(len(z)):
-        for b in range(a, len(z)):
-            gram[a][b] = gram[b][a] = s.gram[a][b] + w[a] * d[b] + d[a] * w[b]
-    mean = [m + (a - b) * lay.inv for m, a, b in zip(s.mean, u, v, strict=True)]
-    return _Whitened(gram, mean, s.tau_mean + (new[-1] - old[-1]) * lay.inv, s.t)
+    gram, mean, t = s
+    q = len(t)
+    u = [new[c] - m for c, m in zip(lay.cols, mean, strict=False)]
+    v = [old[c] - m for c, m in zip(lay.cols, mean, strict=False)]
+    z = _times_upper(u, t)  # the new and the old row in z coordinates
+    o = _times_upper(v, t)
+    z.append(new[-1] - mean[q])
+    o.append(old[-1] - mean[q])
+    delta = [a - b for a, b in zip(z, o, strict=True)]
+    w = [b + lay.half * d for b, d in zip(o, delta, strict=True)]
+    for a in range(q + 1):  # C' = C + w δᵀ + δ wᵀ, upper triangle then mirrored
+        ga, wa, da = gram[a], w[a], delta[a]
+        for b in range(a, q + 1):
+            ga[b] = gram[b][a] = ga[b] + wa * delta[b] + da * w[b]
+    for i in range(q):
+        mean[i] += (u[i] - v[i]) * lay.inv
+    mean[q] += (new[-1] - old[-1]) * lay.inv
 
 
-def _pivot_tol(diag: Sequence[float]) -> float:
-    """_PIVOT_TOL times the mean of the diagonal ``diag``."""
-    acc = diag[0]
-    for v in diag[1:]:
-        acc += v
-    return _PIVOT_TOL * acc / len(diag)
-
-
-def _solve_centred(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, ...], float] | None:
-    """(state, θ̂, SS_res) with intercept column k, None if deficient (MODEL.md).
+def _solve_centred(s: _Whitened, lay: _Layout) -> tuple[tuple[float, ...], float] | None:
+    """(θ̂, SS_res) with intercept column k, None if deficient (MODEL.md).
 
     C_JJ = L Lᵀ; y = L⁻¹ c_Jτ; SS_res = c_ττ − ‖y‖² (the Schur complement); Lᵀ x = y;
     θ_J = T x and θ_k = (τ̄ − r̄ T x) / φ_k. When a pivot of L leaves [1/2, 2] the state is
     re-whitened (``_rewhiten``): then x = y. Re-whitening rounds T, so it is not done at
     every step.
     """
-    g, q = s.gram, len(lay.cols)
-    rp = _times_upper(s.mean, s.t)  # r̄ T
-    low = cholesky(g, q, _pivot_tol([g[i][i] for i in range(q)]) if q else 0.0)
+    g, mean, t = s
+    q = len(t)
+    rp = _times_upper(mean, t)  # r̄ T
+    low = cholesky(g, q, _pivot_tol(g, q) if q else 0.0)
     if low is None:
         return None
     y = _forward(low, [g[i][q] for i in range(q)])
-    if any(not 0.5 < low[i][i] < 2.0 for i in range(q)):
-        s, rp = _rewhiten(s, low, y, rp)
-        x = y
-    else:
-        x = _back(low, y)
     ss_res = g[q][q]
     for yi in y:
         ss_res -= yi * yi
-    acc = s.tau_mean
-    for rpi, xi in zip(rp, x, strict=True):
-        acc -= rpi * xi
+    if _drifted(low):
+        rp = _rewhiten(s, low, y, rp)
+        x = y
+    else:
+        x = _back(low, y)
+    acc = mean[q]
+    for i in range(q):
+        acc -= rp[i] * x[i]
     theta = [0.0] * lay.p
     assert lay.intercept is not None
     theta[lay.intercept] = acc / lay.intercept_value
-    for i, c in enumerate(lay.cols):
-        theta[c] = _upper_row_dot(s.t[i], x, i)
-    return s, tuple(theta), ss_res
+    for c, v in zip(lay.cols, _times_vector(t, x), strict=True):
+        theta[c] = v
+    return tuple(theta), ss_res
 
 
-def _upper_row_dot(ti: list[float], x: Sequence[float], i: int) -> float:
-    """(T x)_i = Σ_{m ≥ i} T_im x_m for upper-triangular T."""
-    acc = ti[i] * x[i]
-    for m in range(i + 1, len(x)):
-        acc += ti[m] * x[m]
-    return acc
-
-
-def _rewhiten(
-    s: _Whitened, low: Matrix, y: list[float], rp: list[float]
-) -> tuple[_Whitened, list[float]]:
-    """T ← T L⁻ᵀ, so that C_JJ = I again and c_Jτ ← y; r̄ T follows (L: C_JJ = L Lᵀ)."""
+def _rewhiten(s: _Whitened, low: Matrix, y: list[float], rp: list[float]) -> list[float]:
+    """T ← T L⁻ᵀ in place, so that C_JJ = I and c_Jτ = y; returns r̄ T at the new T."""
+    gram, _, t = s
     q = len(y)
     g = _inverse_lower(low)
-    t = [[0.0] * q for _ in range(q)]
-    for i in range(q):  # (T Gᵀ)_ij = Σ_{i ≤ m ≤ j} T_im G_jm
-        for j in range(i, q):
-            acc = s.t[i][i] * g[j][i]
+    for i in range(q):  # (T Gᵀ)_ij = Σ_{i ≤ m ≤ j} T_im G_jm; right to left reads old T_i·
+        ti = t[i]
+        for j in range(q - 1, i - 1, -1):
+            acc = ti[i] * g[j][i]
             for m in range(i + 1, j + 1):
-                acc += s.t[i][m] * g[j][m]
-            t[i][j] = acc
-    rp_new = []
-    for j in range(q):  # (r̄' Gᵀ)_j = Σ_{m ≤ j} r̄'_m G_jm
-        acc = rp[0] * g[j][0]
+                acc += ti[m] * g[j][m]
+            ti[j] = acc
+    for a in range(q):
+        for b in range(q):
+            gram[a][b] = 1.0 if a == b else 0.0
+        gram[a][q] = gram[q][a] = y[a]
+    return _times_lower_t(rp, g)
+
+
+def _times_lower_t(u: Sequence[float], g: Matrix) -> list[float]:
+    """u Gᵀ for lower-triangular G: (u Gᵀ)_j = Σ_{m ≤ j} u_m G_jm."""
+    out = []
+    for j, gj in enumerate(g):
+        acc = u[0] * gj[0]
         for m in range(1, j + 1):
-            acc += rp[m] * g[j][m]
-        rp_new.append(acc)
-    gram = [[1.0 if a == b else 0.0 for b in range(q)] + [y[a]] for a in range(q)]
-    gram.append([*y, s.gram[q][q]])
-    return _Whitened(gram, s.mean, s.tau_mean, t), rp_new
+            acc += u[m] * gj[m]
+        out.append(acc)
+    return out
 
 
-def _solve_raw(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, ...], float] | None:
-    """(state, θ̂, SS_res) without an intercept, None if deficient (MODEL.md).
+def _solve_raw(s: _Whitened, lay: _Layout) -> tuple[tuple[float, ...], float] | None:
+    """(θ̂, SS_res) without an intercept, None if deficient (MODEL.md).
 
     With r̄' = r̄ T: (C + n r̄' r̄'ᵀ) x = c_Jτ + n τ̄ r̄' by Cholesky, θ = T x, and
     SS_res = ‖ẽ − Z̃x‖² + n (τ̄ − r̄'ᵀx)², both parts from centred sums. T is kept until the
     next refactorisation.
     """
-    g, q, nf, te = s.gram, len(lay.cols), lay.nf, s.tau_mean
-    rp = _times_upper(s.mean, s.t)
+    g, mean, t = s
+    q, nf, te = len(t), lay.nf, mean[-1]
+    rp = _times_upper(mean, t)
     a = [[g[i][j] + nf * rp[i] * rp[j] for j in range(i + 1)] for i in range(q)]  # lower
-    low = cholesky(a, q, _pivot_tol([a[i][i] for i in range(q)]))
+    low = cholesky(a, q, _pivot_tol(a, q))
     if low is None:
         return None
     x = _back(low, _forward(low, [g[i][q] + nf * te * rp[i] for i in range(q)]))
@@ -610,5 +635,4 @@ def _solve_raw(s: _Whitened, lay: _Layout) -> tuple[_Whitened, tuple[float, ...]
     off = te  # τ̄ − r̄'ᵀx
     for i in range(q):
         off -= rp[i] * x[i]
-    ss_res = max(quad, 0.0) + nf * off * off
-    return s, tuple(_upper_row_dot(s.t[i], x, i) for i in range(q)), ss_res
+    return tuple(_times_vector(t, x)), max(quad, 0.0) + nf * off * off
