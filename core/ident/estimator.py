@@ -18,7 +18,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.stats import chi2
@@ -100,7 +100,8 @@ class LSAccumulator:
         top = [ri + zi for ri, zi in zip(self._r, self._z, strict=True)]
         flat = chain(chain.from_iterable(top), chain.from_iterable(pend))
         a = np.fromiter(flat, float, n * k).reshape(n, k)
-        top = np.linalg.qr(a, mode="r")[: p + 1].tolist()
+        r = cast(np.ndarray, np.linalg.qr(a, mode="r"))  # the stubs type mode="r" as QRResult
+        top = r[: p + 1].tolist()
         self._r = [[0.0] * i + top[i][i:p] for i in range(p)]
         self._z = [top[i][p:] for i in range(p)]
         self._rss += top[p][p] ** 2
@@ -386,10 +387,10 @@ def combined_values(
                 q = tuple([val[k] for k in model.needs])
             except KeyError:  # an earlier property is not known yet
                 continue
-            key = (spec.index, c)
+            slot = (spec.index, c)
             last = accs[-1]
             stamp = (len(accs), last, last.n, q)  # the object itself: no id reuse
-            hit = memo.get(key) if memo is not None else None
+            hit = memo.get(slot) if memo is not None else None
             if hit is not None and hit[0] == stamp:
                 props = hit[1]
             else:
@@ -402,7 +403,7 @@ def combined_values(
                 assert model.to_props is not None
                 props = None if theta is None else model.to_props(theta, q)
                 if memo is not None:  # the properties, for this stamp (q included)
-                    memo[key] = (stamp, props)
+                    memo[slot] = (stamp, props)
             if props is not None:
                 val.update(zip(model.estimates, props, strict=True))
         for key in spec.estimates:
@@ -447,8 +448,9 @@ def combine(
             qa = np.array(q, dtype=float)
             jq = _jac(lambda qq, t, f=fp: f(t, qq), qa, tuple(theta)) if q else None
             for i, key in enumerate(model.estimates):
-                s = {src: jt[i].copy()}
+                s: dict[tuple[int, Contact], np.ndarray] = {src: jt[i].copy()}
                 if q:
+                    assert jq is not None
                     # d prop = (Jθ ∂θ̂/∂q + Jq) dq, dq = Σ_src S_q[src] ε_src
                     g = jt[i] @ dth_dq + jq[i]
                     for j, k in enumerate(model.needs):
@@ -467,7 +469,7 @@ def combine(
                 continue
             x = np.array([val[k] for k in inputs])
             jx = _jac(lambda t, f=fn: (f(*t),), x)[0]
-            s: dict[tuple[int, Contact], np.ndarray] = {}
+            s = {}
             for j, k in enumerate(inputs):
                 for sk, row in sens[k].items():
                     s[sk] = s.get(sk, 0.0) + jx[j] * row

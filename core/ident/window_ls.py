@@ -206,16 +206,19 @@ class WindowedLS:
         try:
             row = (*map(float, phi), float(tau))
         except (TypeError, ValueError, OverflowError):
-            return self._reject("non-numeric row or tau")
+            self._reject("non-numeric row or tau")
+            return None
         if len(row) != self._p + 1:
-            return self._reject(f"row has {len(row) - 1} regressors, expected {self._p}")
+            self._reject(f"row has {len(row) - 1} regressors, expected {self._p}")
+            return None
         return self.update_row(row)
 
     def update_row(self, row: tuple[float, ...]) -> WindowFit | None:
         """``update`` for a caller that already holds the row as a tuple (φ..., τ) of
         ``n_params + 1`` floats (the segmenter); non-finite or huge values are still refused."""
         if not _in_range(row):
-            return self._reject("non-finite or out-of-range value (|x| > 1e100)")
+            self._reject("non-finite or out-of-range value (|x| > 1e100)")
+            return None
         rows = self._rows
         if len(rows) < self._n:
             rows.append(row)
@@ -255,7 +258,6 @@ class WindowedLS:
     def _reject(self, reason: str) -> None:
         self._rejected += 1
         self._last_reason = reason
-        return None
 
     # -- numerics ----------------------------------------------------------------------
 
