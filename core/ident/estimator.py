@@ -18,17 +18,10 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.stats import chi2
-
-try:  # the gufunc behind numpy.linalg.qr (private; the public call is the fallback)
-    from numpy.linalg import _umath_linalg
-
-    _QR_RAW: Any = _umath_linalg.qr_r_raw
-except (ImportError, AttributeError):  # pragma: no cover
-    _QR_RAW = None
 
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import DERIVED, MODELS
@@ -101,19 +94,14 @@ class LSAccumulator:
             return
         p = self.p
         # [R | z] stacked over the new rows (more than 8, so at least p + 1 rows and the
-        # factor's row p exists), then the R of its QR: numpy's qr(mode="r") is this very
-        # LAPACK call (geqrf in place) followed by triu; called directly, without the
-        # wrapper's copies (same bits, test_estimator).
+        # factor's row p exists), then the R of its QR (LAPACK geqrf).
         k = p + 1 + self.m
         n = p + len(pend)
         top = [ri + zi for ri, zi in zip(self._r, self._z, strict=True)]
         flat = chain(chain.from_iterable(top), chain.from_iterable(pend))
         a = np.fromiter(flat, float, n * k).reshape(n, k)
-        if _QR_RAW is not None:
-            _QR_RAW(a, signature="d->d")
-            top = a[: p + 1].tolist()
-        else:  # pragma: no cover - numpy without the private gufunc
-            top = np.linalg.qr(a, mode="r")[: p + 1].tolist()
+        r = cast(np.ndarray, np.linalg.qr(a, mode="r"))  # the stubs type mode="r" as QRResult
+        top = r[: p + 1].tolist()
         self._r = [[0.0] * i + top[i][i:p] for i in range(p)]
         self._z = [top[i][p:] for i in range(p)]
         self._rss += top[p][p] ** 2
@@ -225,7 +213,7 @@ class LSAccumulator:
         if self.n <= self.p:
             return math.inf
         r = np.array(self.r)
-        norms = np.sqrt(np.add.reduce(r * r, 0))  # = (r * r).sum(axis=0)
+        norms = np.sqrt((r * r).sum(axis=0))
         if not min(norms.tolist()) > 0.0:
             return math.inf
         # numpy.linalg.cond(x) is s[0] / s[-1] of this SVD (same bits, less overhead)
@@ -399,10 +387,10 @@ def combined_values(
                 q = tuple([val[k] for k in model.needs])
             except KeyError:  # an earlier property is not known yet
                 continue
-            key = (spec.index, c)
+            slot = (spec.index, c)
             last = accs[-1]
             stamp = (len(accs), last, last.n, q)  # the object itself: no id reuse
-            hit = memo.get(key) if memo is not None else None
+            hit = memo.get(slot) if memo is not None else None
             if hit is not None and hit[0] == stamp:
                 props = hit[1]
             else:
@@ -415,7 +403,7 @@ def combined_values(
                 assert model.to_props is not None
                 props = None if theta is None else model.to_props(theta, q)
                 if memo is not None:  # the properties, for this stamp (q included)
-                    memo[key] = (stamp, props)
+                    memo[slot] = (stamp, props)
             if props is not None:
                 val.update(zip(model.estimates, props, strict=True))
         for key in spec.estimates:
@@ -460,8 +448,9 @@ def combine(
             qa = np.array(q, dtype=float)
             jq = _jac(lambda qq, t, f=fp: f(t, qq), qa, tuple(theta)) if q else None
             for i, key in enumerate(model.estimates):
-                s = {src: jt[i].copy()}
+                s: dict[tuple[int, Contact], np.ndarray] = {src: jt[i].copy()}
                 if q:
+                    assert jq is not None
                     # d prop = (Jθ ∂θ̂/∂q + Jq) dq, dq = Σ_src S_q[src] ε_src
                     g = jt[i] @ dth_dq + jq[i]
                     for j, k in enumerate(model.needs):
@@ -480,7 +469,7 @@ def combine(
                 continue
             x = np.array([val[k] for k in inputs])
             jx = _jac(lambda t, f=fn: (f(*t),), x)[0]
-            s: dict[tuple[int, Contact], np.ndarray] = {}
+            s = {}
             for j, k in enumerate(inputs):
                 for sk, row in sens[k].items():
                     s[sk] = s.get(sk, 0.0) + jx[j] * row
