@@ -58,7 +58,7 @@ class InputCheck:
         if type(stamp) is not int:
             return self._bad("stamp_ns not an integer")
         try:
-            finite = all(math.isfinite(v) for v in (x, y, th, fy, *rest))
+            finite = all(map(math.isfinite, (x, y, th, fy, *rest)))
         except TypeError:
             return self._bad("non-numeric field")
         except OverflowError:  # an integer too large for a float
