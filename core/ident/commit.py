@@ -46,10 +46,10 @@ class CommitQueue:
     def begin(self, accumulators: Accumulators, entry_k: int) -> None:
         """A subtask starts: its accumulators, and the first sample it may mark."""
         self.accumulators = list(accumulators)
-        self._rows: list[tuple[Callable[..., tuple[float, ...]], LSAccumulator]] = [
-            (m.commit_at(acc.q0), acc)
-            for m, acc in self.accumulators  # type: ignore[misc]
-        ]
+        self._rows: list[tuple[Callable[..., tuple[float, ...]], LSAccumulator]] = []
+        for m, acc in self.accumulators:
+            assert m.commit_at is not None, f"{m} has no commit rows"
+            self._rows.append((m.commit_at(acc.q0), acc))
         self._pending: deque[tuple[int, Pose]] = deque()
         self.entry_k = entry_k
         self.last_marked = entry_k - 1

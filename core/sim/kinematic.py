@@ -31,7 +31,7 @@ import numpy as np
 
 from propid.core.errors import ConfigError
 from propid.core.model.properties import REFERENCE_GEOMETRY, Geometry
-from propid.core.stream.sample import Sample
+from propid.core.stream.sample import FLOAT_FIELDS, Sample
 
 PERIOD_NS = 20_000_000  # 50 Hz
 
@@ -283,13 +283,14 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
     switch = np.zeros(n, dtype=bool)
     changes = np.nonzero(np.diff(label))[0] + 1
     lo, hi = cfg.reaction_s
-    for i in changes:
+    for i in changes.tolist():
         j = int(i + round(rng.uniform(lo, hi) / dt))
         switch[j : j + 3] = True
     stamps = cfg.start_ns + PERIOD_NS * np.arange(n, dtype=np.int64)
+    cols = dict(zip(FLOAT_FIELDS, (x, y, theta, vx, vy, om, fx, fy, tq), strict=True))
     samples = [
-        Sample(int(stamps[i]), *map(float, row), bool(switch[i]))
-        for i, row in enumerate(zip(x, y, theta, vx, vy, om, fx, fy, tq, strict=True))
+        Sample(int(stamps[i]), **{k: float(v[i]) for k, v in cols.items()}, switch=bool(switch[i]))
+        for i in range(n)
     ]
     return Trial(samples, label, g, cfg)
 

@@ -258,7 +258,7 @@ def decimate_simple(
     sw = np.concatenate(switches)
     n = (sw.shape[0] // factor) * factor
     mean = {k: v[:n].reshape(-1, factor).mean(axis=1) for k, v in cols.items()}
-    pressed = sw[:n].reshape(-1, factor).any(axis=1)
+    pressed = np.asarray(sw[:n].reshape(-1, factor).any(axis=1))
     out = []
     for j in range(n // factor):
         out.append(

@@ -50,7 +50,7 @@ from scipy import signal
 
 from propid.core.errors import ConfigError
 from propid.core.stream.raw import CONTROL_PERIOD_NS, RAW_FIELDS, RawBlock
-from propid.core.stream.sample import Sample
+from propid.core.stream.sample import FLOAT_FIELDS, Sample
 
 #: Raw column feeding each Sample float field (in the order of sample.FLOAT_FIELDS): the
 #: remote tip's pose, velocities and the force estimate, i.e. the raw columns after the master's.
@@ -380,6 +380,7 @@ class Decimator:
             lo = max(0, hi - self._window)
             pressed = csum[max(hi, 0)] - csum[lo] > 0
             stamp = self._t0 + t_step * c.input_period_ns
-            out.append(Sample(stamp, *row.tolist(), switch=bool(pressed)))
+            fields = dict(zip(FLOAT_FIELDS, row.tolist(), strict=True))
+            out.append(Sample(stamp, **fields, switch=bool(pressed)))
         self.counts["samples"] += len(out)
         return out
