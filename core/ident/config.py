@@ -6,8 +6,10 @@ What each test does with these values is in core/ident/acceptance.py.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any
 
 from propid.core.errors import ConfigError
 
@@ -21,107 +23,147 @@ class TestMode(StrEnum):
     CHI2 = "chi2"
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _positive(v: Any) -> bool:
+    return _number(v) and v > 0.0
+
+
+def _non_negative(v: Any) -> bool:
+    return _number(v) and v >= 0.0
+
+
+def _probability(v: Any) -> bool:
+    return _number(v) and 0.0 < v < 1.0
+
+
+def _count(minimum: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= minimum
+
+
+def _optional(rule: Callable[[Any], bool]) -> Callable[[Any], bool]:
+    return lambda v: v is None or rule(v)
+
+
 @dataclass(frozen=True)
 class SegmenterConfig:
-    """Segmenter thresholds; SI units. Defaults are the paper's values where it gives one."""
+    """Segmenter thresholds, SI units; the paper's values where it gives one (§III-A, §IV-C).
+    Every field is checked at construction (:class:`ConfigError` names ``segmenter.<key>``).
+    """
 
+    #: Moving-window length n (samples, eq. 5).
     window: int = 30
+    #: R² acceptance threshold α_R (eq. 7, corrected: R² = 1 − SS_res/SS_tot).
     alpha_r: float = 0.99
+    #: Derive α_R from this false-acceptance probability instead (R² ~ Beta under the null).
     false_accept_prob: float | None = None
+    #: σ threshold β_σ for a single unknown (m, eq. 17).
     beta_sigma: float = 0.0008
+    #: Contact when the filtered vertical force is below this (N, §IV-C).
     force_threshold: float = -0.2
+    #: Cut-off of the force gate's low-pass filter (Hz).
     force_cutoff_hz: float = 5.0
+    #: Largest column-scaled condition number of a window's Φ (excitation).
     max_cond: float = 1.0e5
+    #: Largest condition number of an attempt's accepted rows before it may decide an estimate.
     attempt_max_cond: float = 1.0e4
+    #: A single unknown's window must move at least this far (m, spread of the tip).
     min_spread: float = 0.0005
+    #: Lever arm ℓ turning angle into length in the spread (m).
     spread_lever: float = 0.05
+    #: RMS residual tolerance of a fully known contact's window (m).
     residual_tol: float = 0.0005
+    #: Acceptance test of fitted windows: R² (the paper's) or χ² against the sensor noise.
     test_mode: TestMode = TestMode.R2
+    #: Sensor noise std for the χ² test (m).
     noise_std: float = 5.0e-5
+    #: χ² test's false-rejection probability.
     chi2_reject_prob: float = 1.0e-3
+    #: Samples with the gate off that make a lift-off (release or retry).
     liftoff_samples: int = 25
+    #: A retry needs the peg's lowest corner this far above the table (m).
     liftoff_clearance: float = 0.002
+    #: Committed samples before a subtask's estimate is substituted and the next is tested.
     min_accepted: int = 30
+    #: Samples an accepted sample waits before it is committed (None: 2 windows).
     commit_lag: int | None = None
+    #: Samples left out of both subtasks at a boundary (None: half a window).
     boundary_guard: int | None = None
+    #: Attempts are pooled when consistent at this probability (Mahalanobis test).
     consistency_prob: float = 1.0e-3
+    #: Sample period of the stream (s).
     sample_period_s: float = 0.02
+    #: The arm's stiffness k (N/m): the tip is taken at X − fx/k, Y − fy/k (None: rigid).
     arm_stiffness_n_per_m: float | None = None
+    #: The arm's angular stiffness k_θ (N·m/rad): θ − τ/k_θ (None: rigid).
     arm_stiffness_nm_per_rad: float | None = None
+    #: Boundary location: robust std per sample of the walk-back (0: off).
     locate_sigma: float = 3.0
+    #: Boundary location: smallest residual scale (m), about the encoders' noise.
     locate_floor: float = 2.0e-5
+    #: Boundary location of force-gated transitions: share of ``force_threshold`` (0: off).
     locate_force: float = 0.5
+    #: Samples held for boundary location (None: 4 windows).
     locate_history: int | None = None
 
     def __post_init__(self) -> None:
-        def bad(key: str, expected: str) -> ConfigError:
-            return ConfigError(f"segmenter.{key}", expected, getattr(self, key))
-
-        if not isinstance(self.window, int) or self.window < 5:
-            raise bad("window", "an integer ≥ 5 (samples)")
-        if not (0.0 < self.alpha_r < 1.0):
-            raise bad("alpha_r", "a number in (0, 1)")
-        if self.false_accept_prob is not None and not (0.0 < self.false_accept_prob < 1.0):
-            raise bad("false_accept_prob", "None or a probability in (0, 1)")
-        for key in (
-            "beta_sigma",
-            "force_cutoff_hz",
-            "min_spread",
-            "spread_lever",
-            "residual_tol",
-            "noise_std",
-            "sample_period_s",
-        ):
-            v = getattr(self, key)
-            if not isinstance(v, (int, float)) or not (v > 0.0 and math.isfinite(v)):
-                raise bad(key, "a positive finite number (SI units)")
-        if self.min_spread < 0:
-            raise bad("min_spread", "a non-negative length (m)")
-        if not (self.max_cond >= 1.0):
-            raise bad("max_cond", "a condition number ≥ 1")
-        if not (self.attempt_max_cond >= 1.0):
-            raise bad("attempt_max_cond", "a condition number ≥ 1")
-        if not math.isfinite(self.force_threshold) or self.force_threshold >= 0.0:
-            raise bad("force_threshold", "a negative force (N)")
         if not isinstance(self.test_mode, TestMode):
             try:
                 object.__setattr__(self, "test_mode", TestMode(self.test_mode))
             except ValueError:
-                raise bad("test_mode", "'r2' or 'chi2'") from None
-        for key in ("chi2_reject_prob", "consistency_prob"):
-            if not (0.0 < getattr(self, key) < 1.0):
-                raise bad(key, "a probability in (0, 1)")
-        if not (math.isfinite(self.liftoff_clearance) and self.liftoff_clearance >= 0.0):
-            raise bad("liftoff_clearance", "a non-negative height (m)")
-        if not isinstance(self.liftoff_samples, int) or self.liftoff_samples < 1:
-            raise bad("liftoff_samples", "an integer ≥ 1 (samples)")
-        if self.commit_lag is not None and (
-            not isinstance(self.commit_lag, int) or self.commit_lag < 0
-        ):
-            raise bad("commit_lag", "None (= 2 × window) or an integer ≥ 0 (samples)")
-        if self.boundary_guard is not None and (
-            not isinstance(self.boundary_guard, int) or self.boundary_guard < 0
-        ):
-            raise bad("boundary_guard", "None (= window // 2) or an integer ≥ 0 (samples)")
-        for key in ("arm_stiffness_n_per_m", "arm_stiffness_nm_per_rad"):
-            v = getattr(self, key)
-            if v is not None and (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not (v > 0.0 and math.isfinite(v))
-            ):
-                raise bad(key, "None (no compensation) or a positive finite stiffness (SI)")
-        if not isinstance(self.min_accepted, int) or self.min_accepted < 1:
-            raise bad("min_accepted", "an integer ≥ 1 (samples)")
-        for key in ("locate_sigma", "locate_floor", "locate_force"):
-            v = getattr(self, key)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or not (v >= 0.0 and math.isfinite(v))
-            ):
-                raise bad(key, "a non-negative finite number (0 = boundary location off)")
-        if self.locate_history is not None and (
-            not isinstance(self.locate_history, int) or self.locate_history < self.window
-        ):
-            raise bad("locate_history", "None (= 4 × window) or an integer ≥ window (samples)")
+                raise ConfigError("segmenter.test_mode", "'r2' or 'chi2'", self.test_mode) from None
+        for key, (ok, expected) in _RULES.items():
+            if not ok(getattr(self, key)):
+                raise ConfigError(f"segmenter.{key}", expected, getattr(self, key))
+        if self.locate_history is not None and self.locate_history < self.window:
+            raise ConfigError(
+                "segmenter.locate_history",
+                "None (= 4 × window) or an integer ≥ window (samples)",
+                self.locate_history,
+            )
+
+
+_POSITIVE = (_positive, "a positive finite number (SI units)")
+_LOCATE = (_non_negative, "a non-negative finite number (0 = boundary location off)")
+_STIFFNESS = (
+    _optional(_positive),
+    "None (no compensation) or a positive finite stiffness (SI)",
+)
+
+#: Each field's check and the form it expects, in the order they are checked.
+_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "window": (_count(5), "an integer ≥ 5 (samples)"),
+    "alpha_r": (_probability, "a number in (0, 1)"),
+    "false_accept_prob": (_optional(_probability), "None or a probability in (0, 1)"),
+    "beta_sigma": _POSITIVE,
+    "force_cutoff_hz": _POSITIVE,
+    "min_spread": _POSITIVE,
+    "spread_lever": _POSITIVE,
+    "residual_tol": _POSITIVE,
+    "noise_std": _POSITIVE,
+    "sample_period_s": _POSITIVE,
+    "max_cond": (lambda v: _number(v) and v >= 1.0, "a condition number ≥ 1"),
+    "attempt_max_cond": (lambda v: _number(v) and v >= 1.0, "a condition number ≥ 1"),
+    "force_threshold": (lambda v: _number(v) and v < 0.0, "a negative force (N)"),
+    "chi2_reject_prob": (_probability, "a probability in (0, 1)"),
+    "consistency_prob": (_probability, "a probability in (0, 1)"),
+    "liftoff_clearance": (_non_negative, "a non-negative height (m)"),
+    "liftoff_samples": (_count(1), "an integer ≥ 1 (samples)"),
+    "commit_lag": (_optional(_count(0)), "None (= 2 × window) or an integer ≥ 0 (samples)"),
+    "boundary_guard": (
+        _optional(_count(0)),
+        "None (= window // 2) or an integer ≥ 0 (samples)",
+    ),
+    "arm_stiffness_n_per_m": _STIFFNESS,
+    "arm_stiffness_nm_per_rad": _STIFFNESS,
+    "min_accepted": (_count(1), "an integer ≥ 1 (samples)"),
+    "locate_sigma": _LOCATE,
+    "locate_floor": _LOCATE,
+    "locate_force": _LOCATE,
+    "locate_history": (
+        _optional(_count(1)),
+        "None (= 4 × window) or an integer ≥ window (samples)",
+    ),
+}

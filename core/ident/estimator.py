@@ -414,6 +414,10 @@ def combined_values(
     return val
 
 
+#: Sensitivities of a property to each source's estimation error ε_src.
+_Sens = dict[tuple[int, Contact], np.ndarray]
+
+
 def combine(
     task: TaskDecomposition,
     accumulators: Mapping[tuple[int, Contact], Sequence[LSAccumulator]],
@@ -421,65 +425,80 @@ def combine(
     max_cond: float = math.inf,
 ) -> Estimates:
     """All properties from the subtasks' accumulators, in task order, with substitution and
-    first-order propagation of the earlier estimates' uncertainty (MODEL.md, step 6).
-    Attempts are pooled by :func:`pool` (an unexcited attempt never decides alone)."""
+    first-order propagation of the earlier estimates' uncertainty (docs/model.md, paper
+    §III-A step 6). Attempts are pooled by :func:`pool` (an unexcited attempt never decides
+    alone)."""
     val: dict[str, float] = {}
-    sens: dict[str, dict[tuple[int, Contact], np.ndarray]] = {}
+    sens: dict[str, _Sens] = {}
     cov_src: dict[tuple[int, Contact], np.ndarray] = {}
     out = Estimates()
     for spec in task.subtasks:
         for c in spec.fitted:
-            model = MODELS[c]
             accs = accumulators.get((spec.index, c), ())
-            if not accs or any(k not in val for k in model.needs):
-                continue
-            q = tuple(val[k] for k in model.needs)
-            pooled, used, dropped = pool(accs, q, consistency_prob, max_cond)
-            out.dropped_attempts += dropped
-            if pooled is None:
-                continue
-            theta, cov, dth_dq = pooled.solve(q)
-            src = (spec.index, c)
-            cov_src[src] = cov
-            assert model.to_props is not None
-            props = model.to_props(tuple(theta), q)
-            fp = model.to_props
-            jt = _jac(fp, theta, q)
-            qa = np.array(q, dtype=float)
-            jq = _jac(lambda qq, t, f=fp: f(t, qq), qa, tuple(theta)) if q else None
-            for i, key in enumerate(model.estimates):
-                s: dict[tuple[int, Contact], np.ndarray] = {src: jt[i].copy()}
-                if q:
-                    assert jq is not None
-                    # d prop = (Jθ ∂θ̂/∂q + Jq) dq, dq = Σ_src S_q[src] ε_src
-                    g = jt[i] @ dth_dq + jq[i]
-                    for j, k in enumerate(model.needs):
-                        for sk, row in sens[k].items():
-                            s[sk] = s.get(sk, 0.0) + g[j] * row
-                val[key] = float(props[i])
-                sens[key] = s
-                out.properties[key] = PropertyEstimate(
-                    float(props[i]), 0.0, pooled.n, spec.name, used
+            if accs and all(k in val for k in MODELS[c].needs):
+                pooled, used, dropped = pool(
+                    accs, tuple(val[k] for k in MODELS[c].needs), consistency_prob, max_cond
                 )
+                out.dropped_attempts += dropped
+                if pooled is not None:
+                    src = (spec.index, c)
+                    _fitted(src, pooled, used, spec.name, val, sens, cov_src, out)
         for key in spec.estimates:
-            if key not in DERIVED or key in val:
-                continue
-            inputs, fn = DERIVED[key]
-            if any(k not in val for k in inputs):
-                continue
-            x = np.array([val[k] for k in inputs])
-            jx = _jac(lambda t, f=fn: (f(*t),), x)[0]
-            s = {}
-            for j, k in enumerate(inputs):
-                for sk, row in sens[k].items():
-                    s[sk] = s.get(sk, 0.0) + jx[j] * row
-            val[key] = float(fn(*x))
-            sens[key] = s
-            base = out.properties[inputs[0]]
-            out.properties[key] = PropertyEstimate(val[key], 0.0, base.n, spec.name, base.attempts)
+            if key in DERIVED and key not in val and all(k in val for k in DERIVED[key][0]):
+                _derived(key, spec.name, val, sens, out)
     for key, e in out.properties.items():
         var = sum(float(row @ cov_src[sk] @ row) for sk, row in sens[key].items())
         out.properties[key] = PropertyEstimate(
             e.value, math.sqrt(max(var, 0.0)), e.n, e.subtask, e.attempts
         )
     return out
+
+
+def _fitted(
+    src: tuple[int, Contact],
+    pooled: LSAccumulator,
+    used: int,
+    subtask: str,
+    val: dict[str, float],
+    sens: dict[str, _Sens],
+    cov_src: dict[tuple[int, Contact], np.ndarray],
+    out: Estimates,
+) -> None:
+    """The properties of one fitted contact at the substituted values, and their
+    sensitivities: d prop = (Jθ ∂θ̂/∂q + Jq) dq + Jθ ε_src, dq = Σ S_q[src'] ε_src'."""
+    model = MODELS[src[1]]
+    q = tuple(val[k] for k in model.needs)
+    theta, cov, dth_dq = pooled.solve(q)
+    cov_src[src] = cov
+    fp = model.to_props
+    assert fp is not None
+    props = fp(tuple(theta), q)
+    jt = _jac(fp, theta, q)
+    jq = _jac(lambda qq, t, f=fp: f(t, qq), np.array(q, dtype=float), tuple(theta)) if q else None
+    for i, key in enumerate(model.estimates):
+        s: _Sens = {src: jt[i].copy()}
+        if jq is not None:
+            g = jt[i] @ dth_dq + jq[i]
+            for j, k in enumerate(model.needs):
+                for sk, row in sens[k].items():
+                    s[sk] = s.get(sk, 0.0) + g[j] * row
+        val[key] = float(props[i])
+        sens[key] = s
+        out.properties[key] = PropertyEstimate(float(props[i]), 0.0, pooled.n, subtask, used)
+
+
+def _derived(
+    key: str, subtask: str, val: dict[str, float], sens: dict[str, _Sens], out: Estimates
+) -> None:
+    """A derived property (e.g. the hole width from ρ, α, β, M) and its sensitivities."""
+    inputs, fn = DERIVED[key]
+    x = np.array([val[k] for k in inputs])
+    jx = _jac(lambda t, f=fn: (f(*t),), x)[0]
+    s: _Sens = {}
+    for j, k in enumerate(inputs):
+        for sk, row in sens[k].items():
+            s[sk] = s.get(sk, 0.0) + jx[j] * row
+    val[key] = float(fn(*x))
+    sens[key] = s
+    base = out.properties[inputs[0]]
+    out.properties[key] = PropertyEstimate(val[key], 0.0, base.n, subtask, base.attempts)

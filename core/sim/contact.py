@@ -104,63 +104,85 @@ class ContactModel:
         psi = th - fr.phi
         cp = math.cos(psi)
         sp = math.sin(psi)
-        cfg = self.config
-        k, cd, mu, eps = cfg.stiffness, cfg.damping, cfg.friction, cfg.slip_velocity
-        wh, dep = fr.width, fr.depth
         ax = ln * sp
         ay = -ln * cp
         bx = hw * cp
         by = hw * sp
-        fu = fv = tq = 0.0
-        mask = 0
         # bottom corners: r = R(ψ)(∓w/2, −L)
-        rx = ax - bx
-        ry = ay - by
-        kl = 0
-        if tv + ry < 0.0:
-            gu, gv, kl, pen = _corner(
-                tu + rx, tv + ry, vu - om * ry, vv + om * rx, wh, dep, k, cd, mu, eps
-            )
-            fu += gu
-            fv += gv
-            tq += rx * gv - ry * gu
-            self.max_penetration = max(self.max_penetration, pen)
-        rx = ax + bx
-        ry = ay + by
-        kr = 0
-        if tv + ry < 0.0:
-            gu, gv, kr, pen = _corner(
-                tu + rx, tv + ry, vu - om * ry, vv + om * rx, wh, dep, k, cd, mu, eps
-            )
-            fu += gu
-            fv += gv
-            tq += rx * gv - ry * gu
-            self.max_penetration = max(self.max_penetration, pen)
+        acc = (0.0, 0.0, 0.0)
+        acc, kl = self._bottom_corner(ax - bx, ay - by, tu, tv, vu, vv, om, acc)
+        acc, kr = self._bottom_corner(ax + bx, ay + by, tu, tv, vu, vv, om, acc)
+        mask = 0
         if kl & _TABLE_L:
             mask |= BIT_TABLE
         if (kl | kr) & _BOTTOM:
             mask |= BIT_BOTTOM
-        # hole corners against the peg edges
-        if tv < 0.0 or tv + ay < hw:
-            for hu, bit_left, bit_right in ((0.0, BIT_A, 0), (wh, 0, BIT_SIDE)):
-                ru = hu - tu
-                rv = -tv
-                xt = ru * cp + rv * sp
-                yt = rv * cp - ru * sp
-                if -hw < xt < hw and -ln < yt < 0.0:
-                    gu, gv, edge = _hole_corner(
-                        xt, yt, cp, sp, vu - om * rv, vv + om * ru, hw, ln, k, cd, mu, eps
-                    )
-                    fu += gu
-                    fv += gv
-                    tq += ru * gv - rv * gu
-                    if edge == 1:
-                        mask |= bit_left
-                    elif edge == 2 and bit_right and kr & _RIGHT_WALL:
-                        mask |= bit_right
+        if tv < 0.0 or tv + ay < hw:  # hole corners against the peg edges
+            acc, mask = self._hole_corners(tu, tv, vu, vv, om, cp, sp, acc, mask, kr)
         if kr & _RIGHT_WALL and not mask & BIT_SIDE:
             mask |= BIT_B
+        fu, fv, tq = acc
         return fu * c - fv * s, fu * s + fv * c, tq, mask
+
+    def _bottom_corner(
+        self,
+        rx: float,
+        ry: float,
+        tu: float,
+        tv: float,
+        vu: float,
+        vv: float,
+        om: float,
+        acc: tuple[float, float, float],
+    ) -> tuple[tuple[float, float, float], int]:
+        """A bottom corner at r = (rx, ry) from the tip (frame coordinates): the force and
+        torque it adds to ``acc`` (fu, fv, τ) and what it touches."""
+        if not tv + ry < 0.0:
+            return acc, 0
+        cfg, fr = self.config, self.frame
+        gu, gv, kind, pen = _corner(
+            tu + rx, tv + ry, vu - om * ry, vv + om * rx, fr.width, fr.depth,
+            cfg.stiffness, cfg.damping, cfg.friction, cfg.slip_velocity,
+        )  # fmt: skip
+        self.max_penetration = max(self.max_penetration, pen)
+        fu, fv, tq = acc
+        return (fu + gu, fv + gv, tq + (rx * gv - ry * gu)), kind
+
+    def _hole_corners(
+        self,
+        tu: float,
+        tv: float,
+        vu: float,
+        vv: float,
+        om: float,
+        cp: float,
+        sp: float,
+        acc: tuple[float, float, float],
+        mask: int,
+        kr: int,
+    ) -> tuple[tuple[float, float, float], int]:
+        """The hole's top corners against the peg's edges: force and torque added to
+        ``acc``, contact bits added to ``mask`` (``kr``: what the right corner touches)."""
+        cfg, hw, ln = self.config, self._hw, self._len
+        fu, fv, tq = acc
+        for hu, bit_left, bit_right in ((0.0, BIT_A, 0), (self.frame.width, 0, BIT_SIDE)):
+            ru = hu - tu
+            rv = -tv
+            xt = ru * cp + rv * sp
+            yt = rv * cp - ru * sp
+            if -hw < xt < hw and -ln < yt < 0.0:
+                gu, gv, edge = _hole_corner(
+                    xt, yt, cp, sp, vu - om * rv, vv + om * ru, hw, ln,
+                    cfg.stiffness, cfg.damping, cfg.friction, cfg.slip_velocity,
+                )  # fmt: skip
+                fu += gu
+                fv += gv
+                tq += ru * gv - rv * gu
+                if edge == 1:
+                    mask |= bit_left
+                elif edge == 2 and bit_right and kr & _RIGHT_WALL:
+                    mask |= bit_right
+        return (fu, fv, tq), mask
 
 
 def _friction(fn: float, vt: float, mu: float, eps: float) -> float:
