@@ -228,28 +228,7 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
     cfg = config or KinematicConfig()
     g = cfg.geometry
     rng = np.random.default_rng(cfg.seed)
-    b = _Builder(PERIOD_NS * 1e-9)
-    th0 = cfg.slide_tilt
-    th_b = 0.8
-    th_c = _bottom_angle(g.peg_width, g.hole_width, g.hole_depth)
-    if not th_c < th_b:
-        raise ConfigError("kinematic.geometry", "a hole deep enough for a 2-contact phase", g)
-    _approach(b, cfg, th0, first=True)
-    th_a = _slide(b, cfg, th0)
-    if cfg.retry:
-        _insert_one(b, cfg, th_a, th_b, 0.5)
-        u0, v0, t0 = b.last()
-        b.line((u0 - 0.01, v0 + 0.03, th0), 1.0, 1)
-        _approach(b, cfg, th0, first=False)
-        th_a = _slide(b, cfg, th0)
-    _insert_one(b, cfg, th_a, th_b, 1.0)
-    _insert_two(b, cfg, th_b, th_c)
-    _seat(b, cfg, th_c)
-    b.pause(cfg.complete_s, 6, True)
-    u0, v0, t0 = b.last()
-    b.pause(0.3, 7, False)
-    b.line((u0, v0 + 0.005, t0), cfg.release_s, 7)
-
+    b = _path(cfg)
     u = np.concatenate(b.u)
     v = np.concatenate(b.v)
     th = np.concatenate(b.th)
@@ -280,12 +259,7 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
         fx = fx + rng.normal(0.0, cfg.force_noise, n)
         fy = fy + rng.normal(0.0, cfg.force_noise, n)
         tq = tq + rng.normal(0.0, 0.1 * cfg.force_noise, n)
-    switch = np.zeros(n, dtype=bool)
-    changes = np.nonzero(np.diff(label))[0] + 1
-    lo, hi = cfg.reaction_s
-    for i in changes.tolist():
-        j = int(i + round(rng.uniform(lo, hi) / dt))
-        switch[j : j + 3] = True
+    switch = _switch_presses(label, cfg, rng, dt)
     stamps = cfg.start_ns + PERIOD_NS * np.arange(n, dtype=np.int64)
     cols = dict(zip(FLOAT_FIELDS, (x, y, theta, vx, vy, om, fx, fy, tq), strict=True))
     samples = [
@@ -293,6 +267,46 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
         for i in range(n)
     ]
     return Trial(samples, label, g, cfg)
+
+
+def _path(cfg: KinematicConfig) -> _Builder:
+    """The trial's motion in the table frame, subtask by subtask (with a retry if asked)."""
+    g = cfg.geometry
+    b = _Builder(PERIOD_NS * 1e-9)
+    th0 = cfg.slide_tilt
+    th_b = 0.8
+    th_c = _bottom_angle(g.peg_width, g.hole_width, g.hole_depth)
+    if not th_c < th_b:
+        raise ConfigError("kinematic.geometry", "a hole deep enough for a 2-contact phase", g)
+    _approach(b, cfg, th0, first=True)
+    th_a = _slide(b, cfg, th0)
+    if cfg.retry:
+        _insert_one(b, cfg, th_a, th_b, 0.5)
+        u0, v0, t0 = b.last()
+        b.line((u0 - 0.01, v0 + 0.03, th0), 1.0, 1)
+        _approach(b, cfg, th0, first=False)
+        th_a = _slide(b, cfg, th0)
+    _insert_one(b, cfg, th_a, th_b, 1.0)
+    _insert_two(b, cfg, th_b, th_c)
+    _seat(b, cfg, th_c)
+    b.pause(cfg.complete_s, 6, True)
+    u0, v0, t0 = b.last()
+    b.pause(0.3, 7, False)
+    b.line((u0, v0 + 0.005, t0), cfg.release_s, 7)
+    return b
+
+
+def _switch_presses(
+    label: np.ndarray, cfg: KinematicConfig, rng: np.random.Generator, dt: float
+) -> np.ndarray:
+    """The operator's switch: pressed for 3 samples a reaction time after each change."""
+    switch = np.zeros(label.size, dtype=bool)
+    changes = np.nonzero(np.diff(label))[0] + 1
+    lo, hi = cfg.reaction_s
+    for i in changes.tolist():
+        j = int(i + round(rng.uniform(lo, hi) / dt))
+        switch[j : j + 3] = True
+    return switch
 
 
 def _quant(a: np.ndarray, q: float) -> np.ndarray:

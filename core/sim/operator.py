@@ -285,66 +285,113 @@ class SimOperator:
 
     def _target(self, tau: float) -> tuple[float, float, float]:
         """Planned tip pose (u, v, ψ) in the table frame, tau s into the current phase."""
+        match self._phase:
+            case "approach":
+                return self._plan_approach(tau)
+            case "lower":
+                return self._plan_lower(tau)
+            case "slide":
+                return self._plan_slide(tau)
+            case "retract":
+                return self._plan_retract(tau)
+            case "insert_one":
+                return self._plan_insert_one(tau)
+            case "insert_two":
+                return self._plan_insert_two(tau)
+            case "seat":
+                return self._plan_seat(tau)
+            case "complete":
+                return self._plan_complete(tau)
+            case "lift":
+                return self._plan_lift(tau)
+        return self.frame.to_table(self._last[0], self._last[1]) + (self._last[2],)
+
+    def _plan_approach(self, tau: float) -> tuple[float, float, float]:
+        d = self.durations
+        s = smoothstep(tau / d["approach"])
+        cu = self.start_c[0] + (self.land_u - self.start_c[0]) * s
+        cv = self.start_c[1] + (0.005 - self.start_c[1]) * s
+        return self._c_left_target(cu, cv, self.tilt)
+
+    def _plan_lower(self, tau: float) -> tuple[float, float, float]:
+        p = self._p
+        d = self.durations
+        press = self.press
+        s = smoothstep(tau / d["lower"])
+        return self._c_left_target(p["u"], p["v0"] + (-press - p["v0"]) * s, p["psi"])
+
+    def _plan_slide(self, tau: float) -> tuple[float, float, float]:
+        p = self._p
+        press = self.press
+        w = 2.0 * math.pi * self.speed_freq
+        cu = p["u"] + self.speed * (tau + 0.3 * math.sin(w * tau) / w)
+        psi = p["psi"]
+        if not p["straight"]:
+            ramp = min(1.0, tau / 0.3)
+            psi += ramp * self.rock_amp * math.sin(2.0 * math.pi * self.rock_freq * tau)
+        if cu > 0.0:  # past the edge: tip in, tilting more, the left side onto H_l
+            a = min(1.0, cu / 0.003)
+            psi += 0.5 * a * max(0.0, self.insert_psi - psi)
+            return self._on_corner(psi, min(cu / math.sin(psi), 0.005), press)
+        return self._c_left_target(cu, -press, psi)
+
+    def _plan_retract(self, tau: float) -> tuple[float, float, float]:
         g = self.geometry
         p = self._p
-        ph = self._phase
+        hw = 0.5 * g.peg_width
+        s1 = smoothstep(tau / 0.4)
+        s2 = smoothstep((tau - 0.4) / 0.8)
+        tu = p["tu"]
+        tv = p["tv"] + 0.010 * s1
+        c0u, c0v = _c_left_of(tu, tv, p["psi"], hw, g.peg_length)
+        cu = c0u + (-self.retry_back - c0u) * s2
+        cv = c0v + (0.004 - c0v) * s2
+        p["cu"] = -self.retry_back
+        return self._c_left_target(cu, cv, p["psi"])
+
+    def _plan_insert_one(self, tau: float) -> tuple[float, float, float]:
+        g = self.geometry
+        p = self._p
+        d = self.durations
+        press = self.press
+        s = smoothstep(tau / d["insert_one"])
+        psi = p["psi"] + (self.insert_psi - p["psi"]) * s
+        psi += 2.0 * _DEG * math.sin(math.pi * s) * math.sin(2.0 * math.pi * 0.8 * tau)
+        dd = p["d"] + (wall_depth(g, self.insert_psi) + 0.0015 - p["d"]) * s
+        return self._on_corner(psi, dd, press)
+
+    def _plan_insert_two(self, tau: float) -> tuple[float, float, float]:
+        g = self.geometry
+        p = self._p
         d = self.durations
         hw = 0.5 * g.peg_width
         press = self.press
-        if ph == "approach":
-            s = smoothstep(tau / d["approach"])
-            cu = self.start_c[0] + (self.land_u - self.start_c[0]) * s
-            cv = self.start_c[1] + (0.005 - self.start_c[1]) * s
-            return self._c_left_target(cu, cv, self.tilt)
-        if ph == "lower":
-            s = smoothstep(tau / d["lower"])
-            return self._c_left_target(p["u"], p["v0"] + (-press - p["v0"]) * s, p["psi"])
-        if ph == "slide":
-            w = 2.0 * math.pi * self.speed_freq
-            cu = p["u"] + self.speed * (tau + 0.3 * math.sin(w * tau) / w)
-            psi = p["psi"]
-            if not p["straight"]:
-                ramp = min(1.0, tau / 0.3)
-                psi += ramp * self.rock_amp * math.sin(2.0 * math.pi * self.rock_freq * tau)
-            if cu > 0.0:  # past the edge: tip in, tilting more, the left side onto H_l
-                a = min(1.0, cu / 0.003)
-                psi += 0.5 * a * max(0.0, self.insert_psi - psi)
-                return self._on_corner(psi, min(cu / math.sin(psi), 0.005), press)
-            return self._c_left_target(cu, -press, psi)
-        if ph == "retract":
-            s1 = smoothstep(tau / 0.4)
-            s2 = smoothstep((tau - 0.4) / 0.8)
-            tu = p["tu"]
-            tv = p["tv"] + 0.010 * s1
-            c0u, c0v = _c_left_of(tu, tv, p["psi"], hw, g.peg_length)
-            cu = c0u + (-self.retry_back - c0u) * s2
-            cv = c0v + (0.004 - c0v) * s2
-            p["cu"] = -self.retry_back
-            return self._c_left_target(cu, cv, p["psi"])
-        if ph == "insert_one":
-            s = smoothstep(tau / d["insert_one"])
-            psi = p["psi"] + (self.insert_psi - p["psi"]) * s
-            psi += 2.0 * _DEG * math.sin(math.pi * s) * math.sin(2.0 * math.pi * 0.8 * tau)
-            dd = p["d"] + (wall_depth(g, self.insert_psi) + 0.0015 - p["d"]) * s
-            return self._on_corner(psi, dd, press)
-        if ph == "insert_two":
-            s = smoothstep(tau / d["insert_two"])
-            psi = p["psi"] + (self.seat_psi - 0.5 * _DEG - p["psi"]) * s
-            tu, tv = tip_for(0.0, 0.0, psi, -hw, wall_depth(g, psi) - g.peg_length)
-            return tu + 0.5 * press, tv - press, psi
-        if ph == "seat":
-            s = smoothstep(self._seat_progress(tau / d["seat"]))
-            psi = p["psi"] + (1.0 * _DEG - p["psi"]) * s
-            if self.config.seat_style == "pivot":
-                return self._pivoted(p["psi"], psi, press)
-            return self._seated(psi, press)
-        if ph == "complete":
-            psi = 1.0 * _DEG - 3.5 * _DEG * smoothstep(tau / 0.4)
-            return self._seated(psi, press)
-        if ph == "lift":
-            s = smoothstep(tau / d["lift"])
-            return p["tu"] - 0.5 * press * s, p["tv"] + (0.035 + press) * s, p["psi"]
-        return self.frame.to_table(self._last[0], self._last[1]) + (self._last[2],)
+        s = smoothstep(tau / d["insert_two"])
+        psi = p["psi"] + (self.seat_psi - 0.5 * _DEG - p["psi"]) * s
+        tu, tv = tip_for(0.0, 0.0, psi, -hw, wall_depth(g, psi) - g.peg_length)
+        return tu + 0.5 * press, tv - press, psi
+
+    def _plan_seat(self, tau: float) -> tuple[float, float, float]:
+        p = self._p
+        d = self.durations
+        press = self.press
+        s = smoothstep(self._seat_progress(tau / d["seat"]))
+        psi = p["psi"] + (1.0 * _DEG - p["psi"]) * s
+        if self.config.seat_style == "pivot":
+            return self._pivoted(p["psi"], psi, press)
+        return self._seated(psi, press)
+
+    def _plan_complete(self, tau: float) -> tuple[float, float, float]:
+        press = self.press
+        psi = 1.0 * _DEG - 3.5 * _DEG * smoothstep(tau / 0.4)
+        return self._seated(psi, press)
+
+    def _plan_lift(self, tau: float) -> tuple[float, float, float]:
+        p = self._p
+        d = self.durations
+        press = self.press
+        s = smoothstep(tau / d["lift"])
+        return p["tu"] - 0.5 * press * s, p["tv"] + (0.035 + press) * s, p["psi"]
 
     def _on_corner(self, psi: float, dd: float, press: float) -> tuple[float, float, float]:
         """Left side on H_l at dd from the bottom, pressed into the corner and down."""
