@@ -9,21 +9,28 @@ break the others. Add a subcommand with :func:`register` (or an entry in ``COMMA
 Common flags (every subcommand): ``--config FILE`` (else $PROPID_CONFIG), ``--set
 section.key=value`` (repeatable), ``--rig``, ``--mode peer|client``, ``--connect EP``,
 ``--listen EP`` (repeatable or comma-separated), ``--port``, ``--log-level``,
-``--print-config`` (print the effective config as JSON and exit).
-Exit codes: the entry point's, 2 for a config error, 1 when the Zenoh session cannot be
-opened (e.g. no router in client mode), 130 on a second Ctrl-C.
+``--print-config`` (print the effective config as JSON and exit). The offline commands
+(``identify``, ``recover``, ``report``, ``info``, ``completion``) have no Zenoh flags.
+Exit codes: the entry point's, 2 for a config error or a bad flag (the subcommand's usage on
+stderr), 1 when the Zenoh session cannot be opened (e.g. no router in client mode), 130 on a
+second Ctrl-C, 141 when stdout is closed early (``propid … | head``: nothing printed about it).
+Unknown ``PROPID_*`` environment variables are warned about on stderr (a typo is otherwise a
+setting silently not applied).
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from propid import __version__
 from propid.core.errors import ConfigError
 
 from . import config as cfgmod
@@ -56,6 +63,8 @@ class Command:
     main: Callable[..., int] | str
     flags: tuple[Flag, ...] = ()
     session: bool = True
+    #: False for offline commands: no --rig/--mode/--connect/--listen/--port flags
+    zenoh: bool = True
     positional: Callable[[argparse.ArgumentParser], None] | None = None
     # maps parsed positional arguments onto config overrides {section: {key: value}}
     positional_overrides: Callable[[argparse.Namespace], dict[str, Any]] | None = None
@@ -90,11 +99,21 @@ register(
             Flag(
                 ("--speed",), "controller.speed", {"type": _speed, "help": "K × real time or max"}
             ),
-            Flag(("--pacing",), "controller.pacing", {"choices": ["spin", "sleep"]}),
-            Flag(("--trials",), "controller.trials", {"type": int, "help": "0 = forever"}),
-            Flag(("--seed",), "controller.seed", {"type": int}),
             Flag(
-                ("--randomise",), "controller.randomise", {"action": "store_true", "default": None}
+                ("--pacing",),
+                "controller.pacing",
+                {"choices": ["spin", "sleep"], "help": "how to wait between blocks"},
+            ),
+            Flag(("--trials",), "controller.trials", {"type": int, "help": "0 = forever"}),
+            Flag(("--seed",), "controller.seed", {"type": int, "help": "seed of the first trial"}),
+            Flag(
+                ("--randomise",),
+                "controller.randomise",
+                {
+                    "action": "store_true",
+                    "default": None,
+                    "help": "draw each trial's geometry at random (seeded)",
+                },
             ),
             Flag(("--pause",), "controller.pause_s", {"type": float, "help": "s between trials"}),
             Flag(("--block",), "controller.block", {"type": int, "help": "steps per raw block"}),
@@ -106,7 +125,11 @@ register(
                     "help": "process whose liveliness token to wait for (repeatable)",
                 },
             ),
-            Flag(("--no-truth",), "controller.truth", {"action": "store_false", "default": None}),
+            Flag(
+                ("--no-truth",),
+                "controller.truth",
+                {"action": "store_false", "default": None, "help": "do not publish sim/truth"},
+            ),
         ),
     )
 )
@@ -117,7 +140,13 @@ register(
         section="decimator",
         config_cls=cfgmod.DecimatorServiceConfig,
         main="propid.services.decimator:main",
-        flags=(Flag(("--decimation",), "decimator.mode", {"choices": ["filter", "subsample"]}),),
+        flags=(
+            Flag(
+                ("--decimation",),
+                "decimator.mode",
+                {"choices": ["filter", "subsample"], "help": "anti-alias filter or subsample"},
+            ),
+        ),
     )
 )
 
@@ -237,8 +266,16 @@ register(
             ),
             Flag(("--only-rig",), "identify.rig", {"help": "only this rig's keys"}),
             Flag(("--task-file",), "identify.task_file", {"help": "task TOML"}),
-            Flag(("--progress",), "identify.progress", {"choices": ["auto", "on", "off"]}),
+            Flag(
+                ("--progress",),
+                "identify.progress",
+                {
+                    "choices": ["auto", "on", "off"],
+                    "help": "progress bar on stderr (auto: long archives, stderr a terminal)",
+                },
+            ),
         ),
+        zenoh=False,
         positional=_files_positional,
         positional_overrides=_files_override("identify"),
     )
@@ -255,6 +292,7 @@ register(
             Flag(("--out", "-o"), "recover.out", {"help": "output file"}),
             Flag(("--json",), "recover.json", _JSON),
         ),
+        zenoh=False,
         positional=_recover_positional,
         positional_overrides=lambda a: {"recover": {"file": a.file}} if a.file else {},
     )
@@ -268,7 +306,17 @@ register(
         main="propid.services.query:main",
         flags=(
             Flag(("--timeout",), "query.timeout_s", {"type": float, "help": "s to wait"}),
-            Flag(("--compact",), "query.compact", {"action": "store_true", "default": None}),
+            Flag(
+                ("--compact",),
+                "query.compact",
+                {"action": "store_true", "default": None, "help": "with --json: one line"},
+            ),
+            Flag(("--json",), "query.json", _JSON),
+            Flag(
+                ("--watch",),
+                "query.watch",
+                {"action": "store_true", "default": None, "help": "follow changes until Ctrl-C"},
+            ),
         ),
         positional=_query_positional,
         positional_overrides=lambda a: {"query": {"what": a.what}} if a.what else {},
@@ -299,9 +347,18 @@ register(
             Flag(
                 ("--processes",),
                 "up.processes",
-                {"help": "comma-separated subset of recorder,decimator,segmenter,controller"},
+                {
+                    "help": "comma-separated subset of recorder (or record), decimator, "
+                    "segmenter, controller"
+                },
+                convert=lambda v: [p.strip() for p in v.split(",") if p.strip()],
             ),
-            Flag(("--trials",), "up.trials", {"type": int, "help": "0 = forever"}),
+            Flag(
+                ("--trials",),
+                "up.trials",
+                {"type": int, "help": "trials to run, then stop everything (0 = forever)"},
+            ),
+            Flag(("--out", "-o"), "up.out", {"help": "archive folder of the recorder"}),
         ),
     )
 )
@@ -315,7 +372,7 @@ register(
         session=False,
         flags=(
             Flag(("--json",), "demo.json", _JSON),
-            Flag(("--seed",), "demo.seed", {"type": int}),
+            Flag(("--seed",), "demo.seed", {"type": int, "help": "seed of the simulated trial"}),
             Flag(("--speed",), "demo.speed", {"type": _speed, "help": "K × real time or max"}),
             Flag(("--out",), "demo.out", {"help": "archive folder (default: a temp folder)"}),
         ),
@@ -354,6 +411,34 @@ register(
         ),
         positional=_files_positional,
         positional_overrides=_files_override("report"),
+        zenoh=False,
+    )
+)
+register(
+    Command(
+        name="info",
+        help="what an archive holds: channels, counts, duration, trials, rig, compliance",
+        section="info",
+        config_cls="propid.services.info:Config",
+        main="propid.services.info:main",
+        session=False,
+        flags=(Flag(("--json",), "info.json", _JSON),),
+        positional=_files_positional,
+        positional_overrides=_files_override("info"),
+        zenoh=False,
+    )
+)
+register(
+    Command(
+        name="view",
+        help="live Foxglove view of a rig: a WebSocket server for the Foxglove app",
+        section="view",
+        config_cls="propid.services.view:Config",
+        main="propid.services.view:main",
+        flags=(
+            Flag(("--host",), "view.host", {"help": "address to serve on (default 127.0.0.1)"}),
+            Flag(("--ws-port",), "view.ws_port", {"type": int, "help": "WebSocket port (8765)"}),
+        ),
     )
 )
 
@@ -364,7 +449,7 @@ def _split_list(values: list[str] | None) -> list[str] | None:
     return [v.strip() for item in values for v in item.split(",") if v.strip()]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _base_options() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     g = common.add_argument_group("common options")
     g.add_argument("--config", metavar="FILE", help="TOML config file (else $PROPID_CONFIG)")
@@ -375,6 +460,23 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECTION.KEY=VALUE",
         help="override one config value (repeatable)",
     )
+    g.add_argument(
+        "--log-level",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        type=str.upper,
+        help="log level of stderr messages",
+    )
+    g.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the effective configuration as JSON and exit",
+    )
+    return common
+
+
+def _zenoh_options() -> argparse.ArgumentParser:
+    zopts = argparse.ArgumentParser(add_help=False)
+    g = zopts.add_argument_group("Zenoh options")
     g.add_argument("--rig", help="rig name: keys live under propid/<rig>/")
     g.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode")
     g.add_argument(
@@ -390,26 +492,89 @@ def build_parser() -> argparse.ArgumentParser:
         help="Zenoh endpoint to listen on (repeatable)",
     )
     g.add_argument("--port", type=int, help="loopback port of the embedded default (7457)")
-    g.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], type=str.upper)
-    g.add_argument(
-        "--print-config",
-        action="store_true",
-        help="print the effective configuration as JSON and exit",
-    )
+    return zopts
+
+
+def _add_flag(p: argparse.ArgumentParser, f: Flag) -> None:
+    kwargs = dict(f.kwargs)
+    if kwargs.get("action") not in ("store_true", "store_false", "count"):
+        if "choices" in kwargs:  # argparse shows {a,b} in usage and help
+            kwargs["help"] = kwargs.get("help", "") + " (one of: %(choices)s)"
+        else:
+            kwargs.setdefault("metavar", f.key.partition(".")[2].upper())
+    p.add_argument(*f.names, dest=_dest(f), **kwargs)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    base, zopts = _base_options(), _zenoh_options()
     parser = argparse.ArgumentParser(
         prog="propid", description="Real-time identification of contact geometry."
     )
+    parser.add_argument("--version", action="version", version=f"propid {__version__}")
     subs = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    subs.add_parser(
+        "completion",
+        help="print a bash or zsh completion script",
+        description='print a completion script: eval "$(propid completion bash)"',
+    ).add_argument("shell", choices=["bash", "zsh"], help="the shell (one of: %(choices)s)")
     for cmd in COMMANDS.values():
-        p = subs.add_parser(cmd.name, help=cmd.help, description=cmd.help, parents=[common])
+        parents = [base, zopts] if cmd.zenoh else [base]
+        p = subs.add_parser(cmd.name, help=cmd.help, description=cmd.help, parents=parents)
         for f in cmd.flags:
-            kwargs = dict(f.kwargs)
-            if kwargs.get("action") not in ("store_true", "store_false", "count"):
-                kwargs.setdefault("metavar", f.key.partition(".")[2].upper())
-            p.add_argument(*f.names, dest=_dest(f), **kwargs)
+            _add_flag(p, f)
         if cmd.positional is not None:
             cmd.positional(p)
     return parser
+
+
+def subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser | None:
+    """The parser of subcommand ``name`` (None when there is none)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices.get(name)
+    return None
+
+
+def parse(argv: Sequence[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+    """Parse ``argv``; an unknown flag after a subcommand is reported with that
+    subcommand's usage (argparse's default shows the top-level one)."""
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        sub = subparser(parser, args.command) or parser
+        sub.error(_unknown_message(sub, extra))
+    return parser, args
+
+
+def _unknown_message(p: argparse.ArgumentParser, extra: list[str]) -> str:
+    msg = "unrecognized arguments: " + " ".join(extra)
+    flags = [o for a in p._actions for o in a.option_strings]
+    close = difflib.get_close_matches(extra[0].split("=")[0], flags, n=1)
+    return msg + (f" (did you mean {close[0]}?)" if close else "")
+
+
+def unknown_env(env: dict[str, str] | os._Environ[str]) -> list[str]:
+    """Warnings for ``PROPID_*`` variables that name no config section (they would be
+    ignored): one line each, with the nearest known name when there is one."""
+    sections = set(cfgmod.SECTIONS) | {c.section for c in COMMANDS.values()}
+    out: list[str] = []
+    for var in sorted(v for v in env if v.startswith("PROPID_")):
+        if var == cfgmod.CONFIG_ENV:
+            continue
+        tokens = [t.lower() for t in var[len("PROPID_") :].split("_")]
+        if any(
+            tokens[: len(s.split("_"))] == s.split("_") and len(tokens) > len(s.split("_"))
+            for s in sections
+        ):
+            continue
+        guess = difflib.get_close_matches(tokens[0].upper(), [s.upper() for s in sections], n=1)
+        hint = f" (did you mean PROPID_{guess[0]}_…?)" if guess else ""
+        out.append(
+            f"propid: warning: environment variable {var} is not a propid setting and is "
+            f"ignored{hint}; expected {cfgmod.CONFIG_ENV} or PROPID_<SECTION>_<KEY> with a "
+            f"section among {sorted(sections)}"
+        )
+    return out
 
 
 def _dest(f: Flag) -> str:
@@ -455,8 +620,28 @@ def load_command_config(cmd: Command, args: argparse.Namespace) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """The console script: :func:`run` made quiet on a closed stdout (exit 141)."""
+    try:
+        rc = run(argv)
+        sys.stdout.flush()
+        return rc
+    except BrokenPipeError:
+        # the reader went away (``propid … | head``): no traceback, and none at exit either
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Parse, load the config, run the subcommand; its exit code."""
+    parser, args = parse(argv)
+    if args.command == "completion":
+        from .completion import script
+
+        print(script(parser, args.shell), end="")
+        return 0
+    for line in unknown_env(os.environ):
+        print(line, file=sys.stderr)
     cmd = COMMANDS[args.command]
     try:
         config = load_command_config(cmd, args)
@@ -468,28 +653,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     from .runtime import setup_logging
 
-    common = getattr(config, "common", None) or cfgmod.load_common(args.config, sets=args.set)
+    level = {"common": {"log_level": args.log_level}} if args.log_level else None
+    common = getattr(config, "common", None) or cfgmod.load_common(
+        args.config, sets=args.set, overrides=level
+    )
     setup_logging(common.log_level, cmd.name)
     entry = _resolve(cmd.main)
-    if cmd.name == "up" and args.config:
-        import os
+    if cmd.name == "up":
         from pathlib import Path
 
-        os.environ[cfgmod.CONFIG_ENV] = str(Path(args.config).resolve())
+        if args.config:
+            os.environ[cfgmod.CONFIG_ENV] = str(Path(args.config).resolve())
+        return _interruptible(lambda: int(entry(config, [f"--set={s}" for s in args.set])))
+    if not cmd.session:
+        return _interruptible(lambda: int(entry(config)))
+    import zenoh
+
+    from .session import open_session
+
     try:
-        if not cmd.session:
-            return int(entry(config))
-        import zenoh
+        session = open_session(common)
+    except zenoh.ZError as e:
+        print(f"propid {cmd.name}: error: cannot open the Zenoh session: {e}", file=sys.stderr)
+        return 1
+    with session:
+        return _interruptible(lambda: int(entry(config, session)))
 
-        from .session import open_session
 
-        try:
-            session = open_session(common)
-        except zenoh.ZError as e:
-            print(f"propid {cmd.name}: error: cannot open the Zenoh session: {e}", file=sys.stderr)
-            return 1
-        with session:
-            return int(entry(config, session))
+def _interruptible(fn: Callable[[], int]) -> int:
+    try:
+        return fn()
     except KeyboardInterrupt:
         return 130
 

@@ -228,6 +228,8 @@ SECTIONS: dict[str, type | str | None] = {
     "status": "propid.services.status:Config",
     "up": "propid.services.up:Config",
     "demo": "propid.services.demo:Config",
+    "info": "propid.services.info:Config",
+    "view": "propid.services.view:Config",
 }
 
 

@@ -176,7 +176,7 @@ class _HealthWatch:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "propid.services.cli", *args]
+    return [sys.executable, "-P", "-m", "propid.services.cli", *args]
 
 
 def run_demo(config: Config) -> dict[str, Any]:

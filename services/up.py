@@ -1,43 +1,62 @@
 """``propid up``: every process of the running system as its own OS process, supervised.
 
 Starts (in this order) the recorder, the decimator, the segmenter and the controller (each
-``python -m propid.services.cli <name>`` with the same ``--config``/``--set``/common flags),
+``python -P -m propid.services.cli <name>`` with the same ``--config``/``--set``/common flags;
+``-P`` so a ``propid`` folder in the current directory cannot shadow the installed package),
 under ``runtime.Supervisor``: one that dies is restarted (with backoff); Ctrl-C or SIGTERM
 stops them all cleanly (SIGTERM in reverse order, so the recorder finishes its file last).
 ``processes`` picks which to run (e.g. ``["decimator", "segmenter", "recorder"]`` on a real
-rig, whose robot publishes ``teleop/raw`` itself); the controller runs ``controller.trials``
-trials (0 = forever; the default ``up`` runs forever) and is not restarted after finishing
-normally.
+rig, whose robot publishes ``teleop/raw`` itself; ``record`` is accepted for ``recorder``).
+With ``trials`` N > 0 the controller runs N trials and, once it exits normally, ``up`` stops
+the others in pipeline order (decimator, segmenter, recorder: each drains what it has queued
+before the next is asked to stop) and exits; 0 runs forever. ``out`` is the recorder's
+archive folder. When the controller (the simulated rig) runs and ``common.arm_compliance`` is
+not set, the children get the simulator's compliance, as ``propid demo`` does, so the
+refinement compensates the simulated arm's deflection.
 """
 
 from __future__ import annotations
 
+import logging
+import signal
+import subprocess
 import sys
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 from propid.core.errors import ConfigError
 
 from .config import CommonConfig, register_section
+from .runtime import Supervisor
 
 PROCESSES = ("recorder", "decimator", "segmenter", "controller")
 _SUBCOMMAND = {"recorder": "record"}
+_ALIASES = {"record": "recorder"}
+#: the order in which a finished run is drained and stopped
+_DRAIN_ORDER = ("decimator", "segmenter", "recorder")
 
 
 @dataclass
 class Config:
     """``[up]``: ``processes`` to run (a subset of recorder, decimator, segmenter,
-    controller); ``trials`` for the controller (0 = forever); ``backoff_s`` /
-    ``max_backoff_s`` the restart delays; ``term_timeout_s`` before SIGKILL on stop."""
+    controller; "record" is read as "recorder"); ``trials`` for the controller, after which
+    everything stops (0 = forever); ``out`` the recorder's archive folder ("" = the
+    recorder's own ``recorder.out``); ``backoff_s`` / ``max_backoff_s`` the restart delays;
+    ``term_timeout_s`` before SIGKILL on stop."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
     processes: list[str] = field(default_factory=lambda: list(PROCESSES))
     trials: int = 0
+    out: str = ""
     backoff_s: float = 0.5
     max_backoff_s: float = 10.0
     term_timeout_s: float = 15.0
 
     def __post_init__(self) -> None:
+        if isinstance(self.processes, str):
+            self.processes = [p.strip() for p in self.processes.split(",") if p.strip()]
+        self.processes = [_ALIASES.get(p, p) for p in self.processes]
         bad = [p for p in self.processes if p not in PROCESSES]
         if bad or not self.processes:
             raise ConfigError("up.processes", f"a non-empty list among {PROCESSES}", bad)
@@ -54,8 +73,10 @@ def commands(config: Config, passthrough: list[str]) -> dict[str, list[str]]:
     for name in PROCESSES:
         if name not in config.processes:
             continue
-        argv = [sys.executable, "-m", "propid.services.cli", _SUBCOMMAND.get(name, name)]
+        argv = [sys.executable, "-P", "-m", "propid.services.cli", _SUBCOMMAND.get(name, name)]
         argv += passthrough
+        if name == "recorder" and config.out:
+            argv += ["--out", config.out]
         if name == "controller":
             argv += ["--trials", str(config.trials)]
             argv += [f"--wait-for={p}" for p in config.processes if p != "controller"]
@@ -71,25 +92,82 @@ def _passthrough(config: Config) -> list[str]:
         args += ["--connect", ep]
     for ep in c.listen:
         args += ["--listen", ep]
+    if "controller" in config.processes:
+        args += _sim_compliance(c)
     return args
+
+
+def _sim_compliance(c: CommonConfig) -> list[str]:
+    """``--set`` flags giving the children the simulated arm's compliance (the rig they
+    measure), for the values the config leaves unset."""
+    from propid.core.sim.world import sim_arm_compliance
+
+    lin, ang = sim_arm_compliance()
+    out = []
+    if c.arm_compliance is None:
+        out.append(f"--set=common.arm_compliance={lin!r}")
+    if c.arm_angular_compliance is None:
+        out.append(f"--set=common.arm_angular_compliance={ang!r}")
+    return out
+
+
+class _RunSupervisor(Supervisor):
+    """The supervisor of ``up``: the controller of a finite run is not restarted once it
+    exits with 0; ``finished`` is set instead, and the stop drains in pipeline order."""
+
+    def __init__(self, commands: dict[str, list[str]], finite: bool, **kwargs: Any) -> None:
+        super().__init__(commands, **kwargs)
+        self.finite = finite
+        self.finished = threading.Event()
+        self.stop_event: threading.Event | None = None
+
+    def _start(self, c: Any) -> None:
+        if self.finite and c.name == "controller" and c.starts and c.last_rc == 0:
+            if not self.finished.is_set():
+                self.log.info("the controller finished its trials: stopping")
+                self.finished.set()
+                if self.stop_event is not None:
+                    self.stop_event.set()
+            return
+        super()._start(c)
+
+    def _stop_all(self) -> None:
+        if self.finished.is_set():
+            for name in _DRAIN_ORDER:
+                for c in self.children:
+                    if c.name == name and c.proc is not None and c.proc.poll() is None:
+                        _stop_one(c, self.term_timeout_s, self.log)
+        super()._stop_all()
+
+
+def _stop_one(c: Any, timeout_s: float, log: logging.Logger) -> None:
+    c.proc.send_signal(signal.SIGTERM)
+    try:
+        c.last_rc = c.proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        log.warning("%s did not stop in %.0f s: killing", c.name, timeout_s)
+        c.proc.kill()
+        c.last_rc = c.proc.wait(5)
 
 
 def main(config: Config, argv_config: list[str] | None = None) -> int:
     """Supervise until SIGINT/SIGTERM; 0 when every child stopped cleanly."""
-    from .runtime import Supervisor, install_stop_signals, setup_logging
+    from .runtime import install_stop_signals, setup_logging
 
     log = setup_logging(config.common.log_level, "up")
     stop = threading.Event()
     restore = install_stop_signals(stop)
     cmds = commands(config, _passthrough(config) + list(argv_config or []))
-    sup = Supervisor(
+    sup = _RunSupervisor(
         cmds,
+        config.trials > 0 and "controller" in cmds,
         backoff_s=config.backoff_s,
         max_backoff_s=config.max_backoff_s,
         term_timeout_s=config.term_timeout_s,
         log=log,
     )
     log.info("starting %s (Ctrl-C stops all)", ", ".join(cmds))
+    sup.stop_event = stop
     try:
         rcs = sup.run(stop)
     finally:
