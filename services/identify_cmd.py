@@ -12,12 +12,21 @@ Output (``--json``: one JSON object)::
 
     {"estimates": {KEY: {"value", "std", "n", "source", ...}},   # last trial, final
      "chained": {...}, "refined": {...},                          # last trial
-     "truth": {KEY: V},            # only when the archive has sim/truth
+     "truth": {KEY: V},            # the last trial's, only when the archive has sim/truth
      "files": [...], "n_samples": N, "bad_input": {...}, "n_trials": T,
-     "trials": [{"trial", "start_ns", "n_samples", "estimates", "bad_input"}, ...]}  # T > 1
+     "trials": [{"trial", "start_ns", "end_ns", "n_samples", "estimates", "chained",
+                 "refined", "bad_input", "truth" (when recorded),
+                 "intervals": [{"subtask", "name", "attempt", "start_ns", "end_ns",
+                                "data_end_ns", "decided_ns"}],   # located start/end
+                 "events": [{"kind", "subtask", "name", "stamp_ns", "detected_ns",
+                             "attempt", "reason"}]}, ...]}
 
-Without ``--json``: a table (mm, slope) of the last trial against the truth. A progress bar
-goes to stderr for long archives (total from ``archive.count_messages``).
+``start_ns``/``end_ns`` are the subtask's boundaries located in hindsight, ``decided_ns`` the
+sample at which its entry was decided (its ``enter`` event's ``detected_ns``). Without
+``--json``: one labelled table (mm, slope) per trial against that trial's truth. A progress
+bar goes to stderr for long archives when stderr is a terminal (total from
+``archive.count_messages``); exit 2 for a missing or non-MCAP file, 1 for an MCAP file with no
+propid data or no samples.
 """
 
 from __future__ import annotations
@@ -126,7 +135,7 @@ def run_identify(
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read."""
-    from .replay import samples_from_archive, truth_from_archive
+    from .replay import samples_from_archive, truth_at, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
     paths = [str(f) for f in files]
@@ -153,6 +162,7 @@ def run_identify(
                 "chained": res.estimates,
                 "refined": refined.to_dict() if refine_enabled else None,
                 "bad_input": dict(res.bad_counts),
+                **trial_timeline(res),
             }
         )
     last = trials[-1] if trials else {}
@@ -162,17 +172,36 @@ def run_identify(
         "refined": last.get("refined"),
         "compliance": {"m_per_n": rcfg.compliance, "rad_per_nm": rcfg.angular_compliance},
     }
-    truth = truth_from_archive(paths, rig=rig or None)
-    if truth is not None:
-        out["truth"] = truth.as_properties()
+    truths = truths_from_archive(paths, rig=rig or None)
+    for t in trials:
+        geometry = truth_at(truths, t["start_ns"])
+        if geometry is not None:
+            t["truth"] = geometry.as_properties()
+    if trials and "truth" in trials[-1]:
+        out["truth"] = trials[-1]["truth"]
     out["files"] = paths
     out["n_samples"] = sum(t["n_samples"] for t in trials)
     out["n_trials"] = len(trials)
     out["bad_input"] = trials[-1]["bad_input"] if trials else {}
     out["undecodable"] = len(errors)
-    if len(trials) > 1:
-        out["trials"] = trials
+    out["trials"] = trials
     return out
+
+
+def trial_timeline(res: Any) -> dict[str, Any]:
+    """A trial's ``intervals`` (located start/end, ``decided_ns`` from its enter event),
+    ``events`` and ``end_ns`` (its last interval's end) as plain data."""
+    decided = {(e.subtask, e.attempt): e.detected_ns for e in res.events if e.kind == "enter"}
+    intervals = [
+        {**iv.to_dict(), "decided_ns": decided.get((iv.subtask, iv.attempt))}
+        for iv in res.intervals
+    ]
+    ends = [iv["end_ns"] for iv in intervals if iv["end_ns"] is not None]
+    return {
+        "end_ns": max(ends) if ends else None,
+        "intervals": intervals,
+        "events": [e.to_dict() for e in res.events],
+    }
 
 
 def archived_common(paths: Iterable[str | Path]) -> dict[str, Any]:
@@ -208,19 +237,43 @@ def format_table(estimates: dict[str, Any], truth: dict[str, float] | None) -> s
     return "\n".join(lines)
 
 
-def main(config: Config) -> int:
-    """``propid identify``: 0 on success, 2 when no file is given or readable."""
-    from .archive import ArchiveError, count_messages
+def format_trials(out: dict[str, Any]) -> str:
+    """One labelled table per trial: ``trial K: start S s, N samples`` and its table."""
+    blocks = []
+    for t in out.get("trials", []):
+        span = ""
+        if t.get("end_ns") is not None:
+            span = f"–{t['end_ns'] / 1e9:.3f}"
+        head = (
+            f"trial {t['trial']} ({t['start_ns'] / 1e9:.3f}{span} s, {t['n_samples']} samples, "
+            f"{len(t.get('intervals', []))} subtask runs)"
+        )
+        blocks.append(head + "\n" + format_table(t["estimates"], t.get("truth")))
+    return "\n\n".join(blocks)
 
-    if not config.files:
-        print("propid identify: error: give at least one MCAP file or folder", file=sys.stderr)
-        return 2
+
+def _progress_enabled(setting: str, total: int | None, stream: TextIO) -> bool:
+    """``on``: always; ``auto``: a long archive and ``stream`` a terminal; ``off``: never."""
+    if setting == "on":
+        return True
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return setting == "auto" and tty and (total or 0) >= PROGRESS_MIN_MESSAGES
+
+
+def main(config: Config) -> int:
+    """``propid identify``: 0 on success; 2 when a file is missing, not MCAP or unreadable;
+    1 when the files hold no propid samples."""
+    from .archive import ArchiveError, count_messages
+    from .inputs import InputError, archive_inputs, require_propid_data
+
+    try:
+        require_propid_data(archive_inputs(config.files))
+    except InputError as e:
+        print(f"propid identify: error: {e}", file=sys.stderr)
+        return e.rc
     try:
         total = count_messages(config.files) if config.progress != "off" else None
-        enabled = config.progress == "on" or (
-            config.progress == "auto" and (total or 0) >= PROGRESS_MIN_MESSAGES
-        )
-        bar = _Progress(total, sys.stderr, enabled)
+        bar = _Progress(total, sys.stderr, _progress_enabled(config.progress, total, sys.stderr))
         out = run_identify(
             config.files,
             source=config.source,
@@ -238,9 +291,17 @@ def main(config: Config) -> int:
     except (ArchiveError, OSError) as e:
         print(f"propid identify: error: {e}", file=sys.stderr)
         return 2
+    if not out["n_trials"]:
+        print(
+            f"propid identify: error: no {config.source} messages in {config.files}"
+            + (f" for rig {config.rig!r}" if config.rig else ""),
+            file=sys.stderr,
+        )
+        return 1
     if config.json:
         print(json.dumps(out))
     else:
         print(f"{out['n_samples']} samples in {out['n_trials']} trial(s) from {out['files']}")
-        print(format_table(out["estimates"], out.get("truth")))
+        print()
+        print(format_trials(out))
     return 0

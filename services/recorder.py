@@ -38,6 +38,7 @@ TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
     ("ident/state", "segmenter_state"),
     ("ident/estimates", "estimates_message"),
     ("ident/events", "event"),
+    ("view/scene", "foxglove.SceneUpdate"),  # Foxglove's name: its 3D panel draws it
     ("health/*", "health"),
     ("health", "health"),
 )

@@ -333,3 +333,35 @@ def truth_from_archive(paths: Iterable[Path | str], *, rig: str | None = None) -
         except (MessageError, ValueError, TypeError, KeyError):
             continue
     return None
+
+
+def truths_from_archive(
+    paths: Iterable[Path | str], *, rig: str | None = None
+) -> list[tuple[int, Geometry]]:
+    """``(stamp_ns, geometry)`` of every ``sim/truth`` block whose geometry differs from the
+    block before (a new simulated trial's), in log-time order; [] for a real rig."""
+    from propid.core.stream import messages as codec
+
+    out: list[tuple[int, Geometry]] = []
+    for m in iter_messages(paths):
+        if not _topic_matches(m.topic, _session.TRUTH, rig):
+            continue
+        try:
+            block = codec.decode_truth_block(m.data)
+        except (MessageError, ValueError, TypeError, KeyError):
+            continue
+        if not out or block.geometry != out[-1][1]:
+            out.append((block.stamp_ns, block.geometry))
+    return out
+
+
+def truth_at(truths: list[tuple[int, Geometry]], stamp_ns: int) -> Geometry | None:
+    """The geometry in effect at ``stamp_ns`` (the first one before any), None if none."""
+    if not truths:
+        return None
+    current = truths[0][1]
+    for t, g in truths:
+        if t > stamp_ns:
+            break
+        current = g
+    return current
