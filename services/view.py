@@ -5,7 +5,8 @@ serves them to the Foxglove app (``ws://HOST:PORT``, default ``ws://127.0.0.1:87
 topics the recorder archives them under (``propid/<rig>/teleop/sample`` ...), each channel with
 its JSON Schema from ``schemas/`` — so the layout ``deploy/foxglove-layout.json`` works both
 live and on an archive opened in Foxglove. Every ``scene_every`` samples it also draws the
-planar scene from the current estimates and the sample's tip pose (core/model/scene.py: table
+planar scene (and again whenever the estimates change) from the current estimates and the
+last sample's tip pose (core/model/scene.py: table
 line, hole, peg outline) as a ``foxglove.SceneUpdate`` on ``propid/<rig>/view/scene``, and
 (``publish_scene``) puts it on that Zenoh key too, where the recorder archives it.
 
@@ -90,6 +91,7 @@ class View:
             key(rig, SCENE), schema=_schema(SCENE_SCHEMA), message_encoding="json", context=context
         )
         self.props: dict[str, float] = {}
+        self._last: dict[str, Any] | None = None  # the last sample (its pose)
         self.samples = 0
         self.scenes = 0
         self.bad = 0
@@ -108,9 +110,13 @@ class View:
             return None
         ch.log(payload, log_time=log_ns)
         if suffix == ESTIMATES:
-            self.props = _values(msg.get("estimates") if isinstance(msg, dict) else None)
+            props = _values(msg.get("estimates") if isinstance(msg, dict) else None)
+            changed, self.props = props != self.props, props
+            if changed and self._last is not None:  # redraw at the last pose
+                return self._draw(self._last, log_ns)
         elif suffix == SAMPLE and isinstance(msg, dict):
             self.samples += 1
+            self._last = msg
             if (self.samples - 1) % self.scene_every == 0:
                 return self._draw(msg, log_ns)
         return None
@@ -122,6 +128,7 @@ class View:
         except (KeyError, TypeError, ValueError) as e:
             self.bad += 1
             self.last_error = f"sample without a pose: {e}"
+            self._last = None
             return None
         data = json.dumps(scene_update(self.props, pose, stamp)).encode()
         self.scene.log(data, log_time=log_ns)
