@@ -1,9 +1,13 @@
-"""``propid report FILE… --out DIR``: the paper's evidence (Table 1, Figs. 5–8) for an archive.
+"""``propid report FILE… --out DIR``: the paper's evidence (Table 1, Figs. 5–8) for an archive,
+per trial.
 
-Reads the archive offline exactly as ``propid identify --json`` does
-(``samples_from_archive`` + ``identify``), refines the estimates jointly (core/refine.py)
-and writes into ``out``: ``report.md``, a self-contained ``report.html`` (figures embedded as
-base64 PNG) and the figures as PNG files:
+Reads the archive offline as ``propid identify --json`` does (``samples_from_archive``, split
+into trials by ``trial_gap_s`` as the live segmenter splits them, ``identify`` per trial),
+refines each trial's estimates jointly (core/refine.py) and writes into ``out``: ``report.md``,
+a self-contained ``report.html`` (figures embedded as base64 PNG) and the figures as PNG files
+(``trial<K>_`` before each name when the archive holds several trials). The report opens with
+a summary over trials (mean, std and spread of each property; errors against the truth when
+recorded), then one section per trial:
 
 - Table 1: per property (mm; slope dimensionless) the truth when the archive has it
   (``sim/truth``), the chained estimate ± std and its error, the refined one, and the paper's
@@ -13,16 +17,18 @@ base64 PNG) and the figures as PNG files:
 - ``fig6_subtask2.png`` … (one per estimating subtask): R² (or σ) of that subtask's window
   test and the window estimates over time, with the automatic, switch and true segments
   shaded;
-- ``timeline.png``: all seven subtasks, automatic / switch / truth.
+- ``timeline.png``: all seven subtasks, automatic / switch / truth;
+- the boundary delays (automatic, decided, switch) against the truth, when recorded.
 
-No Zenoh session. matplotlib with the Agg backend.
+No Zenoh session. matplotlib with the Agg backend (services/report_figs.py). Exit 2 for a
+missing or non-MCAP file, 1 for an MCAP file without propid samples.
 """
 
 from __future__ import annotations
 
 import base64
+import enum
 import html
-import io
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -37,8 +43,9 @@ from propid.core.eval import scoring
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.identify import IdentifyResult, identify
 from propid.core.ident.refine import RefineConfig, refine
-from propid.core.model.properties import PROPERTY_KEYS, SUBTASKS, Geometry
+from propid.core.model.properties import PROPERTY_KEYS, Geometry
 from propid.core.model.task import load_task
+from propid.core.stream.trials import split_trials
 
 from .config import register_section
 
@@ -49,7 +56,8 @@ class Config:
     "sample" (the recorded 50 Hz samples) or "raw" (re-decimated); ``rig``: one rig's keys
     (None = any); ``refine``: add the joint refinement; ``compliance`` (m/N) and
     ``angular_compliance`` (rad/(N·m)): the arm's, for the refinement (None = the rig's,
-    from the archive's metadata, as ``propid identify`` takes it; 0 = off)."""
+    from the archive's metadata, as ``propid identify`` takes it; 0 = off); ``trial_gap_s``:
+    s of source time without samples that start a new trial (as the segmenter's)."""
 
     files: list[str] = field(default_factory=list)
     out: str = "report"
@@ -58,8 +66,11 @@ class Config:
     refine: bool = True
     compliance: float | None = None
     angular_compliance: float | None = None
+    trial_gap_s: float = 0.5
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.trial_gap_s, int | float) and self.trial_gap_s > 0):
+            raise ConfigError("report.trial_gap_s", "a positive number (s)", self.trial_gap_s)
         if not isinstance(self.files, list) or not all(
             isinstance(f, str | Path) for f in self.files
         ):
@@ -74,8 +85,6 @@ class Config:
 
 
 register_section("report", Config)
-
-_SEG_COLORS = ("#bbbbbb", "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
 
 
 def _mm(key: str) -> float:
@@ -97,6 +106,19 @@ class ReportData:
     presses: list[int]
     config: Config
     seg_config: SegmenterConfig = field(default_factory=SegmenterConfig)
+    trial: int = 0
+
+    @property
+    def label(self) -> str:
+        """``trial K`` for titles."""
+        return f"trial {self.trial}"
+
+    @property
+    def span_s(self) -> tuple[float, float]:
+        """Source time (s) of the trial's first and last sample."""
+        if not self.samples:
+            return (0.0, 0.0)
+        return (self.samples[0].stamp_ns / 1e9, self.samples[-1].stamp_ns / 1e9)
 
 
 def truth_labels(paths: list[Any], rig: str | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -123,10 +145,11 @@ def truth_labels(paths: list[Any], rig: str | None = None) -> tuple[np.ndarray, 
     return stamps[order], labels[order]
 
 
-def analyse(config: Config) -> ReportData:
-    """Identify (same path as ``propid identify --json``), refine, read truth and switch."""
+def analyse(config: Config) -> list[ReportData]:
+    """Per trial: identify (same path as ``propid identify --json``), refine, read the truth
+    (that trial's geometry and subtask labels) and the operator's switch."""
     from .identify_cmd import archived_common
-    from .replay import samples_from_archive, truth_from_archive
+    from .replay import samples_from_archive, truth_at, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
     samples = list(samples_from_archive(config.files, config.source, rig=config.rig))
@@ -134,21 +157,26 @@ def analyse(config: Config) -> ReportData:
     seg = rig_segmenter_config(
         SegmenterConfig(), rig_common, config.compliance, config.angular_compliance
     )
-    result = identify(samples, config=seg, keep_states=True)
-    refined: dict[str, dict[str, Any]] = {}
-    if config.refine and samples:
-        rc = rig_refine_config(
-            RefineConfig(window=seg.window, boundary_guard=seg.boundary_guard),
-            rig_common,
-            config.compliance,
-            config.angular_compliance,
-        )
-        refined = refine(samples, result, config=rc).estimates
-    truth = truth_from_archive(config.files, rig=config.rig)
+    rc = rig_refine_config(
+        RefineConfig(window=seg.window, boundary_guard=seg.boundary_guard),
+        rig_common,
+        config.compliance,
+        config.angular_compliance,
+    )
+    truths = truths_from_archive(config.files, rig=config.rig)
     stamps, labels = truth_labels(config.files, config.rig)
-    runs = scoring.label_runs(stamps, labels)
-    presses = scoring.switch_presses([s.stamp_ns for s in samples], [s.switch for s in samples])
-    return ReportData(samples, result, refined, truth, runs, presses, config, seg)
+    out = []
+    gap_ns = int(round(config.trial_gap_s * 1e9))
+    for k, chunk in enumerate(split_trials(samples, gap_ns)):
+        result = identify(chunk, config=seg, keep_states=True)
+        refined = refine(chunk, result, config=rc).estimates if config.refine else {}
+        t0, t1 = chunk[0].stamp_ns, chunk[-1].stamp_ns
+        inside = (stamps >= t0) & (stamps <= t1)
+        runs = scoring.label_runs(stamps[inside], labels[inside])
+        presses = scoring.switch_presses([s.stamp_ns for s in chunk], [s.switch for s in chunk])
+        truth = truth_at(truths, t0)
+        out.append(ReportData(chunk, result, refined, truth, runs, presses, config, seg, k))
+    return out
 
 
 # ------------------------------------------------------------------------------ table 1
@@ -194,286 +222,225 @@ def table1_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-# ------------------------------------------------------------------------------ figures
-
-
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def _outline(g: dict[str, float], x0: float, x1: float) -> tuple[list[float], list[float]]:
-    """Table line with the hole cut in it (m): left table, left wall, bottom, right wall."""
-    m, b0 = g["table_slope"], g["table_offset"]
-    al, be, rho = g["hole_corner_x"], g["hole_corner_y"], g["hole_right_wall"]
-    d = g.get("hole_depth", 0.025)
-    k = math.sqrt(1 + m * m)
-    nx, ny = -m / k, 1 / k
-    xr = (rho - m * b0) / (1 + m * m)
-    yr = m * xr + b0
-    xs = [x0, al, al - d * nx, xr - d * nx, xr, x1]
-    ys = [m * x0 + b0, be, be - d * ny, yr - d * ny, yr, m * x1 + b0]
-    return xs, ys
-
-
-def _values(est: dict[str, dict[str, Any]]) -> dict[str, float]:
-    return {k: e["value"] for k, e in est.items() if e.get("value") is not None}
-
-
-def fig_trajectory(data: ReportData) -> bytes:
-    """Fig. 5: tip trajectory, the peg every 1 s, true and estimated outlines (mm)."""
-    import matplotlib.pyplot as plt
-
-    s = data.samples
-    x = np.array([p.x for p in s]) * 1e3
-    y = np.array([p.y for p in s]) * 1e3
-    fig, ax = plt.subplots(figsize=(7, 5))
-    ax.plot(x, y, lw=0.8, color="0.3", label="tip")
-    est = _values(data.refined) or _values(data.result.estimates)
-    true = data.truth.as_properties() if data.truth is not None else {}
-    dims = {k: est.get(k, true.get(k)) for k in ("peg_width", "peg_length")}
-    if s and None not in dims.values():
-        w, length = dims["peg_width"], dims["peg_length"]
-        t0 = s[0].stamp_ns
-        next_t = t0
-        corners = np.array([[-w / 2, 0], [w / 2, 0], [w / 2, -length], [-w / 2, -length],
-                            [-w / 2, 0]])  # fmt: skip
-        for p in s:
-            if p.stamp_ns < next_t:
-                continue
-            next_t += 1_000_000_000
-            c, sn = math.cos(p.theta), math.sin(p.theta)
-            px = p.x + corners[:, 0] * c - corners[:, 1] * sn
-            py = p.y + corners[:, 0] * sn + corners[:, 1] * c
-            ax.plot(px * 1e3, py * 1e3, color="tab:blue", lw=0.7, alpha=0.6)
-    x0, x1 = (float(x.min()) / 1e3 - 0.01, float(x.max()) / 1e3 + 0.01) if s else (0.0, 0.1)
-    need = ("table_slope", "table_offset", "hole_corner_x", "hole_corner_y", "hole_right_wall")
-    for g, style, name in ((true, "--", "true"), (est, "-", "estimated")):
-        if all(k in g for k in need):
-            gx = dict(g)
-            gx.setdefault("hole_depth", true.get("hole_depth", 0.025))
-            ox, oy = _outline(gx, x0, x1)
-            ax.plot(np.array(ox) * 1e3, np.array(oy) * 1e3, style, color="k" if name == "true"
-                    else "tab:red", lw=1.2, label=f"{name} table and hole")  # fmt: skip
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y (mm)")
-    ax.set_title("Fig. 5: trajectory, peg at 1 s intervals")
-    ax.legend(loc="upper right", fontsize=8)
-    return _png(fig)
-
-
-def _segments(data: ReportData) -> dict[str, list[scoring.Run]]:
-    end = data.samples[-1].stamp_ns if data.samples else 0
-    out = {"automatic": scoring.interval_runs(data.result.intervals, end)}
-    if data.truth_runs:
-        out["switch"] = scoring.switch_runs(data.presses, data.truth_runs)
-        out["truth"] = data.truth_runs
-    return out
-
-
-def _shade(ax: Any, segs: dict[str, list[scoring.Run]], sub: int, t0: int) -> None:
-    bands = {"automatic": (0.0, 1.0, "tab:green", 0.12), "switch": (0.92, 1.0, "tab:orange", 0.6),
-             "truth": (0.84, 0.92, "k", 0.4)}  # fmt: skip
-    for name, runs in segs.items():
-        lo, hi, color, alpha = bands[name]
-        first = True
-        for lab, a, b in runs:
-            if lab == sub:
-                ax.axvspan((a - t0) / 1e9, (b - t0) / 1e9, lo, hi, color=color, alpha=alpha,
-                           lw=0, label=name if first else None)  # fmt: skip
-                first = False
-
-
-def fig_subtask(data: ReportData, sub: int) -> bytes:
-    """Figs. 6–8: the subtask's window test (R² or σ) and its window estimates over time."""
-    import matplotlib.pyplot as plt
-
-    t0 = data.samples[0].stamp_ns if data.samples else 0
-    states = data.result.states or []
-    t, r2, sig, west = [], [], [], {}
-    for st in states:
-        if st.skipped:
-            continue
-        d = st.to_dict()
-        for h in d["hypotheses"]:
-            if h["subtask"] != sub or h["kind"] not in ("fit", "single"):
-                continue
-            tt = (st.stamp_ns - t0) / 1e9
-            t.append(tt)
-            r2.append(h["r2"] if h["r2"] is not None else math.nan)
-            sig.append(h["sigma"] * 1e3 if h["sigma"] is not None else math.nan)
-            for k, v in h["window_estimate"].items():
-                west.setdefault(k, ([], []))
-                west[k][0].append(tt)
-                west[k][1].append(v * _mm(k) if v is not None else math.nan)
-            break
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    spec = load_task(None).subtasks[sub - 1]
-    single = all(c.value in ("peg_corner_on_right_wall", "peg_corner_on_bottom")
-                 for c in spec.fitted)  # fmt: skip
-    if single:
-        a1.plot(t, sig, ".", ms=2, color="tab:blue")
-        a1.axhline(data.seg_config.beta_sigma * 1e3, color="r", lw=0.8, label="β_σ")
-        a1.set_ylabel("window σ (mm)")
-        a1.set_yscale("log")
-    else:
-        a1.plot(t, r2, ".", ms=2, color="tab:blue")
-        a1.axhline(data.seg_config.alpha_r, color="r", lw=0.8, label="α_R")
-        a1.set_ylabel("R²")
-        a1.set_ylim(0.9, 1.001)
-    segs = _segments(data)
-    _shade(a1, segs, sub, t0)
-    a1.legend(loc="lower right", fontsize=7)
-    truth = data.truth.as_properties() if data.truth is not None else {}
-    for i, (k, (tk, vk)) in enumerate(west.items()):
-        vk_a = np.array(vk)
-        ref = truth.get(k, float(np.nanmedian(vk_a)) if vk_a.size else 0.0) * _mm(k)
-        color = f"C{i}"
-        a2.plot(
-            tk,
-            vk_a - ref,
-            ".",
-            ms=2,
-            color=color,
-            label=f"{k} − {'truth' if k in truth else 'median'}",
-        )
-    a2.set_ylim(-3, 3)
-    a2.set_ylabel("window estimate − truth (mm)")
-    a2.set_xlabel("time (s)")
-    _shade(a2, segs, sub, t0)
-    a2.legend(loc="lower right", fontsize=7)
-    a1.set_title(f"subtask {sub} ({SUBTASKS[sub - 1]}): window test and estimates")
-    return _png(fig)
-
-
-def fig_timeline(data: ReportData) -> bytes:
-    """All seven subtasks over time: automatic, switch, truth."""
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
-
-    t0 = data.samples[0].stamp_ns if data.samples else 0
-    segs = _segments(data)
-    fig, ax = plt.subplots(figsize=(9, 2.2))
-    names = ["truth", "switch", "automatic"]
-    for row, name in enumerate(names):
-        for lab, a, b in segs.get(name, []):
-            ax.broken_barh([((a - t0) / 1e9, (b - a) / 1e9)], (row - 0.4, 0.8),
-                           color=_SEG_COLORS[(lab - 1) % 7])  # fmt: skip
-    ax.set_yticks(range(3), names)
-    ax.set_xlabel("time (s)")
-    ax.legend(
-        handles=[
-            Patch(color=_SEG_COLORS[i], label=f"{i + 1} {n}") for i, n in enumerate(SUBTASKS)
-        ],  # fmt: skip
-        ncol=7,
-        fontsize=7,
-        loc="upper center",
-        bbox_to_anchor=(0.5, 1.35),
-    )
-    return _png(fig)
-
-
 # ------------------------------------------------------------------------------ output
 
 
-def build(data: ReportData) -> tuple[str, str, dict[str, bytes], list[dict[str, Any]]]:
-    """(markdown, html, {figure file: PNG}, table rows)."""
+def _final(data: ReportData, key: str) -> dict[str, Any] | None:
+    """The estimate ``identify`` reports: the refined one where it exists, else chained."""
+    e = data.refined.get(key)
+    if e is None or e.get("value") is None:
+        e = data.result.estimates.get(key)
+    return e if e is not None and e.get("value") is not None else None
+
+
+def summary_rows(trials: list[ReportData]) -> list[dict[str, Any]]:
+    """Per property over trials (report units): ``n`` trials with a value, ``mean``, ``std``
+    (sample std, 0 for one trial), ``spread`` (max − min), and against each trial's truth
+    ``mean_error`` and ``max_abs_error`` (None without truth)."""
+    rows = []
+    for k in PROPERTY_KEYS:
+        f = _mm(k)
+        vals, errs = [], []
+        for d in trials:
+            e = _final(d, k)
+            if e is None:
+                continue
+            vals.append(e["value"] * f)
+            if d.truth is not None:
+                errs.append((e["value"] - d.truth.as_properties()[k]) * f)
+        v = np.array(vals)
+        rows.append(
+            {
+                "property": k,
+                "unit": "slope" if k == "table_slope" else "mm",
+                "n": len(vals),
+                "mean": float(v.mean()) if len(v) else None,
+                "std": float(v.std(ddof=1)) if len(v) > 1 else (0.0 if len(v) else None),
+                "spread": float(v.max() - v.min()) if len(v) else None,
+                "mean_error": float(np.mean(errs)) if errs else None,
+                "max_abs_error": float(np.max(np.abs(errs))) if errs else None,
+            }
+        )
+    return rows
+
+
+_SUMMARY_HEAD = ("property", "unit", "trials", "mean", "std", "spread", "mean error",
+                 "max abs error")  # fmt: skip
+_TABLE1_HEAD = ("property", "unit", "truth", "chained", "± std", "error", "refined", "± std",
+                "error", "paper measured", "paper estimated")  # fmt: skip
+_DELAY_HEAD = ("boundary", "automatic", "decided", "switch")
+
+
+def _summary_cells(r: dict[str, Any]) -> list[str]:
+    return [r["property"], r["unit"], str(r["n"]), _f(r["mean"]), _f(r["std"]),
+            _f(r["spread"]), _f(r["mean_error"]), _f(r["max_abs_error"])]  # fmt: skip
+
+
+def _table1_cells(r: dict[str, Any]) -> list[str]:
+    return [r["property"], r["unit"], _f(r["truth"]), _f(r["chained"]), _f(r["chained_std"]),
+            _f(r["chained_error"]), _f(r["refined"]), _f(r["refined_std"]),
+            _f(r["refined_error"]), _f(r["paper_measured"], 2),
+            _f(r["paper_estimated"], 2)]  # fmt: skip
+
+
+def delay_rows(data: ReportData) -> list[list[str]]:
+    """Boundary delays (ms, found − true) of one trial: automatic (located in hindsight),
+    decided (the live switch of state), the operator's switch; [] without truth."""
+    if not data.truth_runs:
+        return []
+    end = data.samples[-1].stamp_ns if data.samples else 0
+    auto = scoring.interval_runs(data.result.intervals, end)
+    decided = {
+        (e.subtask, e.stamp_ns): e.detected_ns for e in data.result.events if e.kind == "enter"
+    }
+    rows = []
+    for d in scoring.boundary_delays(data.truth_runs, auto, data.presses):
+        a = "missed" if d.auto_delay_ns is None else f"{d.auto_delay_ns / 1e6:.0f}"
+        dn = decided.get((d.to_subtask, d.auto_ns)) if d.auto_ns is not None else None
+        c = "—" if dn is None else f"{(dn - d.truth_ns) / 1e6:.0f}"
+        s = "—" if d.switch_delay_ns is None else f"{d.switch_delay_ns / 1e6:.0f}"
+        rows.append([f"{d.from_subtask}→{d.to_subtask}", a, c, s])
+    return rows
+
+
+def _md_table(head: tuple[str, ...], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
+        "| " + " | ".join(r) + " |" for r in rows
+    ]
+
+
+def _html_table(head: tuple[str, ...], rows: list[list[str]]) -> str:
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows
+    )
+    return f"<table border=1 cellpadding=3><tr>{th}</tr>{body}</table>"
+
+
+def _json_value(v: Any) -> Any:
+    """JSON for what ``json`` cannot write as it is: enums by value, numpy scalars as
+    numbers, paths and the rest as text."""
+    if isinstance(v, enum.Enum):
+        return v.value
+    if isinstance(v, np.generic):
+        return v.item()
+    return str(v)
+
+
+def _figures(data: ReportData, prefix: str) -> dict[str, bytes]:
+    from . import report_figs as rf
+
+    figs = {f"{prefix}fig5_trajectory.png": rf.fig_trajectory(data)}
+    for spec in load_task(None).subtasks:
+        if spec.fitted:
+            name = f"{prefix}fig{4 + spec.index}_subtask{spec.index}.png"
+            figs[name] = rf.fig_subtask(data, spec.index)
+    figs[f"{prefix}timeline.png"] = rf.fig_timeline(data)
+    return figs
+
+
+_NOTE = ("Chained: the segmenter's per-subtask estimates (paper §III-A). Refined: joint least "
+         "squares over all accepted samples of all subtasks (core/ident/refine.py), "
+         "compensating the rig's arm compliance where the archive records it. The live system "
+         "and `propid identify --json` report the refined value where the refinement "
+         "succeeded, else the chained one.")  # fmt: skip
+_DELAY_NOTE = ("Automatic: the segmenter's boundary, located in hindsight "
+               "(core/ident/boundary.py); decided: when its live state switched; switch: the "
+               "operator's press.")  # fmt: skip
+_SUMMARY_NOTE = ("Over trials, of the value `propid identify` reports (refined, else "
+                 "chained); std is the sample standard deviation, spread max − min; errors "
+                 "against each trial's own truth.")  # fmt: skip
+
+
+def _trial_section(d: ReportData, several: bool) -> tuple[list[str], str, dict[str, bytes], list]:
+    """One trial's markdown lines, HTML, figures and Table 1 rows."""
+    prefix = f"trial{d.trial}_" if several else ""
+    figs = _figures(d, prefix)
+    rows = table1_rows(d)
+    t0, t1 = d.span_s
+    bad = d.result.bad_counts or "none"
+    title = f"Trial {d.trial} ({t0:.3f}–{t1:.3f} s, {len(d.samples)} samples, bad input {bad})"
+    md = [f"## {title}", "", "### Table 1: properties", "", table1_markdown(rows), "", _NOTE, ""]
+    page = [
+        f"<h2>{html.escape(title)}</h2><h3>Table 1: properties</h3>",
+        _html_table(_TABLE1_HEAD, [_table1_cells(r) for r in rows]),
+        f"<p>{html.escape(_NOTE)}</p>",
+    ]
+    delays = delay_rows(d)
+    if delays:
+        md += ["### Boundary delays (ms, found − true)", "", _DELAY_NOTE, ""]
+        md += _md_table(_DELAY_HEAD, delays) + [""]
+        page.append(f"<h3>Boundary delays (ms, found − true)</h3><p>{html.escape(_DELAY_NOTE)}</p>")
+        page.append(_html_table(_DELAY_HEAD, delays))
+    md += ["### Figures", ""] + [f"![{n}]({n})" for n in figs] + [""]
+    page.append("<h3>Figures</h3>")
+    for n, b in figs.items():
+        page.append(
+            f'<p><img alt="{n}" src="data:image/png;base64,{base64.b64encode(b).decode()}"></p>'
+        )
+    return md, "".join(page), figs, rows
+
+
+def build(trials: list[ReportData]) -> tuple[str, str, dict[str, bytes], list[list[dict]]]:
+    """(markdown, html, {figure file: PNG}, Table 1 rows per trial)."""
     import matplotlib
 
     matplotlib.use("Agg")
-    figs = {"fig5_trajectory.png": fig_trajectory(data)}
-    for spec in load_task(None).subtasks:
-        if spec.fitted:
-            figs[f"fig{4 + spec.index}_subtask{spec.index}.png"] = fig_subtask(data, spec.index)
-    figs["timeline.png"] = fig_timeline(data)
-    rows = table1_rows(data)
-    cfg = {"report": {k: v for k, v in asdict(data.config).items()},
-           "segmenter": {k: str(v) for k, v in asdict(data.seg_config).items()}}  # fmt: skip
-    delays = []
-    if data.truth_runs:
-        end = data.samples[-1].stamp_ns if data.samples else 0
-        auto = scoring.interval_runs(data.result.intervals, end)
-        decided = {
-            (e.subtask, e.stamp_ns): e.detected_ns for e in data.result.events if e.kind == "enter"
-        }
-        for d in scoring.boundary_delays(data.truth_runs, auto, data.presses):
-            a = "missed" if d.auto_delay_ns is None else f"{d.auto_delay_ns / 1e6:.0f}"
-            dn = decided.get((d.to_subtask, d.auto_ns)) if d.auto_ns is not None else None
-            c = "—" if dn is None else f"{(dn - d.truth_ns) / 1e6:.0f}"
-            s = "—" if d.switch_delay_ns is None else f"{d.switch_delay_ns / 1e6:.0f}"
-            delays.append(f"| {d.from_subtask}→{d.to_subtask} | {a} | {c} | {s} |")
-    md = [
-        "# propid report",
-        "",
-        f"propid {__version__}; files: {', '.join(map(str, data.config.files))}; "
-        f"{len(data.samples)} samples; bad input {data.result.bad_counts}; truth: "
-        f"{'yes' if data.truth is not None else 'no (real rig)'}",
-        "",
-        "## Table 1: properties",
-        "",
-        table1_markdown(rows),
-        "",
-        "Chained: the segmenter's per-subtask estimates (paper §III-A). Refined: joint least "
-        "squares over all accepted samples of all subtasks (core/refine.py), compensating the "
-        "rig's arm compliance where the archive records it. The live system and `propid "
-        "identify --json` report the refined value where the refinement succeeded, else the "
-        "chained one.",
-        "",
-    ]
-    if delays:
-        md += ["## Boundary delays (ms, found − true)", "",
-               "Automatic: the segmenter's boundary, located in hindsight (core/boundary.py); "
-               "decided: when its live state switched; switch: the operator's press.", "",
-               "| boundary | automatic | decided | switch |", "|---|---|---|---|", *delays,
-               ""]  # fmt: skip
-    md += ["## Figures", ""] + [f"![{n}]({n})" for n in figs]
-    md += ["", "## Configuration", "", "```json", json.dumps(cfg, indent=1, default=str), "```", ""]
-    markdown = "\n".join(md)
-    body = []
-    for line in md:
-        if line.startswith("!["):
-            name = line[line.index("(") + 1 : -1]
-            b64 = base64.b64encode(figs[name]).decode()
-            body.append(f'<p><img alt="{name}" src="data:image/png;base64,{b64}"></p>')
-    table_html = "<table border=1 cellpadding=3><tr>" + "".join(
-        f"<th>{h}</th>" for h in ("property", "unit", "truth", "chained", "± std", "error",
-                                  "refined", "± std", "error", "paper measured",
-                                  "paper estimated")) + "</tr>"  # fmt: skip
-    for r in rows:
-        cells = [r["property"], r["unit"], _f(r["truth"]), _f(r["chained"]),
-                 _f(r["chained_std"]), _f(r["chained_error"]), _f(r["refined"]),
-                 _f(r["refined_std"]), _f(r["refined_error"]), _f(r["paper_measured"], 2),
-                 _f(r["paper_estimated"], 2)]  # fmt: skip
-        table_html += "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>"
-    table_html += "</table>"
-    page = (
-        "<!doctype html><html><head><meta charset='utf-8'><title>propid report</title></head>"
-        f"<body><h1>propid report</h1><p>{html.escape(md[2])}</p><h2>Table 1</h2>{table_html}"
-        f"<h2>Figures</h2>{''.join(body)}<h2>Configuration</h2><pre>"
-        f"{html.escape(json.dumps(cfg, indent=1, default=str))}</pre></body></html>"
+    first = trials[0]
+    n_samples = sum(len(d.samples) for d in trials)
+    truth = "yes" if first.truth is not None else "no (real rig)"
+    files = ", ".join(map(str, first.config.files))
+    intro = (
+        f"propid {__version__}; files: {files}; {len(trials)} trial(s), {n_samples} samples; "
+        f"truth: {truth}"
     )
-    return markdown, page, figs, rows
+    summary = [_summary_cells(r) for r in summary_rows(trials)]
+    md = ["# propid report", "", intro, "", "## Summary over trials", "", _SUMMARY_NOTE, ""]
+    md += _md_table(_SUMMARY_HEAD, summary) + [""]
+    page = [
+        f"<h1>propid report</h1><p>{html.escape(intro)}</p><h2>Summary over trials</h2>",
+        f"<p>{html.escape(_SUMMARY_NOTE)}</p>{_html_table(_SUMMARY_HEAD, summary)}",
+    ]
+    figs: dict[str, bytes] = {}
+    all_rows = []
+    for d in trials:
+        t_md, t_html, t_figs, rows = _trial_section(d, len(trials) > 1)
+        md += t_md
+        page.append(t_html)
+        figs.update(t_figs)
+        all_rows.append(rows)
+    cfg = {"report": asdict(first.config), "segmenter": asdict(first.seg_config)}
+    cfg_text = json.dumps(cfg, indent=1, default=_json_value)
+    md += ["## Configuration", "", "```json", cfg_text, "```", ""]
+    page.append(f"<h2>Configuration</h2><pre>{html.escape(cfg_text)}</pre>")
+    head = "<!doctype html><html><head><meta charset='utf-8'><title>propid report</title></head>"
+    return "\n".join(md), head + "<body>" + "".join(page) + "</body></html>", figs, all_rows
 
 
 def main(config: Config) -> int:
-    """Write the report; 0 on success, 2 when the archive has no samples."""
+    """Write the report; 0 on success, 2 for a missing or non-MCAP file, 1 when the archive
+    has no propid samples."""
     import sys
 
-    data = analyse(config)
-    if not data.samples:
-        print(f"propid report: no {config.source} messages in {config.files}", file=sys.stderr)
-        return 2
-    markdown, page, figs, _ = build(data)
+    from .inputs import InputError, archive_inputs, require_propid_data
+
+    try:
+        require_propid_data(archive_inputs(config.files))
+    except InputError as e:
+        print(f"propid report: error: {e}", file=sys.stderr)
+        return e.rc
+    trials = analyse(config)
+    if not trials:
+        print(f"propid report: error: no {config.source} messages in {config.files}",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    markdown, page, figs, _ = build(trials)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     for name, png in figs.items():
         (out / name).write_bytes(png)
     (out / "report.md").write_text(markdown, encoding="utf-8")
     (out / "report.html").write_text(page, encoding="utf-8")
-    print(f"propid report: wrote {out / 'report.md'}, {out / 'report.html'}, {len(figs)} figures")
+    print(f"propid report: {len(trials)} trial(s); wrote {out / 'report.md'}, "
+          f"{out / 'report.html'}, {len(figs)} figures")  # fmt: skip
     return 0
