@@ -65,6 +65,8 @@ class Command:
     session: bool = True
     #: False for offline commands: no --rig/--mode/--connect/--listen/--port flags
     zenoh: bool = True
+    #: ``check(config) -> rc`` run before the session opens (0 = go on), e.g. input files
+    check: Callable[[Any], int] | str | None = None
     positional: Callable[[argparse.ArgumentParser], None] | None = None
     # maps parsed positional arguments onto config overrides {section: {key: value}}
     positional_overrides: Callable[[argparse.Namespace], dict[str, Any]] | None = None
@@ -247,6 +249,7 @@ register(
         ),
         positional=_files_positional,
         positional_overrides=_files_override("replay"),
+        check="propid.services.replay:check_inputs",
     )
 )
 register(
@@ -667,6 +670,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         return _interruptible(lambda: int(entry(config, [f"--set={s}" for s in args.set])))
     if not cmd.session:
         return _interruptible(lambda: int(entry(config)))
+    if cmd.check is not None and (rc := int(_resolve(cmd.check)(config))):
+        return rc
     import zenoh
 
     from .session import open_session

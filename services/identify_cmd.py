@@ -189,11 +189,12 @@ def run_identify(
 
 
 def trial_timeline(res: Any) -> dict[str, Any]:
-    """A trial's ``intervals`` (located start/end, ``decided_ns`` from its enter event),
+    """A trial's ``intervals`` (located start/end; ``decided_ns``: the ``detected_ns`` of the
+    enter event at the interval's start, None for the subtask the trial starts in),
     ``events`` and ``end_ns`` (its last interval's end) as plain data."""
-    decided = {(e.subtask, e.attempt): e.detected_ns for e in res.events if e.kind == "enter"}
+    decided = {(e.subtask, e.stamp_ns): e.detected_ns for e in res.events if e.kind == "enter"}
     intervals = [
-        {**iv.to_dict(), "decided_ns": decided.get((iv.subtask, iv.attempt))}
+        {**iv.to_dict(), "decided_ns": decided.get((iv.subtask, iv.start_ns))}
         for iv in res.intervals
     ]
     ends = [iv["end_ns"] for iv in intervals if iv["end_ns"] is not None]

@@ -116,17 +116,31 @@ def recover_file(
 
 
 def main(config: Config) -> int:
-    """Run ``propid recover``; print the report; 0 when something was salvaged, 1 if the
-    file is not MCAP at all, 2 on a path error."""
+    """Run ``propid recover``; print the report; 0 when something was salvaged, 2 when the
+    file is missing or not MCAP (nothing is written) or the output exists."""
+    from .inputs import InputError, check_mcap
+
     if not config.file:
-        print("propid recover: no FILE given", file=sys.stderr)
+        print("propid recover: error: give the MCAP FILE to salvage", file=sys.stderr)
         return 2
     src = Path(config.file)
     dst = Path(config.out) if config.out else default_output(src)
     try:
+        check_mcap(src)
         rep = recover_file(src, dst, chunk_size=config.chunk_size)
-    except (FileNotFoundError, FileExistsError, IsADirectoryError, PermissionError) as exc:
-        print(f"propid recover: {exc}", file=sys.stderr)
+    except InputError as exc:
+        print(f"propid recover: error: {exc}", file=sys.stderr)
+        return exc.rc
+    except FileExistsError as exc:
+        print(
+            f"propid recover: error: {exc.args[0] if exc.args else dst} exists "
+            "(remove it or give --out)",
+            file=sys.stderr,
+        )
+        return 2
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"propid recover: error: {exc.filename or src}: {exc.strerror or exc}",
+              file=sys.stderr)  # fmt: skip
         return 2
     out = {"output": str(dst), **rep.as_dict()}
     if config.json:

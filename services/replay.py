@@ -226,11 +226,27 @@ def run(
     return total
 
 
+def check_inputs(config: Config) -> int:
+    """0 when the files are MCAP with propid data; else the message on stderr and 2 (missing,
+    not MCAP) or 1 (no propid data). The CLI runs it before opening a session."""
+    import sys
+
+    from .inputs import InputError, archive_inputs, require_propid_data
+
+    try:
+        require_propid_data(archive_inputs(config.files))
+    except InputError as exc:
+        print(f"propid replay: error: {exc}", file=sys.stderr)
+        return exc.rc
+    return 0
+
+
 def main(config: Config, session: Any, stop: threading.Event | None = None) -> int:
     """``propid replay``: replay ``config.files``; SIGTERM/SIGINT (or ``stop``) end it
     early.  Liveliness ``alive/replay`` and health ``health/replay`` while it runs.  Prints
     one JSON line ``{"replay": {published, skipped, errors, span_s, wall_s, speedup,
-    stopped}}``; returns 0, or 2 when the archive cannot be read."""
+    stopped}}``; returns 0, 2 when a file is missing, not MCAP or unreadable, 1 when the
+    archive holds no propid data."""
     import json
     import sys
 
@@ -238,6 +254,9 @@ def main(config: Config, session: Any, stop: threading.Event | None = None) -> i
     from .health import Health, Snapshot
     from .runtime import install_stop_signals, setup_logging
 
+    rc = check_inputs(config)
+    if rc:
+        return rc
     log = setup_logging(config.common.log_level, "replay")
     stop = stop or threading.Event()
     restore = install_stop_signals(stop)
@@ -256,7 +275,7 @@ def main(config: Config, session: Any, stop: threading.Event | None = None) -> i
         with Health(session, config.common.rig, "replay", snap):
             stats = run(config, session, stop, progress=progress)
     except ArchiveError as exc:
-        print(f"propid replay: {exc}", file=sys.stderr)
+        print(f"propid replay: error: {exc}", file=sys.stderr)
         return 2
     finally:
         restore()

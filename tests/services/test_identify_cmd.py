@@ -86,7 +86,20 @@ def test_json_output_contract_and_sources(
     assert d["compliance"] == {"m_per_n": 0.0, "rad_per_nm": 0.0}  # none in the archive
     assert d["truth"] == trial["truth"][0].geometry.as_properties()
     assert d["n_samples"] == len(trial["samples"]) and d["n_trials"] == 1
-    assert "trials" not in d
+    assert len(d["trials"]) == 1 and d["trials"][0]["estimates"] == expected
+    t = d["trials"][0]
+    assert t["truth"] == d["truth"]
+    # every subtask run with its located start/end and the sample its entry was decided at
+    names = [iv["name"] for iv in t["intervals"]]
+    assert names[:2] == ["carry", "slide"] and t["events"]
+    assert t["intervals"][0]["decided_ns"] is None  # the trial starts in carry
+    for iv in t["intervals"][1:]:
+        assert iv["start_ns"] <= iv["decided_ns"]
+        (enter,) = [
+            e for e in t["events"] if e["kind"] == "enter" and e["stamp_ns"] == iv["start_ns"]
+        ]
+        assert (enter["subtask"], enter["detected_ns"]) == (iv["subtask"], iv["decided_ns"])
+    assert t["end_ns"] == max(iv["end_ns"] for iv in t["intervals"] if iv["end_ns"])
     rc, out, _ = _run(capsys, str(one_trial_archive), "--json", "--source", "raw")
     assert rc == 0
     _same(json.loads(out)["estimates"], expected)

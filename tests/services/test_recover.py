@@ -86,9 +86,12 @@ def test_main_reports_and_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "o.mcap" in capsys.readouterr().err
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"\x00" * 100)
-    assert main(Config(file=str(junk), out=str(tmp_path / "j.mcap"))) == 1
-    assert "not an MCAP file" in capsys.readouterr().out
+    assert main(Config(file=str(junk), out=str(tmp_path / "j.mcap"))) == 2
+    out = capsys.readouterr()
+    assert "not an MCAP file" in out.err and out.out == ""
+    assert not (tmp_path / "j.mcap").exists()  # nothing written for a file that is not MCAP
     assert main(Config(file=str(tmp_path / "missing.mcap"))) == 2
+    assert "missing.mcap: no such file" in capsys.readouterr().err
     assert main(Config()) == 2
     with pytest.raises(ConfigError):
         Config(chunk_size=0)
