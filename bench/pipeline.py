@@ -6,7 +6,7 @@ Prints one ``name: value`` line per figure (or one JSON object with ``--json``):
 
 * ``recorder_msgs_per_s``, ``recorder_mb_per_s``, ``lost``: a recorder *process* (the real
   ``services/recorder.py`` main) archives ``--seconds`` of traffic published over Zenoh on
-  loopback at 10× the nominal rates of DESIGN.md (raw blocks 100/s, truth 100/s, samples
+  loopback at 10× the nominal rates of docs/design.md (raw blocks 100/s, truth 100/s, samples
   50/s, segmenter state 50/s, estimates, events, health); rate = messages (payload MB)
   archived per second of wall time, ``lost`` = published − read back from the archive.
 * ``recorder_capacity_msgs_per_s`` / ``_mb_per_s``: the same mix published as fast as the
@@ -54,7 +54,7 @@ from propid.services.replay import Config as ReplayConfig
 from propid.services.replay import run as replay_run
 from propid.services.session import declare_publisher, key, open_session
 
-#: Nominal message rates (per second) of each topic (DESIGN.md).
+#: Nominal message rates (per second) of each topic (docs/design.md).
 NOMINAL_HZ: dict[str, float] = {
     "teleop/raw": 100.0,
     "sim/truth": 100.0,

@@ -1,6 +1,6 @@
 """Windowed RLS (``propid.core.ident.window_ls``) against re-solving every window with lstsq.
 
-Same windows, same answers: realistic slide-regression data (MODEL.md ``corner_on_table``,
+Same windows, same answers: realistic slide-regression data (docs/model.md ``corner_on_table``,
 rows [X, 1, −sin θ, −cos θ], τ = Y, reference geometry, PHANToM-class noise), p = 4, n = 30.
 The baseline is the paper's computation: ``numpy.linalg.lstsq`` on each window plus R² and σ
 from its residual. Both loops are timed alternately (best of ``repeats``) in one run, then
@@ -18,7 +18,7 @@ import numpy as np
 
 from propid.core.ident.window_ls import WindowedLS
 
-#: Reference geometry (MODEL.md): M = 0, B = −80 mm, w = 12.7 mm, L = 52.5 mm.
+#: Reference geometry (docs/model.md): M = 0, B = −80 mm, w = 12.7 mm, L = 52.5 mm.
 _M, _B, _W, _L = 0.0, -0.080, 0.0127, 0.0525
 
 
@@ -34,7 +34,7 @@ def slide_data(steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     th = 0.6 + 0.08 * np.sin(2 * np.pi * t / 1.7 + 0.3)
     cx, cy = -_W / 2, -_L
     a, b = cx + _M * cy, cy - _M * cx
-    y = _M * x + _B - a * np.sin(th) - b * np.cos(th)  # MODEL.md corner_on_table row
+    y = _M * x + _B - a * np.sin(th) - b * np.cos(th)  # docs/model.md corner_on_table row
     q = 3e-5
     xm = np.round(x / q) * q + rng.normal(0.0, 5e-5, steps)
     ym = np.round(y / q) * q + rng.normal(0.0, 5e-5, steps)

@@ -1,4 +1,4 @@
-"""Per-process liveliness token and ~1 Hz health publisher (DESIGN.md 'Health and liveness').
+"""Per-process liveliness token and ~1 Hz health publisher (docs/design.md 'Health and liveness').
 
     with Health(session, rig, "decimator", snapshot, period_s=1.0):
         ...  # run the service

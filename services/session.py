@@ -38,7 +38,7 @@ from propid.core.errors import PropidError
 
 from .config import CommonConfig
 
-#: Key suffixes under ``propid/<rig>/`` (DESIGN.md).
+#: Key suffixes under ``propid/<rig>/`` (docs/design.md).
 RAW = "teleop/raw"
 SAMPLE = "teleop/sample"
 TRUTH = "sim/truth"

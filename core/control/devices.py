@@ -11,7 +11,7 @@ integrates one control period, because simulated time only moves when it is step
 
 How a real backend plugs in: write a class (in ``services/`` or a separate package, never in
 ``core/``, since it needs the vendor SDK and a clock) with ``read()`` returning the forward
-kinematics of the encoders projected onto the task plane (world frame W of MODEL.md, tip =
+kinematics of the encoders projected onto the task plane (world frame W of docs/model.md, tip =
 gripper point, θ counter-clockwise) and ``command()`` mapping the planar wrench to joint
 torques through the Jacobian transpose and saturating at the device limit. Velocities are
 whatever the device provides (filtered encoder differences on a PHANToM). Its ``advance()`` is

@@ -1,4 +1,4 @@
-"""Symmetric bilateral PD control law between master and remote (paper eq. 8, MODEL.md).
+"""Symmetric bilateral PD control law between master and remote (paper eq. 8, docs/model.md).
 
 Per axis i ∈ {x, y, θ}::
 

@@ -2,7 +2,7 @@
 
 - Property errors: estimate − truth per key (PROPERTY_KEYS; metres, slope dimensionless).
 - Calibration: is the truth within ±k reported std (k = 2)?
-- Segmentation: truth label runs and transitions (TruthBlock labels, MODEL.md task table),
+- Segmentation: truth label runs and transitions (TruthBlock labels, docs/model.md task table),
   the operator's switch presses (rising edges), and per boundary the delay of the automatic
   segmentation (IdentifyResult intervals) and of the switch against the true transition.
 

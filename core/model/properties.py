@@ -1,4 +1,4 @@
-"""Property keys, subtask and contact names, and the true geometry (MODEL.md).
+"""Property keys, subtask and contact names, and the true geometry (docs/model.md).
 
 All values are SI: metres, radians (slopes are dimensionless).
 """
@@ -29,7 +29,7 @@ LENGTH_KEYS: tuple[str, ...] = tuple(k for k in PROPERTY_KEYS if k != "table_slo
 
 
 class Contact(str, Enum):  # noqa: UP042 - str() and format() behaviour kept as is
-    """Primary contacts of the planar peg-in-hole (MODEL.md, 'Primary contacts')."""
+    """Primary contacts of the planar peg-in-hole (docs/model.md, 'Primary contacts')."""
 
     CORNER_ON_TABLE = "corner_on_table"
     HOLE_CORNER_ON_PEG_SIDE = "hole_corner_on_peg_side"
@@ -38,7 +38,7 @@ class Contact(str, Enum):  # noqa: UP042 - str() and format() behaviour kept as 
     PEG_SIDE_ON_RIGHT_WALL = "peg_side_on_right_wall"
 
 
-#: The seven subtasks of MODEL.md's task decomposition, numbered 1..7 in this order.
+#: The seven subtasks of docs/model.md's task decomposition, numbered 1..7 in this order.
 SUBTASKS: tuple[str, ...] = (
     "carry",
     "slide",
@@ -52,7 +52,7 @@ SUBTASKS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class Geometry:
-    """True (or estimated) peg-and-hole geometry, SI units (MODEL.md 'Geometry').
+    """True (or estimated) peg-and-hole geometry, SI units (docs/model.md 'Geometry').
 
     The hole width is derived: W_h = (ρ − α − M β)/√(1+M²).
     """
@@ -82,7 +82,7 @@ class Geometry:
 
     @property
     def hole_width(self) -> float:
-        """W_h = (ρ − α − M β)/√(1+M²), metres (MODEL.md)."""
+        """W_h = (ρ − α − M β)/√(1+M²), metres (docs/model.md)."""
         m = self.table_slope
         return (self.hole_right_wall - self.hole_corner_x - m * self.hole_corner_y) / math.sqrt(
             1.0 + m * m
@@ -104,5 +104,5 @@ class Geometry:
         return cls(**{k: float(v) for k, v in data.items() if k in names})
 
 
-#: The paper's Table 1 rig (MODEL.md 'Reference geometry'); D is not given, 25 mm is used.
+#: The paper's Table 1 rig (docs/model.md 'Reference geometry'); D is not given, 25 mm is used.
 REFERENCE_GEOMETRY = Geometry()

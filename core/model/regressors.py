@@ -1,4 +1,4 @@
-"""Constraint regressors τ = Φ θ for each primary contact (MODEL.md, 'Primary contacts').
+"""Constraint regressors τ = Φ θ for each primary contact (docs/model.md, 'Primary contacts').
 
 Every model works on plain floats from one 50 Hz sample: tip (x, y) in metres, the peg angle
 θ as ``c = cos θ``, ``s = sin θ`` (and θ itself), and ``q``, the already-known properties the
@@ -27,7 +27,7 @@ Row = tuple[tuple[float, ...], float]
 
 @dataclass(frozen=True)
 class ContactModel:
-    """One primary contact's regression (MODEL.md table row).
+    """One primary contact's regression (docs/model.md table row).
 
     ``row(x, y, c, s, theta, q) -> (phi, tau)``; ``dtau(x, y, c, s, theta, q)`` is ∂τ/∂q
     (the regressor Φ never depends on q for these contacts); ``to_props(theta_hat, q)`` maps
@@ -70,7 +70,7 @@ def _table_dtau(x: float, y: float, c: float, s: float, th: float, q: tuple) -> 
 
 
 def _table_props(t: tuple[float, ...], q: tuple) -> tuple[float, ...]:
-    """[M, B, a, b] → (table_slope, table_offset, peg_width, peg_length) (MODEL.md)."""
+    """[M, B, a, b] → (table_slope, table_offset, peg_width, peg_length) (docs/model.md)."""
     m, b0, a, b = t
     k = 1.0 + m * m
     cx = (a - m * b) / k
@@ -163,7 +163,7 @@ def _corner_residual_at(q: tuple) -> Callable[..., float]:
 
 
 def rho_j(x: float, y: float, c: float, s: float, w: float, length: float, m: float) -> float:
-    """ρ_j = X + M Y + (w/2)(cos θ + M sin θ) + L (sin θ − M cos θ), metres (MODEL.md)."""
+    """ρ_j = X + M Y + (w/2)(cos θ + M sin θ) + L (sin θ − M cos θ), metres (docs/model.md)."""
     return x + m * y + 0.5 * w * (c + m * s) + length * (s - m * c)
 
 
@@ -328,7 +328,7 @@ def _side_residual(x: float, y: float, c: float, s: float, th: float, q: tuple) 
     """q = (peg_width, table_slope, table_offset, hole_right_wall): the distance² (m²) of the
     wall's top corner H_r (right wall x + M y = ρ meets the table y = M x + B) from the peg's
     right side x_T = +w/2. Zero when the side is flush on the wall (θ = atan M, c_right on the
-    wall: MODEL.md's C) and also when the peg, pushed past flush, pivots on H_r (its lower
+    wall: docs/model.md's C) and also when the peg, pushed past flush, pivots on H_r (its lower
     part then leaves the wall: the simulator's peg_side_on_right_wall, core/sim/contact.py).
     In seat (θ > atan M, c_right on the wall at depth d) it is ≈ d·sin(θ − atan M)."""
     w, m, b0, rho = q
@@ -434,7 +434,7 @@ MODELS: dict[Contact, ContactModel] = {
 
 
 def hole_width(rho: float, alpha: float, beta: float, m: float) -> float:
-    """W_h = (ρ − α − M β)/√(1+M²), metres (MODEL.md)."""
+    """W_h = (ρ − α − M β)/√(1+M²), metres (docs/model.md)."""
     return (rho - alpha - m * beta) / math.sqrt(1.0 + m * m)
 
 

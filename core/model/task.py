@@ -1,4 +1,4 @@
-"""Task decomposition as data (paper eq. 1 and 14; MODEL.md 'Task decomposition').
+"""Task decomposition as data (paper eq. 1 and 14; docs/model.md 'Task decomposition').
 
 A TOML file lists the subtasks in order with their active primary contacts and the
 properties first estimated in each; it is validated against ``schemas/task.schema.json`` and

@@ -1,4 +1,4 @@
-"""Streaming 10 kHz → 50 Hz decimation of raw blocks into samples (DESIGN.md 'decimator').
+"""Streaming 10 kHz → 50 Hz decimation of raw blocks into samples (docs/design.md 'decimator').
 
 ``mode="filter"``: a two-stage FIR polyphase decimator, designed once:
 

@@ -1,6 +1,6 @@
 """Message (de)serialisation: RawBlock, TruthBlock, Sample and Health ↔ dict ↔ JSON bytes.
 
-The wire form is a JSON object per message (DESIGN.md 'Conventions'), described by
+The wire form is a JSON object per message (docs/design.md 'Conventions'), described by
 ``schemas/<name>.schema.json``. Every message has ``stamp_ns`` (integer ns, source time) and
 ``seq`` (per publisher, so gaps show). Decoding validates by hand, fast, and raises
 :class:`MessageError` with an actionable reason (missing field, wrong type, non-finite value,

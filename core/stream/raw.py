@@ -1,4 +1,4 @@
-"""10 kHz raw blocks and ground-truth blocks (DESIGN.md, 'teleop/raw' and 'sim/truth').
+"""10 kHz raw blocks and ground-truth blocks (docs/design.md, 'teleop/raw' and 'sim/truth').
 
 A block carries ``n`` consecutive controller steps as columns of equal length; sample ``i``
 is at ``stamp_ns + i * period_ns`` (controller time, integer ns).
@@ -59,7 +59,7 @@ class RawBlock:
 @dataclass
 class TruthBlock:
     """Ground truth for the same steps as the raw block of equal ``stamp_ns``:
-    ``subtask`` (1..7, MODEL.md task table) and ``contacts`` (bit mask, CONTACT_BITS) per
+    ``subtask`` (1..7, docs/model.md task table) and ``contacts`` (bit mask, CONTACT_BITS) per
     step, and the true geometry of the trial."""
 
     stamp_ns: int

@@ -1,4 +1,4 @@
-"""The 50 Hz sample the segmenter consumes (DESIGN.md, 'teleop/sample')."""
+"""The 50 Hz sample the segmenter consumes (docs/design.md, 'teleop/sample')."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ FLOAT_FIELDS: tuple[str, ...] = ("x", "y", "theta", "vx", "vy", "omega", "fx", "
 
 @dataclass(frozen=True, slots=True)
 class Sample:
-    """One 50 Hz sample of the remote tip (world frame W of MODEL.md, SI units).
+    """One 50 Hz sample of the remote tip (world frame W of docs/model.md, SI units).
 
     ``stamp_ns`` is source (controller) time in integer nanoseconds; ``switch`` is
     the operator's segmentation switch (pressed = True).

@@ -35,7 +35,7 @@ def test_equal_states_give_zero_force() -> None:
 
 
 def test_master_below_remote_pushes_down() -> None:
-    """The sign contract: negative fy means the remote is pushed down (MODEL.md)."""
+    """The sign contract: negative fy means the remote is pushed down (docs/model.md)."""
     f = BilateralPD().update((0.0, -0.003, 0.0, 0, 0, 0), (0.0, 0.0, 0.0, 0, 0, 0))
     assert f[1] < -0.2
 

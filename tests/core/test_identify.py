@@ -37,7 +37,7 @@ def test_noisy_data_within_three_reported_std(seed: int, geometry: Geometry) -> 
 
 
 def test_reference_geometry_accuracy_with_phantom_noise() -> None:
-    """MODEL.md reference rig; prints each error (mm, slope unitless)."""
+    """docs/model.md reference rig; prints each error (mm, slope unitless)."""
     worst: dict[str, float] = {}
     for seed in range(5):
         tr = kinematic_trial(KinematicConfig(seed=seed))

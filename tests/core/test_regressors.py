@@ -1,4 +1,4 @@
-"""Constraint regressors (MODEL.md 'Primary contacts'): exact data fits with zero residual."""
+"""Constraint regressors (docs/model.md 'Primary contacts'): exact data fits with zero residual."""
 
 from __future__ import annotations
 

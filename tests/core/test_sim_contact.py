@@ -1,4 +1,4 @@
-"""Contact pairs and their MODEL.md names at the poses of each subtask (exact geometry)."""
+"""Contact pairs and their docs/model.md names at the poses of each subtask (exact geometry)."""
 
 from __future__ import annotations
 

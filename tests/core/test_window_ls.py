@@ -16,7 +16,7 @@ TOL = 1e-9
 
 
 def _batch(phi: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """(θ, R², σ) of one window, the paper's way (MODEL.md: SS_tot centred)."""
+    """(θ, R², σ) of one window, the paper's way (docs/model.md: SS_tot centred)."""
     theta = np.linalg.lstsq(phi, tau, rcond=None)[0]
     r = tau - phi @ theta
     ss_res = float(r @ r)
@@ -43,7 +43,7 @@ def _check(fit: WindowFit, phi: np.ndarray, tau: np.ndarray, tol: float = TOL) -
 
 
 def _slide_rows(steps: int, start: int = 0, seed: int = 0, noise: float = 5e-4):
-    """Realistic slide-regression rows [X, 1, −sin θ, −cos θ], τ = Y (MODEL.md, 50 Hz).
+    """Realistic slide-regression rows [X, 1, −sin θ, −cos θ], τ = Y (docs/model.md, 50 Hz).
 
     θ rocks 0.6 ± 0.08 rad (period 2 s), X slides over 30 mm (period 6 s); mm-scale noise on
     X and Y, 1 mrad on θ. Reference geometry: M = 0.01, B = −80 mm, w = 12.7, L = 52.5 mm.
@@ -85,7 +85,7 @@ def test_exact_slide_data_recovers_theta_and_r2_is_one() -> None:
 
 
 def test_exact_data_without_intercept() -> None:
-    """MODEL.md hole_corner_on_peg_side: τ = α cos θ + β sin θ, φ = [cos θ, sin θ]."""
+    """docs/model.md hole_corner_on_peg_side: τ = α cos θ + β sin θ, φ = [cos θ, sin θ]."""
     th = 0.3 + 0.4 * np.sin(np.arange(300) / 15.0)
     phi = np.column_stack([np.cos(th), np.sin(th)])
     truth = np.array([0.053, -0.08])

@@ -217,7 +217,7 @@ def test_callback_filters_by_relative_topic(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------------------- over Zenoh
 
-#: Nominal rates (messages/s) of DESIGN.md's topics; the test runs them at 10×.
+#: Nominal rates (messages/s) of docs/design.md's topics; the test runs them at 10×.
 NOMINAL = {"teleop/raw": 100, "sim/truth": 100, "teleop/sample": 50, "ident/state": 50}
 
 
