@@ -352,7 +352,7 @@ register(
                 "up.processes",
                 {
                     "help": "comma-separated subset of recorder (or record), decimator, "
-                    "segmenter, controller"
+                    "segmenter, controller, and view (not by default)"
                 },
                 convert=lambda v: [p.strip() for p in v.split(",") if p.strip()],
             ),

@@ -7,7 +7,8 @@ slope as is) with ± std, the state as one line, the task as its subtasks; ``--j
 the reply as JSON (indented; ``--compact``: one line). A freshly opened peer session may not
 have its links yet, so the query is repeated (every ≤ 1 s) until an answer comes or
 ``timeout_s`` passes; then exit 1 with a message naming the key. ``--watch`` then follows
-``ident/estimates`` (or ``ident/state``) and prints again whenever the answer changes, until
+``ident/estimates`` (or ``ident/state``) and prints again whenever a value changes (an
+estimate or its std; the state's trial, subtask, attempt or contact), until
 Ctrl-C (or ``count`` prints). Use ``--connect``/``--mode client`` to ask across hosts
 (README.md).
 """
@@ -143,13 +144,16 @@ def _watch(config: Config, session: Any, last: dict[str, Any]) -> int:
 
 
 def _changed(what: str, old: dict[str, Any], new: dict[str, Any]) -> bool:
-    if what == "estimates":
-        return (new.get("estimates"), new.get("refining")) != (
-            old.get("estimates"),
-            old.get("refining"),
-        )
+    if what == "estimates":  # a value or its std changed (not only the bookkeeping)
+        return _numbers(new.get("estimates")) != _numbers(old.get("estimates"))
     fields = ("trial", "subtask", "attempt", "in_contact")
     return any(new.get(f) != old.get(f) for f in fields)
+
+
+def _numbers(est: Any) -> dict[str, tuple[Any, Any]]:
+    if not isinstance(est, dict):
+        return {}
+    return {k: (e.get("value"), e.get("std")) for k, e in est.items() if isinstance(e, dict)}
 
 
 def main(config: Config, session: Any) -> int:

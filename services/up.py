@@ -6,7 +6,8 @@ Starts (in this order) the recorder, the decimator, the segmenter and the contro
 under ``runtime.Supervisor``: one that dies is restarted (with backoff); Ctrl-C or SIGTERM
 stops them all cleanly (SIGTERM in reverse order, so the recorder finishes its file last).
 ``processes`` picks which to run (e.g. ``["decimator", "segmenter", "recorder"]`` on a real
-rig, whose robot publishes ``teleop/raw`` itself; ``record`` is accepted for ``recorder``).
+rig, whose robot publishes ``teleop/raw`` itself; ``record`` is accepted for ``recorder``;
+``view`` adds the Foxglove view, whose scene the recorder then archives).
 With ``trials`` N > 0 the controller runs N trials and, once it exits normally, ``up`` stops
 the others in pipeline order (decimator, segmenter, recorder: each drains what it has queued
 before the next is asked to stop) and exits; 0 runs forever. ``out`` is the recorder's
@@ -31,6 +32,8 @@ from .config import CommonConfig, register_section
 from .runtime import Supervisor
 
 PROCESSES = ("recorder", "decimator", "segmenter", "controller")
+#: every process ``up`` can run, in start order (``view`` only when asked for)
+KNOWN = ("recorder", "decimator", "segmenter", "view", "controller")
 _SUBCOMMAND = {"recorder": "record"}
 _ALIASES = {"record": "recorder"}
 #: the order in which a finished run is drained and stopped
@@ -57,9 +60,9 @@ class Config:
         if isinstance(self.processes, str):
             self.processes = [p.strip() for p in self.processes.split(",") if p.strip()]
         self.processes = [_ALIASES.get(p, p) for p in self.processes]
-        bad = [p for p in self.processes if p not in PROCESSES]
+        bad = [p for p in self.processes if p not in KNOWN]
         if bad or not self.processes:
-            raise ConfigError("up.processes", f"a non-empty list among {PROCESSES}", bad)
+            raise ConfigError("up.processes", f"a non-empty list among {KNOWN}", bad)
         if self.trials < 0:
             raise ConfigError("up.trials", "an integer >= 0 (0 = forever)", self.trials)
 
@@ -70,7 +73,7 @@ register_section("up", Config)
 def commands(config: Config, passthrough: list[str]) -> dict[str, list[str]]:
     """The argv of each process (``passthrough``: the common flags given to ``up``)."""
     out: dict[str, list[str]] = {}
-    for name in PROCESSES:
+    for name in KNOWN:
         if name not in config.processes:
             continue
         argv = [sys.executable, "-P", "-m", "propid.services.cli", _SUBCOMMAND.get(name, name)]

@@ -82,13 +82,15 @@ def _has_peg(scene: dict[str, Any]) -> bool:
 
 
 def test_view_serves_the_foxglove_protocol(
-    rig, zsession, start_service, wait_alive, collect, free_port_factory
+    rig, zsession, start_service, wait_alive, collect, free_port_factory, tmp_path
 ) -> None:
     ws_port = free_port_factory()
+    rec = start_service("record", "--out", str(tmp_path / "arch"), name="recorder")
     start_service("segmenter", name="segmenter")
     view = start_service("view", "--ws-port", str(ws_port), name="view")
     wait_alive(zsession, rig, "segmenter")
     wait_alive(zsession, rig, "view")
+    wait_alive(zsession, rig, "recorder")
     scenes = collect(zsession, key(rig, "view/scene"))
     pub = declare_publisher(zsession, key(rig, "teleop/sample"))
     samples = _samples()
@@ -124,6 +126,13 @@ def test_view_serves_the_foxglove_protocol(
     zs = scenes.wait(1, timeout=30)
     validators[key(rig, "view/scene")].validate(json.loads(zs[0][1]))
     assert view.stop() == 0, view.output()
+    # the recorder archived the scene under Foxglove's schema name: the layout works on it
+    assert rec.stop() == 0, rec.output()
+    from propid.services.archive import iter_messages
+
+    archived = [m for m in iter_messages([tmp_path / "arch"]) if m.topic.endswith("view/scene")]
+    assert archived and {m.schema_name for m in archived} == {"foxglove.SceneUpdate"}
+    validators[key(rig, "view/scene")].validate(json.loads(archived[-1].data))
 
 
 def test_recorder_names_the_scene_schema_for_foxglove() -> None:
