@@ -35,7 +35,7 @@ def _case_flags(name: str, p: argparse.ArgumentParser) -> str:
             f'            if [[ "$prev" == {opt} ]]; then '
             f'COMPREPLY=($(compgen -W {words} -- "$cur")); return; fi'
         )
-    pos_words = " ".join(str(c) for a in positional for c in a.choices)
+    pos_words = " ".join(str(c) for a in positional for c in (a.choices or ()))
     lines.append(
         '            if [[ "$cur" == -* ]]; then '
         f'COMPREPLY=($(compgen -W {shlex.quote(" ".join(flags))} -- "$cur")); '

@@ -330,7 +330,7 @@ def samples_from_archive(
         try:
             if source == "sample":
                 yield codec.decode_sample(m.data)
-            else:
+            elif decimator is not None:
                 yield from decimator.update(codec.decode_raw_block(m.data))
         except (MessageError, ValueError, TypeError, KeyError) as exc:
             if errors is not None:

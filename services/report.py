@@ -33,7 +33,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -152,7 +152,8 @@ def analyse(config: Config) -> list[ReportData]:
     from .replay import samples_from_archive, truth_at, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
-    samples = list(samples_from_archive(config.files, config.source, rig=config.rig))
+    source: Literal["sample", "raw"] = "raw" if config.source == "raw" else "sample"
+    samples = list(samples_from_archive(config.files, source, rig=config.rig))
     rig_common = archived_common(config.files)
     seg = rig_segmenter_config(
         SegmenterConfig(), rig_common, config.compliance, config.angular_compliance

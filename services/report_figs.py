@@ -65,8 +65,8 @@ def fig_trajectory(data: ReportData) -> bytes:
     est = _values(data.refined) or _values(data.result.estimates)
     true = data.truth.as_properties() if data.truth is not None else {}
     dims = {k: est.get(k, true.get(k)) for k in ("peg_width", "peg_length")}
-    if s and None not in dims.values():
-        w, length = dims["peg_width"], dims["peg_length"]
+    w, length = dims["peg_width"], dims["peg_length"]
+    if s and w is not None and length is not None:
         t0 = s[0].stamp_ns
         next_t = t0
         corners = np.array([[-w / 2, 0], [w / 2, 0], [w / 2, -length], [-w / 2, -length],
@@ -124,7 +124,10 @@ def fig_subtask(data: ReportData, sub: int) -> bytes:
 
     t0 = data.samples[0].stamp_ns if data.samples else 0
     states = data.result.states or []
-    t, r2, sig, west = [], [], [], {}
+    t: list[float] = []
+    r2: list[float] = []
+    sig: list[float] = []
+    west: dict[str, tuple[list[float], list[float]]] = {}
     for st in states:
         if st.skipped:
             continue
