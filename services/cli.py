@@ -11,9 +11,12 @@ section.key=value`` (repeatable), ``--rig``, ``--mode peer|client``, ``--connect
 ``--listen EP`` (repeatable or comma-separated), ``--port``, ``--log-level``,
 ``--print-config`` (print the effective config as JSON and exit). The offline commands
 (``identify``, ``recover``, ``report``, ``info``, ``completion``) have no Zenoh flags.
-Exit codes: the entry point's, 2 for a config error or a bad flag (the subcommand's usage on
-stderr), 1 when the Zenoh session cannot be opened (e.g. no router in client mode), 130 on a
-second Ctrl-C, 141 when stdout is closed early (``propid … | head``: nothing printed about it).
+Exit codes: the entry point's, 2 for a config error (also ``--set common.password``: secrets
+never come from the command line), a bad flag (the subcommand's usage on stderr) or a router
+that refuses this host's credentials or certificate (services/netcheck.py names which), 1 when
+the Zenoh session cannot be opened otherwise (e.g. no router reachable in client mode), 130 on
+a second Ctrl-C, 141 when stdout is closed early (``propid … | head``: nothing printed about
+it).
 Unknown ``PROPID_*`` environment variables are warned about on stderr (a typo is otherwise a
 setting silently not applied).
 """
@@ -277,6 +280,7 @@ register(
                     "help": "progress bar on stderr (auto: long archives, stderr a terminal)",
                 },
             ),
+            Flag(("--jobs",), "identify.jobs", {"type": int, "help": "trials in N processes"}),
         ),
         zenoh=False,
         positional=_files_positional,
@@ -363,6 +367,17 @@ register(
             ),
             Flag(("--out", "-o"), "up.out", {"help": "archive folder of the recorder"}),
         ),
+    )
+)
+register(
+    Command(
+        name="router",
+        help="the lab's Zenoh router (mutual TLS, user/password, access control; deploy/)",
+        section="router",
+        config_cls="propid.services.router:Config",
+        main="propid.services.router:main",
+        session=False,
+        flags=(Flag(("--router-config",), "router.config", {"help": "Zenoh JSON5 router file"}),),
     )
 )
 register(
@@ -612,7 +627,18 @@ def overrides_from_args(cmd: Command, args: argparse.Namespace) -> dict[str, Any
     return out
 
 
+#: Keys never taken from the command line (``ps`` shows it to every user of the host).
+SECRET_KEYS = ("common.password",)
+
+
 def load_command_config(cmd: Command, args: argparse.Namespace) -> Any:
+    for item in args.set:
+        if item.partition("=")[0].strip() in SECRET_KEYS:
+            raise ConfigError(
+                item.partition("=")[0].strip(),
+                "the config file or $PROPID_COMMON_PASSWORD, never the command line",
+                "--set",
+            )
     return cfgmod.load(
         _resolve(cmd.config_cls),
         cmd.section,
@@ -679,8 +705,11 @@ def run(argv: Sequence[str] | None = None) -> int:
     try:
         session = open_session(common)
     except zenoh.ZError as e:
-        print(f"propid {cmd.name}: error: cannot open the Zenoh session: {e}", file=sys.stderr)
-        return 1
+        from .netcheck import explain_open_failure
+
+        rc, why = explain_open_failure(common, e)
+        print(f"propid {cmd.name}: error: cannot open the Zenoh session: {why}", file=sys.stderr)
+        return rc
     with session:
         return _interruptible(lambda: int(entry(config, session)))
 
