@@ -83,7 +83,8 @@ def test_json_output_contract_and_sources(
     assert d["estimates"] == expected
     assert d["chained"] == chained.estimates
     assert d["refined"] == refined.to_dict()
-    assert d["compliance"] == {"m_per_n": 0.0, "rad_per_nm": 0.0}  # none in the archive
+    # none in the archive: the refinement identifies it (main's refine merge)
+    assert d["compliance"] == {"m_per_n": None, "rad_per_nm": None}
     assert d["truth"] == trial["truth"][0].geometry.as_properties()
     assert d["n_samples"] == len(trial["samples"]) and d["n_trials"] == 1
     assert len(d["trials"]) == 1 and d["trials"][0]["estimates"] == expected

@@ -76,7 +76,7 @@ def test_up_trials_ends_with_out_set_record_and_the_sim_compliance(
     assert d["compliance"] == {"m_per_n": lin, "rad_per_nm": ang}
     # --set controller.randomise/seed reached the controller: not the reference geometry
     assert d["truth"] != Geometry().as_properties()
-    errors = {k: abs(e["value"] - d["truth"][k]) for k, e in d["estimates"].items()}
+    errors = {k: abs(d["estimates"][k]["value"] - v) for k, v in d["truth"].items()}
     assert errors["peg_width"] < 1e-4, errors  # compensated: as in the demo (−0.019 mm)
     text = _run("identify", str(arch))
     assert text.returncode == 0 and re.search(r"^trial 0 \(", text.stdout, re.M)
