@@ -24,6 +24,11 @@ PROPERTY_KEYS: tuple[str, ...] = (
     "hole_depth",
 )
 
+#: Properties of the rig itself, identified by the joint refinement (core/ident/refine.py):
+#: the remote arm's compliance (m/N) and angular compliance (rad/(N·m)), and the table's
+#: Coulomb friction coefficient (dimensionless).
+RIG_KEYS: tuple[str, ...] = ("arm_compliance", "arm_angular_compliance", "table_friction")
+
 #: Properties in metres (all but the slope).
 LENGTH_KEYS: tuple[str, ...] = tuple(k for k in PROPERTY_KEYS if k != "table_slope")
 
