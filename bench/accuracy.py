@@ -156,6 +156,11 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
             for d in delays
         ]  # fmt: skip
         out[f"{mode}/overlap"] = scoring.overlap_share(truth_runs, auto)
+        # the live state with the fast path: provisional transitions, then confirmed
+        changes = scoring.live_changes(events)
+        out[f"{mode}/fast"] = scoring.decided_delays(truth_runs, changes)
+        out[f"{mode}/provisional"] = sum(e.kind == "provisional" for e in events)
+        out[f"{mode}/retracted"] = sum(e.kind == "retracted" for e in events)
     out["switch_overlap"] = scoring.overlap_share(
         truth_runs, scoring.switch_runs(presses, truth_runs)
     )
@@ -321,6 +326,78 @@ def _delay_table(results: list[dict[str, Any]], mode: str) -> None:
           f"switch {np.nanmedian([r['switch_overlap'] for r in results]):.3f}")  # fmt: skip
 
 
+def _fast_table(results: list[dict[str, Any]], mode: str) -> dict[str, float]:
+    """Per boundary: when the live state switched (provisional, else confirmed) against the
+    true transition, the confirmed decision and the switch; the summary figures."""
+    print(f"\n== live decisions, fast path, {mode} test (ms after the true transition) ==")
+    print("decided: the state's subtask first shows the new one (a provisional transition, "
+          "or the confirmed one); confirmed: the full test's decision")  # fmt: skip
+    print(f"{'boundary':<10} {'n':>4} {'decided med':>11} {'decided |p95|':>13} "
+          f"{'confirmed med':>13} {'missed':>6} {'switch med':>10}")  # fmt: skip
+    rows: dict[tuple[int, int], list[Any]] = {}
+    conf: dict[tuple[int, int], list[float]] = {}
+    for r in results:
+        for a, b, d in r[f"{mode}/fast"]:
+            rows.setdefault((a, b), []).append(d)
+        for a, b, _auto, sw, dec in r[f"{mode}/delays"]:
+            conf.setdefault((a, b), []).append(dec)
+            conf.setdefault((a, b, "sw"), []).append(sw)  # type: ignore[arg-type]
+    worst_med = worst_p95 = 0.0
+    n_all = n_missed = 0
+    for (a, b), v in sorted(rows.items()):
+        dd = [x / 1e6 for x in v if x is not None]
+        missed = sum(x is None for x in v)
+        n_all += len(v)
+        n_missed += missed
+        med = float(np.median(dd)) if dd else math.nan
+        p95 = float(np.percentile(np.abs(dd), 95)) if dd else math.nan
+        cm = [x / 1e6 for x in conf.get((a, b), []) if x is not None]
+        sw = [x / 1e6 for x in conf.get((a, b, "sw"), []) if x is not None]  # type: ignore[call-overload]
+        print(f"{a}→{b:<7} {len(v):>4} {_fmt(med, 0):>11} {_fmt(p95, 0):>13} "
+              f"{_fmt(float(np.median(cm)) if cm else math.nan, 0):>13} {missed:>6} "
+              f"{_fmt(float(np.median(sw)) if sw else math.nan, 0):>10}")  # fmt: skip
+        worst_med = max(worst_med, med if math.isfinite(med) else math.inf)
+        worst_p95 = max(worst_p95, p95 if math.isfinite(p95) else math.inf)
+    prov = sum(r[f"{mode}/provisional"] for r in results)
+    retr = sum(r[f"{mode}/retracted"] for r in results)
+    print(f"provisional transitions: {prov}, retracted: {retr}")
+    return {
+        "worst_decided_median_ms": worst_med,
+        "worst_decided_p95_ms": worst_p95,
+        "missed_boundary_share": n_missed / n_all if n_all else math.nan,
+        "retracted_share": retr / prov if prov else 0.0,
+    }
+
+
+def _soak(minutes: float = 10.0) -> float:
+    """False provisional transitions per hour of steady contact: 10 minutes of a rocked slide
+    along the table and 10 minutes flush in the hole (complete), each without a change
+    (kinematic trials cut before the next subtask; PHANToM-class noise)."""
+    from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
+
+    seconds = minutes * 60.0
+    false, hours = 0, 0.0
+    for label, cfg in (
+        (2, KinematicConfig(seed=11, slide_s=seconds)),
+        (6, KinematicConfig(seed=12, complete_s=seconds)),
+    ):
+        tr = kinematic_trial(cfg)
+        last = max(i for i, lab in enumerate(tr.subtask) if lab == label) - 100
+        seg = Segmenter(None, SegmenterConfig(), details=False)
+        first = None
+        for k, smp in enumerate(tr.samples[:last]):
+            for e in seg.step(smp):
+                if e.kind == "enter" and e.subtask == label and first is None:
+                    first = k
+                elif e.kind == "provisional" and first is not None:
+                    false += 1
+        if first is not None:
+            hours += (last - first) * 0.02 / 3600.0
+    print(f"\nsteady-contact soak: {hours * 60:.1f} min in slide and complete, "
+          f"{false} provisional transitions")  # fmt: skip
+    return false / hours if hours else math.nan
+
+
 def _seg_overrides(items: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` → SegmenterConfig overrides, converted to the field's default's type."""
     base = SegmenterConfig()
@@ -403,11 +480,16 @@ def main(argv: list[str] | None = None) -> int:
     variants = [
         k
         for k in results[0]
-        if k.count("/") == 1 and not k.endswith(("delays", "overlap", "compliance", "entered"))
+        if k.count("/") == 1
+        and not k.endswith(
+            ("delays", "overlap", "compliance", "entered", "fast", "provisional", "retracted")
+        )
     ]
     summ = {v: _variant_table(results, v) for v in variants}
     for mode in modes:
         _delay_table(results, mode)
+    fast = _fast_table(results, "r2")
+    soak = _soak()
     print(
         "\n== variants side by side (worst length median mm / worst coverage / all identified) =="
     )
@@ -433,6 +515,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"worst_median_error_mm: {live['med']:.3f}")
     print(f"worst_calibration: {live['cov']:.2f}")
     print(f"identified_share: {live['share']:.2f}")
+    print("live decisions with the fast path (R² test; the state's subtask switches):")
+    for key in ("worst_decided_median_ms", "worst_decided_p95_ms"):
+        print(f"{key}: {fast[key]:.0f}")
+    for key in ("missed_boundary_share", "retracted_share"):
+        print(f"{key}: {fast[key]:.3f}")
+    print(f"false_provisional_per_hour: {soak:.1f}")
     if not a.no_uncalibrated:
         un = _uncal_summary(results)
         uf = summ["uncal/final"]

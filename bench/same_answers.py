@@ -39,6 +39,8 @@ from propid.core.stream.decimate import Decimator  # noqa: E402
 from propid.services.rig import rig_refine_config, rig_segmenter_config  # noqa: E402
 
 TOLERANCE = 1e-12
+#: Segmenter settings of every run (``--paper`` turns the fast path off).
+SEGMENTER: dict[str, Any] = {}
 
 
 def _live(samples: list[Any], cfg: SegmenterConfig, rc: RefineConfig) -> dict[str, Any]:
@@ -68,7 +70,7 @@ def _trial(seed: int) -> dict[str, Any]:
     rig = {"arm_compliance": comp[0], "arm_angular_compliance": comp[1]}
     out: dict[str, Any] = {}
     for mode in (TestMode.R2, TestMode.CHI2):
-        cfg = SegmenterConfig(test_mode=mode)
+        cfg = SegmenterConfig(test_mode=mode, **SEGMENTER)
         rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
         out[f"{mode.value}/plain"] = _live(samples, cfg, rc)
         out[f"{mode.value}/comp"] = _live(
@@ -81,13 +83,13 @@ def _trial(seed: int) -> dict[str, Any]:
 
 
 def dump(trials: int, minutes: float) -> dict[str, Any]:
-    with Pool(2) as pool:
+    with Pool(2, initializer=SEGMENTER.update, initargs=(dict(SEGMENTER),)) as pool:
         per_trial = pool.map(_trial, range(trials), chunksize=1)
     stream = _stream(minutes * 60.0)
     return {
         "trials": per_trial,
         "stream": {
-            m.value: identify(stream, config=SegmenterConfig(test_mode=m)).to_dict()
+            m.value: identify(stream, config=SegmenterConfig(test_mode=m, **SEGMENTER)).to_dict()
             for m in (TestMode.R2, TestMode.CHI2)
         },
     }
@@ -127,7 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--compare", type=Path, help="compare a fresh dump with this JSON file")
     p.add_argument("--trials", type=int, default=50, help="accuracy-bench trials (seeds 0..N-1)")
     p.add_argument("--minutes", type=float, default=10.0, help="minutes of synthetic stream")
+    p.add_argument(
+        "--paper", action="store_true", help="fast path off (segmenter.fast_path = false)"
+    )
     a = p.parse_args(argv)
+    if a.paper:
+        SEGMENTER["fast_path"] = False
     now = json.loads(json.dumps(dump(a.trials, a.minutes)))
     if a.save:
         a.save.write_text(json.dumps(now))

@@ -231,3 +231,45 @@ def overlap_share(reference: Sequence[Run], other: Sequence[Run]) -> float:
             if la == lb:
                 same += max(0, min(ea, eb) - max(sa, sb))
     return same / total
+
+
+def live_changes(events: Iterable[Any]) -> list[tuple[int, int]]:
+    """(detected_ns, subtask) each time the live state's subtask changes: a provisional
+    transition (core/ident/provisional.py), an ``enter`` with none pending, and a retraction
+    (back to the confirmed subtask)."""
+    out: list[tuple[int, int]] = []
+    confirmed: int | None = None
+    pending: int | None = None
+    for e in events:
+        if e.kind == "provisional":
+            pending = e.subtask
+            out.append((e.detected_ns, e.subtask))
+        elif e.kind == "enter":
+            confirmed = e.subtask
+            if pending is None:
+                out.append((e.detected_ns, e.subtask))
+        elif e.kind == "confirmed":
+            pending = None
+        elif e.kind == "retracted":
+            pending = None
+            if confirmed is not None:
+                out.append((e.detected_ns, confirmed))
+    return out
+
+
+def decided_delays(
+    truth: Sequence[Run], changes: Sequence[tuple[int, int]], early_ns: int = 1_000_000_000
+) -> list[tuple[int, int, int | None]]:
+    """(from, to, delay ns or None) per true transition: when the live state first showed
+    the new subtask, from ``early_ns`` before the transition up to the next one (None:
+    never, a missed boundary)."""
+    trs = transitions(truth)
+    out: list[tuple[int, int, int | None]] = []
+    for i, (t, a, b) in enumerate(trs):
+        end = trs[i + 1][0] if i + 1 < len(trs) else None
+        hit = next(
+            (d for d, s in changes if s == b and d >= t - early_ns and (end is None or d < end)),
+            None,
+        )
+        out.append((a, b, None if hit is None else hit - t))
+    return out

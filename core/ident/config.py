@@ -107,6 +107,23 @@ class SegmenterConfig:
     locate_force: float = 0.5
     #: Samples held for boundary location (None: 4 windows).
     locate_history: int | None = None
+    #: Publish provisional transitions before the full test (core/ident/provisional.py);
+    #: False gives the paper's decisions only.
+    fast_path: bool = True
+    #: The fast path's short window for the next subtask's test (samples).
+    fast_window: int = 8
+    #: Raw force samples on the contact side that make a provisional contact.
+    fast_force_samples: int = 3
+    #: Raw force samples off the contact side that make a provisional release.
+    fast_release_samples: int = 6
+    #: CUSUM drift κ per sample (units of the residual's variance: z = r²/s²).
+    fast_cusum_drift: float = 9.0
+    #: Largest z one sample adds to the CUSUM (an outlier alone cannot alarm).
+    fast_cusum_clip: float = 100.0
+    #: CUSUM alarm limit h.
+    fast_cusum_limit: float = 250.0
+    #: A provisional transition not confirmed within this many samples is retracted.
+    fast_confirm_samples: int = 150
 
     def __post_init__(self) -> None:
         if not isinstance(self.test_mode, TestMode):
@@ -117,6 +134,12 @@ class SegmenterConfig:
         for key, (ok, expected) in _RULES.items():
             if not ok(getattr(self, key)):
                 raise ConfigError(f"segmenter.{key}", expected, getattr(self, key))
+        if self.fast_window > self.window:
+            raise ConfigError(
+                "segmenter.fast_window",
+                f"an integer in [3, window = {self.window}]",
+                self.fast_window,
+            )
         if self.locate_history is not None and self.locate_history < self.window:
             raise ConfigError(
                 "segmenter.locate_history",
@@ -166,4 +189,12 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         _optional(_count(1)),
         "None (= 4 × window) or an integer ≥ window (samples)",
     ),
+    "fast_path": (lambda v: isinstance(v, bool), "true or false"),
+    "fast_window": (_count(3), "an integer in [3, window] (samples)"),
+    "fast_force_samples": (_count(1), "an integer ≥ 1 (samples)"),
+    "fast_release_samples": (_count(1), "an integer ≥ 1 (samples)"),
+    "fast_cusum_drift": _POSITIVE,
+    "fast_cusum_clip": _POSITIVE,
+    "fast_cusum_limit": _POSITIVE,
+    "fast_confirm_samples": (_count(1), "an integer ≥ 1 (samples)"),
 }

@@ -88,6 +88,7 @@ class ContactTest:
             self.q = tuple(known[k] for k in m.residual_needs)
             self.res = m.residual_at(self.q)  # type: ignore[misc]  # r², q bound
             self.ring = [0.0] * config.window  # r² of the window's samples
+            self.last_r2 = 0.0  # the newest sample's r²
             self.ss = 0.0
             self.head = 0
             self.n = 0
@@ -122,6 +123,7 @@ class ContactTest:
 
     def _residual_step(self, r2: float) -> bool:
         """Slide the window's Σ r² by one sample (re-summed once per window: no drift)."""
+        self.last_r2 = r2
         w, h = self.window, self.head
         if self.n < w:
             self.n += 1
@@ -154,7 +156,7 @@ class ContactTest:
             self.wls.prefill(rows)
         elif head and self.n + len(head) < self.window:  # filling: no wrap, no test
             for x, y, c, s, th, _ in head:
-                r2 = self.res(x, y, c, s, th)  # type: ignore[misc]
+                r2 = self.last_r2 = self.res(x, y, c, s, th)  # type: ignore[misc]
                 self.ss = self.ss + r2
                 self.ring[self.head] = r2
                 self.head += 1

@@ -148,6 +148,8 @@ class SegmenterState:
     skipped: bool = False
     skip_reason: str | None = None
     seq: int = 0
+    #: The fast path's provisional subtask (1-based) while one awaits confirmation.
+    provisional: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -169,4 +171,5 @@ class SegmenterState:
             },
             "skipped": self.skipped,
             "skip_reason": self.skip_reason,
+            "provisional_subtask": self.provisional,
         }

@@ -25,6 +25,7 @@ from propid.core.ident.gate import ContactGate
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.inputs import InputCheck, Pose
+from propid.core.ident.provisional import FastPath
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
 from propid.core.ident.store import EstimateStore
 from propid.core.ident.timeline import Timeline
@@ -94,6 +95,7 @@ class Segmenter:
         self._start_k = 0  # index of the current subtask's first sample
         self._est: Estimates | None = None
         self._timeline = Timeline(self._subs)
+        self._fast = FastPath(self.task, cfg, self._history) if cfg.fast_path else None
         self._seq = 0
 
     # -- public --------------------------------------------------------------------------
@@ -155,7 +157,20 @@ class Segmenter:
             changed = self._contact_step(pose)
         if changed:
             self._est = None
+        if self._fast is not None:
+            self._timeline.events.extend(self._fast_events(fy))
         return changed
+
+    def _fast_events(self, fy: float) -> list[Event]:
+        """The fast path's provisional, confirmed and retracted events for this sample."""
+        assert self._fast is not None
+        ready = self._next.ready(self._earlier_n)
+        release = ready and self.task.release_after(self._index) is not None
+        q, events = self._queue, self._timeline.events
+        known = self._known if ready and q.accumulators else None
+        return self._fast.update(
+            self._index, self._current, known, q.committed, fy, release, events, self._attempt
+        )  # fmt: skip
 
     def _contact_step(self, pose: Pose) -> bool:
         """Feed the current hypothesis, commit what is due, then test the next one."""
@@ -339,4 +354,5 @@ class Segmenter:
             skipped is not None,
             skipped,
             self._seq,
+            self._fast.subtask if self._fast is not None else None,
         )
