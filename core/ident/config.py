@@ -115,7 +115,7 @@ class SegmenterConfig:
     #: Raw force samples on the contact side that make a provisional contact.
     fast_force_samples: int = 3
     #: Raw force samples off the contact side that make a provisional release.
-    fast_release_samples: int = 6
+    fast_release_samples: int = 3
     #: CUSUM drift κ per sample (units of the residual's variance: z = r²/s²).
     fast_cusum_drift: float = 9.0
     #: Largest z one sample adds to the CUSUM (an outlier alone cannot alarm).
