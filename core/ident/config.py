@@ -112,6 +112,9 @@ class SegmenterConfig:
     fast_path: bool = True
     #: The fast path's short window for the next subtask's test (samples).
     fast_window: int = 8
+    #: σ threshold of a single unknown over the short window (m): a slow motion keeps the
+    #: unknown within β_σ over a few samples, so the short test needs about the noise level.
+    fast_beta_sigma: float = 1.5e-4
     #: Raw force samples on the contact side that make a provisional contact.
     fast_force_samples: int = 3
     #: Raw force samples off the contact side that make a provisional release.
@@ -191,6 +194,7 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
     "fast_path": (lambda v: isinstance(v, bool), "true or false"),
     "fast_window": (_count(3), "an integer in [3, window] (samples)"),
+    "fast_beta_sigma": _POSITIVE,
     "fast_force_samples": (_count(1), "an integer ≥ 1 (samples)"),
     "fast_release_samples": (_count(1), "an integer ≥ 1 (samples)"),
     "fast_cusum_drift": _POSITIVE,

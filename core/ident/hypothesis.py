@@ -259,6 +259,15 @@ class Hypothesis:
         self.accepted = ok
         return ok
 
+    def window_estimates(self) -> dict[str, float]:
+        """The properties of this window's fits (SI), where they are finite."""
+        out: dict[str, float] = {}
+        for t in self.tests:
+            m, fit = t.model, t.fit
+            if fit is not None and m.to_props is not None and all(map(math.isfinite, fit.theta)):
+                out.update(zip(m.estimates, m.to_props(fit.theta, t.q), strict=True))
+        return out
+
     def records(self, role: str) -> list[TestRecord]:
         return [t.record(role, self.spec.index) for t in self.tests]
 

@@ -11,9 +11,11 @@ path"):
   is seen within a few samples, while an isolated outlier (one clipped z) is not enough.
   With the force still on, the task order is the prior: the next subtask is provisional;
 - entering: the next subtask's hypothesis, with every property already estimated substituted
-  tested over a short window of ``fast_window`` samples (the full tests' thresholds, the
-  spread scaled to the shorter window), when each of its contacts is tested by a residual
-  or a single unknown (a short window fits several unknowns too easily);
+  (where the next subtask only adds contacts, the current subtask's own from its window fit
+  until its committed estimate is ready), tested over a short window of ``fast_window``
+  samples (the full tests' thresholds but σ ≤ ``fast_beta_sigma`` for a single unknown,
+  the spread scaled to the shorter window), when each of its contacts is tested by a
+  residual or a single unknown (a short window fits several unknowns too easily);
 - force: the raw vertical force on the contact side of the threshold for
   ``fast_force_samples`` (contact begins), or off it for ``fast_release_samples`` where a
   lift-off would be a release.
@@ -72,7 +74,11 @@ class FastPath:
         n = config.fast_window
         scale = math.sqrt(n / config.window)
         self._short_config = dataclasses.replace(
-            config, window=n, min_spread=config.min_spread * scale, locate_history=None
+            config,
+            window=n,
+            beta_sigma=config.fast_beta_sigma,
+            min_spread=config.min_spread * scale,
+            locate_history=None,
         )
         self.reset()
 

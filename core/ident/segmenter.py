@@ -168,9 +168,19 @@ class Segmenter:
         release = ready and self.task.release_after(self._index) is not None
         q, events = self._queue, self._timeline.events
         known = self._known if ready and q.accumulators else None
+        if self._adds[self._index] and self._current is not None:
+            known = self._fast_known  # the current contacts go on: their window fits hold
         return self._fast.update(
             self._index, self._current, known, q.committed, fy, release, events, self._attempt
         )  # fmt: skip
+
+    def _fast_known(self) -> dict[str, float]:
+        """Values for the fast path's tests: the current window's fits until the current
+        subtask's committed estimate is ready."""
+        values = dict(self._known())
+        if self._current is not None and not self._next.ready(self._earlier_n):
+            values.update(self._current.window_estimates())
+        return values
 
     def _contact_step(self, pose: Pose) -> bool:
         """Feed the current hypothesis, commit what is due, then test the next one."""
