@@ -111,7 +111,7 @@ class SegmenterConfig:
     #: False gives the paper's decisions only.
     fast_path: bool = True
     #: The fast path's short window for the next subtask's test (samples).
-    fast_window: int = 8
+    fast_window: int = 6
     #: σ threshold of a single unknown over the short window (m): a slow motion keeps the
     #: unknown within β_σ over a few samples, so the short test needs about the noise level.
     fast_beta_sigma: float = 1.5e-4

@@ -167,7 +167,7 @@ class Segmenter:
         ready = self._next.ready(self._earlier_n)
         release = ready and self.task.release_after(self._index) is not None
         q, events = self._queue, self._timeline.events
-        known = self._known if ready and q.accumulators else None
+        known = self._store.last_known if ready and q.accumulators else None
         if self._adds[self._index] and self._current is not None:
             known = self._fast_known  # the current contacts go on: their window fits hold
         return self._fast.update(
@@ -177,7 +177,7 @@ class Segmenter:
     def _fast_known(self) -> dict[str, float]:
         """Values for the fast path's tests: the current window's fits until the current
         subtask's committed estimate is ready."""
-        values = dict(self._known())
+        values = dict(self._store.last_known())
         if self._current is not None and not self._next.ready(self._earlier_n):
             values.update(self._current.window_estimates())
         return values

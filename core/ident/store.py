@@ -36,6 +36,7 @@ class EstimateStore:
         self.accumulators: dict[tuple[int, Contact], list[LSAccumulator]] = {}
         self._memo: dict[Any, Any] = {}  # combined_values' per-accumulator memo
         self._known: tuple[tuple[int, int], dict[str, float]] | None = None
+        self._last_known: dict[str, float] = {}
         #: Attempts dropped by pooling as inconsistent.
         self.dropped = 0
 
@@ -69,7 +70,14 @@ class EstimateStore:
                 self.task, self.accumulators, self._memo, cfg.attempt_max_cond, upto=upto
             )
             self._known = (key, values)
+            self._last_known = values
         return self._known[1]
+
+    def last_known(self) -> dict[str, float]:
+        """The values :meth:`known` last gave, without computing anything: reading the
+        accumulators folds their queued rows, which would move the block boundaries of
+        their factorisation (the same least squares, other rounding)."""
+        return self._last_known
 
     def pool_attempts(self, spec: SubtaskSpec, known: Callable[[], dict[str, float]]) -> None:
         """At a subtask exit: pool its attempts' accumulators into one (module docstring),
