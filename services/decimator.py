@@ -16,6 +16,7 @@ import zenoh
 
 from propid.core.stream.decimate import Decimator
 from propid.core.stream.messages import MessageError, decode_raw_block, encode_sample
+from propid.core.stream.seq import SeqTracker
 
 from .config import DecimatorServiceConfig
 from .health import Health, Snapshot
@@ -39,6 +40,7 @@ class DecimatorService(InboxService):
         self.published = 0
         self.publish_errors = 0
         self._seq = 0
+        self.seq = SeqTracker()  # raw blocks' seq (forgery-proof; the core's own count is not)
         rig = config.common.rig
         self._pub = declare_publisher(session, key(rig, SAMPLE))
         self._sub: zenoh.Subscriber | None = session.declare_subscriber(key(rig, RAW), self.inbox)
@@ -51,6 +53,7 @@ class DecimatorService(InboxService):
         except MessageError as e:
             self.bad.report("bad_raw_block", str(e))
             return
+        self.seq.update(block.seq)
         before = dict(self.decimator.errors)
         samples = self.decimator.update(block)
         for kind, n in self.decimator.errors.items():
@@ -71,7 +74,11 @@ class DecimatorService(InboxService):
         counts = {
             "published": self.published,
             "publish_errors": self.publish_errors,
-            **{f"raw_{k}": v for k, v in d.items()},
+            **{f"raw_{k}": v for k, v in d.items() if k not in ("seq_gaps", "missing_blocks")},
+            "raw_seq_gaps": self.seq.gaps,
+            "raw_missing_blocks": self.seq.missing,
+            "raw_seq_resets": self.seq.resets,
+            "raw_seq_outliers": self.seq.outliers,
         }
         return self.inbox_snapshot(counts, "block")
 

@@ -30,6 +30,7 @@ from propid.core.stream.messages import MessageError, encode_health
 from .session import ALIVE, HEALTH, declare_publisher, key
 
 _log = logging.getLogger("propid.health")
+_MAX_COUNT = 2**63 - 1  # what health decoders accept
 
 
 @dataclass
@@ -101,7 +102,7 @@ class Health:
             pid=os.getpid(),
             uptime_s=time.monotonic() - self._t0,
             status=status or snap.status,
-            counts={k: max(0, int(v)) for k, v in snap.counts.items()},
+            counts={k: min(max(0, int(v)), _MAX_COUNT) for k, v in snap.counts.items()},
             timing={k: float(v) for k, v in snap.timing.items() if math.isfinite(v)},
             host=self._host,
             last_error=snap.last_error[:500],
@@ -161,7 +162,7 @@ def collect_health(
     def on_sample(sample: zenoh.Sample) -> None:
         try:
             h = decode_health(sample.payload.to_bytes())
-        except MessageError:
+        except Exception:  # noqa: BLE001 - a bad report is skipped, never raised into Zenoh
             return
         with lock:
             latest[h.process] = h

@@ -27,6 +27,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from propid import __version__
 from propid.core.errors import ConfigError
 from propid.core.model.task import DEFAULT_TASK, default_task_text
+from propid.core.stream.seq import SeqTracker
 
 from .config import CommonConfig, register_section
 
@@ -42,7 +43,7 @@ TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
     ("health", "health"),
 )
 METADATA_NAME = "propid"
-_SEQ = re.compile(rb'"seq"\s*:\s*(-?\d+)')
+_SEQ = re.compile(rb'"seq"\s*:\s*(\d{1,19})\b')
 
 
 def relative_topic(key: str) -> str:
@@ -78,12 +79,12 @@ def utc_stamp(ns: int) -> str:
 
 @dataclass
 class SeqCounter:
-    """Per-key ``seq`` bookkeeping: ``gaps`` counts missing numbers, ``resets`` a seq that
-    did not increase (publisher restarted or reordered), ``missing`` payloads without seq."""
+    """Per-key ``seq`` bookkeeping (core/stream/seq.py ``SeqTracker`` per key, so a forged
+    value costs one outlier, not 10^30 gaps): ``gaps`` counts missing messages per key,
+    ``resets`` confirmed discontinuities that are not losses (publisher restarted),
+    ``backwards`` duplicates and late messages, ``missing`` payloads without a readable seq."""
 
-    last: dict[str, int] = field(default_factory=dict)
-    gaps: dict[str, int] = field(default_factory=dict)
-    resets: dict[str, int] = field(default_factory=dict)
+    trackers: dict[str, SeqTracker] = field(default_factory=dict)
     missing: int = 0
 
     def update(self, key: str, data: bytes) -> None:
@@ -91,19 +92,33 @@ class SeqCounter:
         if m is None:
             self.missing += 1
             return
-        seq = int(m.group(1))
-        prev = self.last.get(key)
-        self.last[key] = seq
-        if prev is None:
-            return
-        if seq > prev + 1:
-            self.gaps[key] = self.gaps.get(key, 0) + seq - prev - 1
-        elif seq <= prev:
-            self.resets[key] = self.resets.get(key, 0) + 1
+        t = self.trackers.get(key)
+        if t is None:
+            t = self.trackers[key] = SeqTracker()
+        t.update(int(m.group(1)))
+
+    def _per_key(self, attr: str) -> dict[str, int]:
+        return {k: getattr(t, attr) for k, t in self.trackers.items() if getattr(t, attr)}
+
+    @property
+    def gaps(self) -> dict[str, int]:
+        return self._per_key("missing")
+
+    @property
+    def resets(self) -> dict[str, int]:
+        return self._per_key("resets")
+
+    @property
+    def backwards(self) -> dict[str, int]:
+        return self._per_key("backwards")
+
+    @property
+    def outliers(self) -> int:
+        return sum(t.outliers for t in self.trackers.values())
 
     @property
     def total_gaps(self) -> int:
-        return sum(self.gaps.values())
+        return sum(t.missing for t in self.trackers.values())
 
 
 class ArchiveWriter:
@@ -267,6 +282,8 @@ class ArchiveWriter:
             "seq_gaps": self.seq.total_gaps,
             "seq_gaps_by_key": dict(self.seq.gaps),
             "seq_resets": sum(self.seq.resets.values()),
+            "seq_backwards": sum(self.seq.backwards.values()),
+            "seq_outliers": self.seq.outliers,
             "seq_missing": self.seq.missing,
             "counts": dict(self.counts),
         }
@@ -533,6 +550,8 @@ class Recorder:
             "seq_gaps": w["seq_gaps"],
             "seq_gaps_by_key": w["seq_gaps_by_key"],
             "seq_resets": w["seq_resets"],
+            "seq_backwards": w["seq_backwards"],
+            "seq_outliers": w["seq_outliers"],
             "write_errors": self.write_errors,
             "last_error": self.last_error,
             "files": w["files"],
@@ -560,7 +579,8 @@ def snapshot(rec: Recorder) -> object:
 
     h = rec.health()
     names = ("received", "filtered", "written", "flushed", "drops", "queued", "seq_gaps")
-    names += ("seq_resets", "write_errors", "files", "bytes_written")
+    names += ("seq_resets", "seq_backwards", "seq_outliers", "write_errors", "files")
+    names += ("bytes_written",)
     counts = {k: int(h[k]) for k in names}  # type: ignore[call-overload]
     gaps: dict[str, int] = h["seq_gaps_by_key"]  # type: ignore[assignment]
     counts.update({f"seq_gaps:{k}": int(v) for k, v in gaps.items()})

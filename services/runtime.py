@@ -344,17 +344,29 @@ class InboxService:
     def finish(self) -> None:
         """Hook once the queue is drained at stop (nothing by default)."""
 
+    def guarded(self, payload: bytes) -> None:
+        """``handle(payload)`` behind the last-resort guard: an exception it lets out (a bug
+        or an input nothing upstream refused) is counted as ``handler_error`` and reported
+        (first of a kind, then at 10, 100, ...) with the traceback at DEBUG; the process
+        keeps running."""
+        try:
+            self.handle(payload)
+        except Exception as e:  # noqa: BLE001 - no input may take the process down
+            bad: BadInput = self.bad  # type: ignore[attr-defined]
+            bad.report("handler_error", f"{type(e).__name__}: {e}"[:300])
+            _log.debug("handler error", exc_info=True)
+
     def run(self, stop: threading.Event) -> None:
         """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
         still queued, so nothing received is lost."""
         while not stop.is_set():
             item = self.inbox.get(timeout=0.1)
             if item is not None:
-                self.handle(item.payload)
+                self.guarded(item.payload)
             self.after(item)
         self._unsubscribe()
         while (item := self.inbox.get(timeout=0)) is not None:
-            self.handle(item.payload)
+            self.guarded(item.payload)
         self.finish()
 
     def inbox_counts(self) -> dict[str, int]:

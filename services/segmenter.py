@@ -46,6 +46,7 @@ from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.messages import decode_sample_with_seq, to_json
+from propid.core.stream.seq import SeqTracker
 from propid.core.stream.trials import TrialSplitter
 
 from .config import CommonConfig, register_section
@@ -179,12 +180,10 @@ class SegmenterService(InboxService):
         self.samples = 0  # payloads handled (bad ones included)
         self.rejected = 0  # decoded samples the core skipped (bad input)
         self.rejected_by_reason: dict[str, int] = {}
-        self.seq_gaps = 0
-        self.seq_backwards = 0
+        self.seq = SeqTracker()
         self.publish_errors = 0
         self.published = {"state": 0, "estimates": 0, "events": 0}
         self.trial = -1
-        self._last_seq: int | None = None
         self._seq = {"state": 0, "estimates": 0, "events": 0}
         rig = config.common.rig
         self._pubs = {
@@ -293,13 +292,7 @@ class SegmenterService(InboxService):
         self.loop.add(time.perf_counter() - t)
 
     def _count_seq(self, seq: int) -> None:
-        last = self._last_seq
-        if last is not None:
-            if seq > last + 1:
-                self.seq_gaps += seq - last - 1
-            elif seq <= last:
-                self.seq_backwards += 1
-        self._last_seq = seq
+        self.seq.update(seq)
 
     def _new_trial(self, stamp_ns: int) -> None:
         if self.trial >= 0:
@@ -359,8 +352,10 @@ class SegmenterService(InboxService):
             "refinements": self.refinements,
             "refine_pending": int(self._refine_stale or self._publishing),
             "rejected": self.rejected,
-            "seq_gaps": self.seq_gaps,
-            "seq_backwards": self.seq_backwards,
+            "seq_gaps": self.seq.missing,
+            "seq_backwards": self.seq.backwards,
+            "seq_resets": self.seq.resets,
+            "seq_outliers": self.seq.outliers,
             "publish_errors": self.publish_errors,
             **{f"published_{k}": v for k, v in self.published.items()},
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},

@@ -7,6 +7,12 @@ The wire form is a JSON object per message (DESIGN.md 'Conventions'), described 
 wrong array length, ...); it accepts exactly what the schemas accept. ``NaN``/``Infinity``
 tokens (which ``json.loads`` would accept) and overflowing numbers like ``1e999`` are rejected.
 
+Every decoded number is bounded before any arithmetic: integers (``stamp_ns``, ``seq``, counts)
+must fit a signed 64-bit integer (a literal of more than ``MAX_INT_DIGITS`` digits is refused
+while parsing, before Python builds it), and the physical values of samples, raw and truth
+blocks must satisfy ``|v| <= MAX_ABS_VALUE`` (SI units). What is refused raises MessageError
+naming the field, the bound and the value.
+
 Wire forms (all SI units):
 
 * raw_block: ``{stamp_ns, seq, period_ns, n, columns: {<RAW_FIELDS>: [n numbers]},
@@ -40,6 +46,14 @@ MAX_BLOCK_STEPS = 100_000
 #: Largest valid contact mask (five primary contacts, core/raw.CONTACT_BITS).
 MAX_CONTACT_MASK = 31
 
+#: Largest integer accepted anywhere (stamp_ns, seq, counts): int64.
+MAX_INT = 2**63 - 1
+#: Longest integer literal parsed (digits and sign): longer ones are refused unbuilt.
+MAX_INT_DIGITS = 20
+#: Largest |value| of a physical field (m, rad, m/s, rad/s, N, N·m): far above anything a
+#: bench-top teleoperated arm produces, far below where squares and sums lose meaning.
+MAX_ABS_VALUE = 1e6
+
 _GEOMETRY_FIELDS = tuple(f.name for f in dataclasses.fields(Geometry))
 _NUMBER = (int, float)
 
@@ -51,20 +65,29 @@ def _reject_constant(token: str) -> Any:
     raise MessageError(f"non-finite number {token} (JSON allows only finite numbers)")
 
 
+def _parse_int(token: str) -> int:
+    if len(token) > MAX_INT_DIGITS:
+        raise MessageError(
+            f"integer literal of {len(token)} characters (at most {MAX_INT_DIGITS} accepted):"
+            f" {token[:24]}..."
+        )
+    return int(token)
+
+
 def parse_json(data: bytes | bytearray | memoryview | str, max_bytes: int = MAX_PAYLOAD_BYTES):
-    """Parse one JSON object; MessageError if too large, not UTF-8/JSON, NaN/inf, or not an
-    object."""
+    """Parse one JSON object; MessageError if too large, not UTF-8/JSON, NaN/inf, an integer
+    literal longer than MAX_INT_DIGITS, or not an object."""
     if len(data) > max_bytes:
         raise MessageError(f"payload of {len(data)} bytes exceeds the {max_bytes}-byte limit")
     try:
         if not isinstance(data, str):
             data = bytes(data).decode("utf-8")
-        obj = json.loads(data, parse_constant=_reject_constant)
+        obj = json.loads(data, parse_constant=_reject_constant, parse_int=_parse_int)
     except MessageError:
         raise
     except UnicodeDecodeError as e:
         raise MessageError(f"payload is not UTF-8 ({e.reason} at byte {e.start})") from None
-    except (json.JSONDecodeError, RecursionError) as e:
+    except (ValueError, RecursionError) as e:  # JSONDecodeError is a ValueError
         raise MessageError(f"payload is not JSON ({e})") from None
     if not isinstance(obj, dict):
         raise MessageError(f"payload is a JSON {type(obj).__name__}, expected an object")
@@ -101,23 +124,39 @@ def _check_keys(d: Mapping[str, Any], required: tuple[str, ...], what: str, opti
         raise MessageError(f"{what}: unknown field(s) {sorted(map(str, extra))}")
 
 
-def _int(d: Mapping[str, Any], k: str, what: str, lo: int = 0, hi: int | None = None) -> int:
+def _short(v: Any) -> str:
+    """``v`` for a message: an integer of more than 24 digits by its size only."""
+    if type(v) is int and v.bit_length() > 80:
+        return f"an integer of ~{int(v.bit_length() * 0.30103) + 1} digits"
+    return f"{v!r:.40}"
+
+
+def _int(d: Mapping[str, Any], k: str, what: str, lo: int = 0, hi: int = MAX_INT) -> int:
     v = d[k]
     if type(v) is not int:
         raise MessageError(f"{what}.{k}: expected an integer, got {_type_name(v)} {v!r:.40}")
-    if v < lo or (hi is not None and v > hi):
-        rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
-        raise MessageError(f"{what}.{k}: expected an integer {rng}, got {v}")
+    if v < lo or v > hi:
+        rng = f">= {lo}" if hi == MAX_INT else f"in {lo}..{hi}"
+        if hi == MAX_INT and v > hi:
+            rng = f"in {lo}..2^63-1"
+        raise MessageError(f"{what}.{k}: expected an integer {rng}, got {_short(v)}")
     return v
 
 
-def _float(d: Mapping[str, Any], k: str, what: str) -> float:
+def _float(d: Mapping[str, Any], k: str, what: str, bound: float | None = MAX_ABS_VALUE) -> float:
+    """A finite number with ``|v| <= bound`` (None: any finite double)."""
     v = d[k]
     if type(v) not in _NUMBER:
         raise MessageError(f"{what}.{k}: expected a number, got {_type_name(v)} {v!r:.40}")
+    if type(v) is int and not -MAX_INT <= v <= MAX_INT:  # before float() can overflow
+        raise MessageError(
+            f"{what}.{k}: expected a number of magnitude <= {bound}, got {_short(v)}"
+        )
     f = float(v)
     if not math.isfinite(f):
         raise MessageError(f"{what}.{k}: expected a finite number, got {v}")
+    if bound is not None and abs(f) > bound:
+        raise MessageError(f"{what}.{k}: expected |value| <= {bound:g}, got {f:g}")
     return f
 
 
@@ -147,10 +186,19 @@ def _float_array(v: Any, name: str, n: int) -> np.ndarray:
     elif not set(map(type, v)) <= {float, int}:
         bad = next(x for x in v if type(x) not in _NUMBER)
         raise MessageError(f"{name}: expected numbers, got {_type_name(bad)} {bad!r:.40}")
-    arr = np.asarray(v, dtype=np.float64)
+    try:
+        arr = np.asarray(v, dtype=np.float64)
+    except (OverflowError, ValueError, TypeError) as e:  # e.g. a 400-digit int of a Mapping
+        raise MessageError(
+            f"{name}: expected numbers of magnitude <= {MAX_ABS_VALUE:g} ({e})"
+        ) from None
     if not np.isfinite(arr).all():
         i = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise MessageError(f"{name}[{i}]: expected a finite number, got {arr[i]}")
+    big = np.abs(arr) > MAX_ABS_VALUE
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise MessageError(f"{name}[{i}]: expected |value| <= {MAX_ABS_VALUE:g}, got {arr[i]:g}")
     return arr
 
 
@@ -162,7 +210,10 @@ def _int_array(v: Any, name: str, n: int, lo: int, hi: int) -> np.ndarray:
     elif not set(map(type, v)) <= {int}:
         bad = next(x for x in v if type(x) is not int)
         raise MessageError(f"{name}: expected integers, got {_type_name(bad)} {bad!r:.40}")
-    arr = np.asarray(v, dtype=np.int64)
+    try:
+        arr = np.asarray(v, dtype=np.int64)
+    except (OverflowError, ValueError, TypeError):
+        raise MessageError(f"{name}: expected integers in {lo}..{hi}") from None
     out = (arr < lo) | (arr > hi)
     if out.any():
         i = int(np.flatnonzero(out)[0])
@@ -379,7 +430,7 @@ def health_from_dict(d: Mapping[str, Any]) -> Health:
         raise MessageError(f"{what}.process: expected a non-empty string")
     if d["status"] not in HEALTH_STATUS:
         raise MessageError(f"{what}.status: expected one of {HEALTH_STATUS}, got {d['status']!r}")
-    uptime = _float(d, "uptime_s", what)
+    uptime = _float(d, "uptime_s", what, bound=None)
     if uptime < 0:
         raise MessageError(f"{what}.uptime_s: expected a number >= 0, got {uptime}")
     counts, timing = d["counts"], d["timing"]
@@ -395,7 +446,7 @@ def health_from_dict(d: Mapping[str, Any]) -> Health:
         uptime_s=uptime,
         status=d["status"],
         counts={k: _int(counts, k, f"{what}.counts") for k in counts},
-        timing={k: _float(timing, k, f"{what}.timing") for k in timing},
+        timing={k: _float(timing, k, f"{what}.timing", bound=None) for k in timing},
         host=d.get("host", ""),
         last_error=d.get("last_error", ""),
     )

@@ -146,6 +146,17 @@ _BAD: list[tuple[str, str, Any, str]] = [
     ("health", "counts", {"x": -1}, ">= 0"),
     ("health", "counts", {"x": 1.5}, "expected an integer"),
     ("health", "process", "", "non-empty"),
+    # bounded decode: nothing out of range reaches arithmetic
+    ("sample", "stamp_ns", 2**63, "2\\^63-1"),
+    ("sample", "stamp_ns", 10**30, "integer literal of 31 characters"),
+    ("sample", "seq", 2**64 - 3334, "integer literal of 20|2\\^63-1"),
+    ("sample", "x", 10**399, "integer literal of 400 characters"),
+    ("sample", "fx", -2e6, "<= 1e\\+06"),
+    ("raw_block", "stamp_ns", 2**63, "2\\^63-1"),
+    ("raw_block", "columns.fy", [0.0, 0.0, 3e6, 0.0, 0.0], "fy\\[2\\]: expected \\|value\\|"),
+    ("raw_block", "columns.fy", [0.0, 0.0, 10**399, 0.0, 0.0], "integer literal"),
+    ("truth_block", "geometry.peg_width", 1e300, "<= 1e\\+06"),
+    ("health", "counts", {"x": 2**63}, "2\\^63-1"),
 ]
 
 _SCHEMA_CANNOT_SAY = {("columns.fx", "expected 5 values"), ("contacts", "expected integers")}
@@ -196,6 +207,31 @@ def test_overflowing_number_is_non_finite() -> None:
     raw["columns"]["fx"][2] = float("inf")
     with pytest.raises(MessageError, match=r"columns.fx\[2\]: expected a finite number"):
         m.decode_raw_block(raw)
+
+
+def test_bounds_hold_for_mappings_too() -> None:
+    """A dict handed to a decoder (not parsed JSON) with a 400-digit integer is refused
+    with a reason, never an OverflowError."""
+    d = m.sample_to_dict(_sample(), 0)
+    for k in ("x", "stamp_ns", "seq"):
+        with pytest.raises(MessageError, match=k):
+            m.decode_sample({**d, k: 10**400})
+    raw = m.raw_block_to_dict(_raw())
+    raw["columns"]["fx"][1] = 10**400
+    with pytest.raises(MessageError, match="columns.fx"):
+        m.decode_raw_block(raw)
+    raw = m.raw_block_to_dict(_raw())
+    raw["columns"]["fx"] = np.array([0.0, 0.0, 0.0, 5e6, 0.0])
+    with pytest.raises(MessageError, match=r"columns.fx\[3\]"):
+        m.decode_raw_block(raw)
+
+
+def test_largest_accepted_values_decode() -> None:
+    d = m.sample_to_dict(_sample(), 2**63 - 1)
+    d.update(stamp_ns=2**63 - 1, fx=m.MAX_ABS_VALUE, fy=-m.MAX_ABS_VALUE)
+    s, seq = m.decode_sample_with_seq(m.to_json(d))
+    assert (s.stamp_ns, seq, s.fx, s.fy) == (2**63 - 1, 2**63 - 1, 1e6, -1e6)
+    _validator("sample").validate(d)
 
 
 def test_huge_payload_refused_unparsed() -> None:

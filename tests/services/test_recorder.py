@@ -107,14 +107,23 @@ def test_log_times_are_made_non_decreasing(tmp_path: Path) -> None:
 
 def test_seq_gaps_and_resets() -> None:
     c = SeqCounter()
-    for seq in [0, 1, 2, 5, 6, 0, 1, 3]:
+    for seq in [20, 21, 22, 25, 26, 0, 1, 3, 4]:
         c.update("a", json.dumps({"stamp_ns": 1, "seq": seq}).encode())
     c.update("b", b'{"seq": 10}')
     c.update("b", b'{"seq":12}')
+    c.update("b", b'{"seq":13}')
     c.update("b", b"not json")
+    c.update("b", b'{"seq": 123456789012345678901234567890}')  # 30 digits: not a seq
     assert c.gaps == {"a": 2 + 1, "b": 1}
     assert c.resets == {"a": 1}
-    assert c.missing == 1 and c.total_gaps == 4
+    assert c.missing == 2 and c.total_gaps == 4
+
+
+def test_forged_seq_costs_an_outlier_not_a_gap() -> None:
+    c = SeqCounter()
+    for seq in [0, 1, 2, 5 * 10**18, 3, 4]:
+        c.update("a", b'{"seq": %d}' % seq)
+    assert (c.total_gaps, c.resets, c.outliers) == (0, {}, 1)
 
 
 _CHILD = r"""
@@ -212,7 +221,7 @@ def test_callback_filters_by_relative_topic(tmp_path: Path) -> None:
     got = [m.topic for m in iter_messages([tmp_path / "out"])]
     assert got == ["propid/r/teleop/sample", "propid/r/ident/state", "propid/r/teleop/sample"]
     assert rec.health()["filtered"] == 2
-    assert rec.health()["seq_resets"] == 1  # teleop/sample's seq did not increase
+    assert rec.health()["seq_backwards"] == 1  # teleop/sample's seq did not increase
 
 
 # ---------------------------------------------------------------------------- over Zenoh

@@ -171,7 +171,8 @@ def test_malformed_payloads_are_counted_and_change_nothing(
         assert counts["bad_sample"] == 6  # not JSON, 2 schema-invalid, NaN, huge, not an object
         assert counts["rejected"] == 2  # the out-of-order and the duplicated stamp
         assert counts["samples"] == len(mixed)
-        assert counts["seq_backwards"] == 1  # seq 11 after 299 (then 12, then 300: a gap)
+        # seq 11, 12 after 299: a reset (backward jump continued); then 300, 301: a gap
+        assert (counts["seq_resets"], counts["seq_backwards"]) == (1, 0)
         assert counts["seq_gaps"] == 300 - 12 - 1
         assert svc.trial == 0
     finally:
