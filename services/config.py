@@ -137,6 +137,8 @@ class ControllerConfig:
     ``max_trial_s`` caps a trial's simulated time. ``wait_for`` names processes (e.g.
     ``["decimator", "recorder"]``) whose liveliness tokens must exist before the first block
     is published (at most ``wait_timeout_s``), so nothing is published into the void.
+    ``publish_queue`` bounds the loop → publishing-thread queue (messages; full = dropped,
+    counted in health, except at speed "max" where the loop waits).
     """
 
     common: CommonConfig = field(default_factory=CommonConfig)
@@ -153,8 +155,13 @@ class ControllerConfig:
     wait_for: list[str] = field(default_factory=list)
     wait_timeout_s: float = 30.0
     health_period_s: float = 1.0
+    publish_queue: int = 2000
 
     def __post_init__(self) -> None:
+        if not isinstance(self.publish_queue, int) or self.publish_queue < 1:
+            raise ConfigError(
+                "controller.publish_queue", "an integer >= 1 (messages)", self.publish_queue
+            )
         if self.speed != "max" and not (
             isinstance(self.speed, (int, float)) and math.isfinite(self.speed) and self.speed > 0
         ):

@@ -2,8 +2,14 @@
 
 Each trial is a ``propid.core.sim.trial.SimulatedTrial`` stepped in blocks of ``block`` 10 kHz
 steps, paced block by block (services/pacing.py, absolute deadlines, ``pacing`` = "spin" or
-"sleep") to ``speed`` × real time, or "max": as fast as the reliable, BLOCKing publishers
-let it. The source clock is continuous over trials: trial k+1 starts
+"sleep") to ``speed`` × real time, or "max":
+as fast as the reliable, BLOCKing publishers let it. The loop never waits for the network:
+blocks go through a bounded queue (runtime.PublishQueue, ``publish_queue`` messages) to a
+publishing thread; a full queue drops (counted, health "degraded"), and the publishers DROP on
+a congested link (session.STREAM_QOS) so a stopped subscriber costs its own data only. At
+speed "max" the queue and the publishers block instead (back-pressure is the point).
+
+The source clock is continuous over trials: trial k+1 starts
 ``max(pause_s, 1 s)`` of source time after trial k ended (so downstream filters see a gap and
 restart), and ``seq`` keeps counting. Health reports the achieved rate, lateness and overruns.
 Prints one JSON line at the end: the trials run with their true geometry.
@@ -21,14 +27,14 @@ from typing import Any
 
 import zenoh
 
-from propid.core.stream.messages import MessageError, encode_raw_block, encode_truth_block
+from propid.core.stream.messages import encode_raw_block, encode_truth_block
 from propid.core.stream.raw import CONTROL_PERIOD_NS, RawBlock, TruthBlock
 
 from .config import ControllerConfig
 from .health import Health, Snapshot, alive_key
 from .pacing import Pacer, PacingConfig
-from .runtime import LoopStats, install_stop_signals
-from .session import RAW, TRUTH, declare_publisher, key
+from .runtime import LoopStats, LossMonitor, PublishQueue, install_stop_signals
+from .session import RAW, TRUTH, declare_stream_publisher
 
 PROCESS = "controller"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -106,11 +112,24 @@ class ControllerService:
         self.config = config
         self.session = session
         rig = config.common.rig
-        self._raw = declare_publisher(session, key(rig, RAW))
-        self._truth = declare_publisher(session, key(rig, TRUTH)) if config.truth else None
+        max_mode = config.speed == "max"
+        self._raw = declare_stream_publisher(session, rig, RAW, block=max_mode)
+        self._truth = (
+            declare_stream_publisher(session, rig, TRUTH, block=max_mode) if config.truth else None
+        )
+        pubs: dict[str, Any] = {"raw": self._raw}
+        if self._truth is not None:
+            pubs["truth"] = self._truth
+        self.pq = PublishQueue(
+            pubs,
+            {"raw": encode_raw_block, "truth": encode_truth_block},
+            config.publish_queue,
+            block=max_mode,
+            name="controller-publish",
+        )
         self.c = _Counters()
         self.loop = LoopStats()
-        max_mode = config.speed == "max"
+        self.losses = LossMonitor(_log)
         self.pacer = Pacer(
             PacingConfig(
                 mode="max" if max_mode else config.pacing,
@@ -124,14 +143,14 @@ class ControllerService:
         self._wall0 = time.monotonic()
         self._src0 = 0
 
-    def _put(self, pub: zenoh.Publisher, data: bytes) -> bool:
-        try:
-            pub.put(data)
-            return True
-        except zenoh.ZError as e:
-            self.c.publish_errors += 1
-            self.c.last_error = f"publish: {e}"
-            return False
+    def _sync_counts(self) -> None:
+        """Counters of what the publishing thread actually published."""
+        pq = self.pq
+        self.c.blocks = pq.published["raw"]
+        self.c.truth_blocks = pq.published.get("truth", 0)
+        self.c.publish_errors = pq.errors
+        if pq.last_error:
+            self.c.last_error = pq.last_error
 
     def run(self, stop: threading.Event) -> None:
         cfg = self.config
@@ -157,15 +176,9 @@ class ControllerService:
                 self.pacer.wait()  # block k is due k block periods / speed after the start
                 t = time.perf_counter()
                 raw, truth = _restamped(*trial.run_block(cfg.block), offset, seq)
-                try:
-                    ok = self._put(self._raw, encode_raw_block(raw))
-                    if self._truth is not None:
-                        self.c.truth_blocks += self._put(self._truth, encode_truth_block(truth))
-                except MessageError as e:  # a non-finite simulation value: count, go on
-                    ok = False
-                    self.c.publish_errors += 1
-                    self.c.last_error = f"encode: {e}"
-                self.c.blocks += ok
+                self.pq.offer("raw", raw)  # never waits (except at speed "max")
+                if self._truth is not None:
+                    self.pq.offer("truth", truth)
                 rec.blocks += 1
                 seq += 1
                 end = raw.stamp_ns + raw.n * raw.period_ns
@@ -187,6 +200,7 @@ class ControllerService:
                 stop.wait(cfg.pause_s)
 
     def snapshot(self) -> Snapshot:
+        self._sync_counts()
         c = self.c
         wall = max(time.monotonic() - self._wall0, 1e-9)
         timing = {
@@ -207,8 +221,16 @@ class ControllerService:
             "trials_completed": c.trials_completed,
             "overruns": self._overruns,
             "resyncs": self._resyncs,
+            "publish_offered": self.pq.offered,
+            "publish_dropped": self.pq.dropped,
+            "publish_queued": self.pq.qsize(),
+            "publish_queue_high_water": self.pq.high_water,
         }
-        return Snapshot(counts, timing, c.last_error, "degraded" if c.publish_errors else "ok")
+        timing.update(self.pq.put_stats.summary("put"))
+        lost = {"publish_dropped": self.pq.dropped, "publish_errors": c.publish_errors}
+        degraded = self.losses.update(lost)
+        reason = self.losses.reason or c.last_error
+        return Snapshot(counts, timing, reason, "degraded" if degraded else "ok")
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -218,6 +240,8 @@ class ControllerService:
 
     def close(self) -> None:
         self.pacer.close()  # leaves SCHED_FIFO if it was entered
+        self.pq.close()
+        self._sync_counts()
         self._raw.undeclare()
         if self._truth is not None:
             self._truth.undeclare()
@@ -248,4 +272,4 @@ def main(
         svc.close()
         restore()
     print(json.dumps({PROCESS: svc.summary()}), flush=True)
-    return 1 if svc.c.publish_errors else 0
+    return 1 if svc.c.publish_errors or svc.pq.dropped else 0

@@ -1,7 +1,8 @@
 """Decimator service: ``teleop/raw`` (10 kHz blocks) → ``teleop/sample`` (50 Hz samples).
 
 The Zenoh callback only enqueues (runtime.Inbox); a worker thread decodes, decimates
-(core/decimate.py) and publishes reliably (BLOCK). Bad payloads are counted by kind, the first
+(core/decimate.py) and publishes reliably, dropping on a congested link (session.STREAM_QOS).
+Bad payloads are counted by kind, the first
 of each kind logged with its reason, and skipped. Health on ``health/decimator``.
 """
 
@@ -21,7 +22,7 @@ from propid.core.stream.seq import SeqTracker
 from .config import DecimatorServiceConfig
 from .health import Health, Snapshot
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
-from .session import RAW, SAMPLE, declare_publisher, key
+from .session import RAW, SAMPLE, declare_stream_publisher, key
 
 PROCESS = "decimator"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -42,7 +43,7 @@ class DecimatorService(InboxService):
         self._seq = 0
         self.seq = SeqTracker()  # raw blocks' seq (forgery-proof; the core's own count is not)
         rig = config.common.rig
-        self._pub = declare_publisher(session, key(rig, SAMPLE))
+        self._pub = declare_stream_publisher(session, rig, SAMPLE)
         self._sub: zenoh.Subscriber | None = session.declare_subscriber(key(rig, RAW), self.inbox)
 
     def handle(self, payload: bytes) -> None:
@@ -80,7 +81,7 @@ class DecimatorService(InboxService):
             "raw_seq_resets": self.seq.resets,
             "raw_seq_outliers": self.seq.outliers,
         }
-        return self.inbox_snapshot(counts, "block")
+        return self.inbox_snapshot(counts, "block", {"raw_missing_blocks": self.seq.missing})
 
     def close(self) -> None:
         self._unsubscribe()

@@ -9,10 +9,12 @@ and ends the current chunk at least every ``flush_s`` so SIGKILL loses at most t
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import fnmatch
 import json
+import logging
 import queue
 import re
 import threading
@@ -20,7 +22,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -30,6 +32,9 @@ from propid.core.model.task import DEFAULT_TASK, default_task_text
 from propid.core.stream.seq import SeqTracker
 
 from .config import CommonConfig, register_section
+
+if TYPE_CHECKING:
+    from .runtime import LossMonitor
 
 #: Topic (relative to ``propid/<rig>/``) glob → schema name in ``schemas/``.
 TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
@@ -43,6 +48,7 @@ TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
     ("health", "health"),
 )
 METADATA_NAME = "propid"
+_log = logging.getLogger("propid.recorder")
 _SEQ = re.compile(rb'"seq"\s*:\s*(\d{1,19})\b')
 
 
@@ -156,7 +162,10 @@ class ArchiveWriter:
         self._schema_cache: dict[str, bytes | None] = {}
         self.paths: list[Path] = []
         self.seq = SeqCounter()
-        self.messages = 0
+        self.messages = 0  # accepted into a chunk
+        self.durable = 0  # in chunks ended without error: on disk
+        self.lost = 0  # accepted or offered, then lost to a write error
+        self._unflushed = 0
         self.payload_bytes = 0
         self.counts: dict[str, int] = {}
         self._file: IO[bytes] | None = None
@@ -202,9 +211,26 @@ class ArchiveWriter:
     def _finish(self) -> None:
         if self._writer is None or self._file is None:
             return
-        self._writer.finish()
-        self._file.close()
+        try:
+            self._writer.finish()
+            self._file.close()
+        except Exception:
+            self._abandon()
+            raise
         self._writer = self._file = None
+        self.durable += self._unflushed
+        self._unflushed = 0
+
+    def _abandon(self) -> None:
+        """After a write error: the messages not yet in an ended chunk count as lost, the
+        file is closed as it is (``propid recover`` salvages it) and the next write opens a
+        new one (so a disk that has room again is used again)."""
+        self.lost += self._unflushed
+        self._unflushed = 0
+        f, self._file, self._writer = self._file, None, None
+        if f is not None:
+            with contextlib.suppress(Exception):
+                f.close()
 
     def _channel(self, topic: str) -> int:
         ch = self._channels.get(topic)
@@ -234,25 +260,31 @@ class ArchiveWriter:
         """Append one message (``topic`` the full key expression, times in ns)."""
         log_time_ns = max(int(log_time_ns), self._last_log_ns)
         self._last_log_ns = log_time_ns
-        if self._writer is not None and (
-            log_time_ns - self._file_start_ns >= self.max_duration_ns
-            or self._file_tell() >= self.max_bytes
-        ):
-            self._finish()
-        if self._writer is None:
-            self._open(log_time_ns)
-        assert self._writer is not None
-        self._writer.add_message(
-            self._channel(topic),
-            log_time=log_time_ns,
-            data=data,
-            publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
-            sequence=self.counts.get(topic, 0),
-        )
+        self.seq.update(topic, data)
+        try:
+            if self._writer is not None and (
+                log_time_ns - self._file_start_ns >= self.max_duration_ns
+                or self._file_tell() >= self.max_bytes
+            ):
+                self._finish()
+            if self._writer is None:
+                self._open(log_time_ns)
+            assert self._writer is not None
+            self._writer.add_message(
+                self._channel(topic),
+                log_time=log_time_ns,
+                data=data,
+                publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
+                sequence=self.counts.get(topic, 0),
+            )
+        except Exception:
+            self._abandon()
+            self.lost += 1
+            raise
+        self._unflushed += 1
         self.counts[topic] = self.counts.get(topic, 0) + 1
         self.messages += 1
         self.payload_bytes += len(data)
-        self.seq.update(topic, data)
 
     def _file_tell(self) -> int:
         return self._file.tell() if self._file is not None else 0
@@ -260,7 +292,13 @@ class ArchiveWriter:
     def flush(self) -> None:
         """End the current chunk and push it to the OS (survives a kill of this process)."""
         if self._writer is not None:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except Exception:
+                self._abandon()
+                raise
+            self.durable += self._unflushed
+            self._unflushed = 0
 
     def close(self) -> None:
         """Finish the current file: summary, chunk and metadata index, footer."""
@@ -268,14 +306,22 @@ class ArchiveWriter:
 
     @property
     def bytes_written(self) -> int:
-        done = sum(p.stat().st_size for p in self.paths[:-1]) if self.paths else 0
+        def size(p: Path) -> int:
+            try:
+                return p.stat().st_size
+            except OSError:
+                return 0
+
+        done = sum(size(p) for p in self.paths[:-1]) if self.paths else 0
         if self.paths:
-            done += self._file_tell() if self._writer is not None else self.paths[-1].stat().st_size
+            done += self._file_tell() if self._writer is not None else size(self.paths[-1])
         return done
 
     def stats(self) -> dict[str, object]:
         return {
             "messages": self.messages,
+            "durable": self.durable,
+            "lost": self.lost,
             "payload_bytes": self.payload_bytes,
             "files": len(self.paths),
             "current_file": str(self.current_path) if self.current_path else "",
@@ -319,9 +365,11 @@ class Config:
     ``exclude`` are globs on the topic relative to ``propid/<rig>/`` (``fnmatch``: ``*``
     spans ``/``); a file is closed and the next begun at ``max_file_mb`` MiB or
     ``max_file_s`` seconds of log time; the current chunk is ended every ``flush_s``
-    (what a SIGKILL can lose) or at ``chunk_kib`` KiB uncompressed.  ``queue_size`` bounds
-    the callback → writer queue (overflow is counted as drops); ``task_file`` (a path) and
-    the effective config go into each file's metadata.
+    (what a SIGKILL can lose) or at ``chunk_kib`` KiB uncompressed.  ``queue_size``
+    (messages) and ``queue_max_mb`` (MiB of payload) bound the recorder's own buffer between
+    the callback and the writer (overflow is counted as drops; health says how far behind the
+    writer is, ``behind_s``); ``task_file`` (a path) and the effective config go into each
+    file's metadata.
     """
 
     common: CommonConfig = field(default_factory=CommonConfig)
@@ -333,6 +381,7 @@ class Config:
     chunk_kib: int = 1024
     flush_s: float = 0.5
     queue_size: int = 100_000
+    queue_max_mb: float = 256.0
     health_period_s: float = 1.0
     task_file: str = ""
 
@@ -345,7 +394,7 @@ class Config:
                 raise ConfigError(f"recorder.{key}", "a list of glob patterns", v)
         if not self.include:
             raise ConfigError("recorder.include", "at least one glob pattern", self.include)
-        for key in ("max_file_mb", "max_file_s", "flush_s", "health_period_s"):
+        for key in ("max_file_mb", "max_file_s", "flush_s", "health_period_s", "queue_max_mb"):
             v = getattr(self, key)
             if not isinstance(v, int | float) or not 0 < v < float("inf"):
                 raise ConfigError(f"recorder.{key}", "a positive finite number", v)
@@ -392,6 +441,10 @@ class Recorder:
         self.drops = 0
         self.write_errors = 0
         self.last_error = ""
+        self._queued_bytes = 0
+        self._max_queued_bytes = int(config.queue_max_mb * 2**20)
+        self._writing_log_ns = 0  # log time of the message the writer took last
+        self.losses: LossMonitor | None = None  # created by snapshot() (health thread)
         self._lock = threading.Lock()  # writer state (writer thread vs health())
         self._count_lock = threading.Lock()  # callback counters
         self._flushed = threading.Condition()
@@ -451,14 +504,21 @@ class Recorder:
         return self._put(key, data, self._clock_ns() if log_ns is None else log_ns, None)
 
     def _put(self, key: str, data: bytes, log_ns: int, pub_ns: int | None) -> bool:
-        try:
-            self._queue.put_nowait((key, data, log_ns, pub_ns))
-            ok = True
-        except queue.Full:
-            ok = False
         with self._count_lock:  # never held for more than a few instructions
             self.received += 1
-            self.drops += not ok
+            ok = self._queued_bytes + len(data) <= self._max_queued_bytes
+            if ok:
+                self._queued_bytes += len(data)
+        if ok:
+            try:
+                self._queue.put_nowait((key, data, log_ns, pub_ns))
+            except queue.Full:
+                ok = False
+                with self._count_lock:
+                    self._queued_bytes -= len(data)
+        if not ok:
+            with self._count_lock:
+                self.drops += 1
         return ok
 
     # ---- writer thread ------------------------------------------------------------------
@@ -480,7 +540,11 @@ class Recorder:
             self._queue.put(_STOP)
             self._thread.join()
             self._thread = None
-        self.writer.close()
+        try:
+            with self._lock:
+                self.writer.close()
+        except Exception as exc:  # noqa: BLE001 - disk full at the end: counted, summarised
+            self._error(exc)
 
     def _run(self) -> None:
         flush_s = self.config.flush_s
@@ -495,6 +559,9 @@ class Recorder:
                 self._queue.task_done()
                 break
             if item is not None:
+                with self._count_lock:
+                    self._queued_bytes -= len(item[1])
+                self._writing_log_ns = item[2]
                 self._write(item)
                 self._queue.task_done()
                 dirty = True
@@ -505,25 +572,34 @@ class Recorder:
                     dirty = False
                 next_flush = now + flush_s
 
+    def _error(self, exc: BaseException) -> None:
+        self.write_errors += 1
+        self.last_error = f"write: {type(exc).__name__}: {exc}"[:300]
+
     def _write(self, item: tuple[str, bytes, int, int | None]) -> None:
         try:
             with self._lock:
                 self.writer.write(item[0], item[1], item[2], item[3])
         except Exception as exc:  # noqa: BLE001 - disk full, permissions: count, go on
-            self.write_errors += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._error(exc)
 
     def _flush(self) -> None:
         try:
             with self._lock:
                 self.writer.flush()
         except Exception as exc:  # noqa: BLE001
-            self.write_errors += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._error(exc)
             return
         with self._flushed:
-            self.flushed_messages = self.writer.messages
+            self.flushed_messages = self.writer.durable
             self._flushed.notify_all()
+
+    def behind_s(self) -> float:
+        """How far (s of log time) the writer is behind the newest message received: 0 when
+        the queue is empty."""
+        if self._queue.qsize() == 0:
+            return 0.0
+        return max(0.0, (self._clock_ns() - self._writing_log_ns) * 1e-9)
 
     def wait_flushed(self, messages: int, timeout: float) -> bool:
         """Block until at least ``messages`` messages are on disk in ended chunks (tests)."""
@@ -543,7 +619,11 @@ class Recorder:
         return {
             "received": self.received,
             "filtered": self.filtered,
-            "written": w["messages"],
+            "written": w["durable"],
+            "accepted": w["messages"],
+            "lost_on_write": w["lost"],
+            "queued_bytes": self._queued_bytes,
+            "behind_s": self.behind_s(),
             "flushed": self.flushed_messages,
             "drops": self.drops,
             "queued": self._queue.qsize(),
@@ -578,26 +658,42 @@ def snapshot(rec: Recorder) -> object:
     from .health import Snapshot
 
     h = rec.health()
-    names = ("received", "filtered", "written", "flushed", "drops", "queued", "seq_gaps")
-    names += ("seq_resets", "seq_backwards", "seq_outliers", "write_errors", "files")
-    names += ("bytes_written",)
+    names = ("received", "filtered", "written", "accepted", "lost_on_write", "flushed")
+    names += ("drops", "queued", "queued_bytes", "seq_gaps", "seq_resets", "seq_backwards")
+    names += ("seq_outliers", "write_errors", "files", "bytes_written")
     counts = {k: int(h[k]) for k in names}  # type: ignore[call-overload]
     gaps: dict[str, int] = h["seq_gaps_by_key"]  # type: ignore[assignment]
     counts.update({f"seq_gaps:{k}": int(v) for k, v in gaps.items()})
+    if rec.losses is None:
+        from .runtime import LossMonitor
+
+        rec.losses = LossMonitor(_log)
+    lost = ("drops", "write_errors", "lost_on_write", "seq_gaps")
+    degraded = rec.losses.update({k: counts[k] for k in lost})
+    fill = max(
+        counts["queued"] / rec.config.queue_size, counts["queued_bytes"] / rec._max_queued_bytes
+    )
     return Snapshot(
         counts=counts,
-        timing={"queue_fill_ratio": counts["queued"] / rec.config.queue_size},
-        last_error=str(h["last_error"]),
-        status="degraded" if counts["drops"] or counts["write_errors"] else "ok",
+        timing={"queue_fill_ratio": fill, "behind_s": float(h["behind_s"])},  # type: ignore[arg-type]
+        last_error=rec.losses.reason + (f"; {h['last_error']}" if h["last_error"] else ""),
+        status="degraded" if degraded else "ok",
     )
+
+
+#: ``propid record`` exit codes: clean; messages dropped before the writer (its buffer was
+#: full); messages lost to write errors (disk full, permissions: the summary says how many).
+EXIT_OK, EXIT_DROPPED, EXIT_WRITE_ERRORS = 0, 1, 3
 
 
 def main(config: Config, session: object, stop: threading.Event | None = None) -> int:
     """``propid record``: archive until SIGTERM/SIGINT (or ``stop``), then finish the file.
 
     Liveliness token ``alive/recorder``, health on ``health/recorder`` every
-    ``health_period_s`` (services/health.py).  Prints one JSON line with the files written;
-    returns 0, or 1 if any message was dropped or failed to be written.
+    ``health_period_s`` (services/health.py).  Prints one JSON line with the files and what
+    reached disk (``written``), was dropped or lost to write errors; returns EXIT_OK (0),
+    EXIT_WRITE_ERRORS (3) after any write error, else EXIT_DROPPED (1) if a message was
+    dropped. A write error never ends the recorder with a traceback.
     """
     from .health import Health
     from .runtime import install_stop_signals, setup_logging
@@ -625,7 +721,18 @@ def main(config: Config, session: object, stop: threading.Event | None = None) -
         restore()
     h = rec.health()
     files = [str(p) for p in rec.writer.paths]
-    log.info("finished %d file(s), %d messages, %d drops", len(files), h["written"], h["drops"])
-    summary = {k: h[k] for k in ("received", "written", "drops", "seq_gaps", "write_errors")}
+    names = ("received", "written", "drops", "lost_on_write", "seq_gaps", "write_errors")
+    summary = {k: h[k] for k in names}
+    log.info(
+        "finished %d file(s): %d messages on disk, %d dropped, %d lost to %d write error(s)%s",
+        len(files),
+        h["written"],
+        h["drops"],
+        h["lost_on_write"],
+        h["write_errors"],
+        f" (last: {h['last_error']})" if h["write_errors"] else "",
+    )
     print(json.dumps({"recorder": {"out": config.out, "files": files, **summary}}), flush=True)
-    return 1 if h["drops"] or h["write_errors"] else 0
+    if h["write_errors"]:
+        return EXIT_WRITE_ERRORS
+    return EXIT_DROPPED if h["drops"] else EXIT_OK

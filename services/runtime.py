@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import signal
@@ -116,6 +117,60 @@ class BadInput:
             return dict(self.counts)
 
 
+class LossMonitor:
+    """Loss → "degraded": ``update(counters)`` (the cumulative loss counters by name, e.g.
+    ``{"dropped": 3, "seq_gaps": 12}``, from each health snapshot) notes which grew. While
+    any grew within the last ``hold_s`` s, ``degraded`` is True and ``reason`` says what was
+    lost ("seq_gaps +12, dropped +3 in the last 4.0 s"). Each episode (losses with less than
+    ``hold_s`` between them) logs one WARNING when it starts and one INFO line with the
+    totals when it ends, whatever the rate of loss."""
+
+    def __init__(
+        self,
+        logger: logging.Logger | None = None,
+        hold_s: float = 5.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.log = logger or _log
+        self.hold_s = hold_s
+        self._clock = clock
+        self._prev: dict[str, int] = {}
+        self._episode: dict[str, int] = {}
+        self._start = 0.0
+        self._last = -float("inf")
+        self.episodes = 0
+        self.reason = ""
+
+    def update(self, counters: dict[str, int]) -> bool:
+        """Note the counters; True while degraded."""
+        now = self._clock()
+        grew = {}
+        for k, v in counters.items():
+            d = int(v) - self._prev.get(k, 0)
+            self._prev[k] = int(v)
+            if d > 0:
+                grew[k] = d
+        if grew:
+            if not self._episode:
+                self.episodes += 1
+                self._start = now
+                what = ", ".join(f"{k} +{d}" for k, d in grew.items())
+                self.log.warning("losing data: %s (status degraded)", what)
+            for k, d in grew.items():
+                self._episode[k] = self._episode.get(k, 0) + d
+            self._last = now
+        elif self._episode and now - self._last >= self.hold_s:
+            what = ", ".join(f"{k} {d}" for k, d in self._episode.items())
+            self.log.info("loss ended after %.1f s: %s in total", self._last - self._start, what)
+            self._episode = {}
+        if self._episode:
+            what = ", ".join(f"{k} +{d}" for k, d in self._episode.items())
+            self.reason = f"lost: {what} in the last {now - self._start:.1f} s"
+        else:
+            self.reason = ""
+        return bool(self._episode)
+
+
 @dataclass(frozen=True)
 class Received:
     """One message from a subscription: key, payload bytes, local receive time (ns)."""
@@ -164,6 +219,81 @@ class Inbox:
 
     def qsize(self) -> int:
         return self._q.qsize()
+
+
+class PublishQueue:
+    """Publishing off the caller's thread (the controller's real-time loop).
+
+    ``offer(name, obj)`` puts ``(name, obj)`` in a bounded queue and returns at once; a thread
+    encodes (``encoders[name](obj)``) and publishes (``publishers[name].put``). When the queue
+    is full the offered message is dropped and counted (``dropped``), so the caller never waits
+    for the network; with ``block=True`` (runs that want back-pressure, e.g. speed "max")
+    ``offer`` waits for room instead. ``published``/``errors`` count per name; ``put_stats``
+    times each put. ``close()`` publishes what is queued (at most ``drain_s``) and stops.
+    """
+
+    def __init__(
+        self,
+        publishers: dict[str, Any],
+        encoders: dict[str, Callable[[Any], bytes]],
+        maxsize: int = 1000,
+        *,
+        block: bool = False,
+        name: str = "publish",
+    ) -> None:
+        self._pubs = publishers
+        self._enc = encoders
+        self._block = block
+        self._q: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=maxsize)
+        self.maxsize = maxsize
+        self.offered = 0
+        self.dropped = 0
+        self.published: dict[str, int] = dict.fromkeys(publishers, 0)
+        self.errors = 0
+        self.last_error = ""
+        self.high_water = 0
+        self.put_stats = LoopStats()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def offer(self, name: str, obj: Any) -> bool:
+        """Queue one message; False when it was dropped (queue full)."""
+        self.offered += 1
+        try:
+            if self._block:
+                self._q.put((name, obj))
+            else:
+                self._q.put_nowait((name, obj))
+        except queue.Full:
+            self.dropped += 1
+            return False
+        n = self._q.qsize()
+        if n > self.high_water:
+            self.high_water = n
+        return True
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+    def _run(self) -> None:
+        while (item := self._q.get()) is not None:
+            name, obj = item
+            t = time.perf_counter()
+            try:
+                self._pubs[name].put(self._enc[name](obj))
+                self.published[name] += 1
+            except Exception as e:  # noqa: BLE001 - encode or transport error: count, go on
+                self.errors += 1
+                self.last_error = f"publish {name}: {type(e).__name__}: {e}"[:300]
+            self.put_stats.add(time.perf_counter() - t)
+
+    def close(self, drain_s: float = 5.0) -> None:
+        """Publish what is queued (up to ``drain_s`` s), then stop the thread."""
+        if not self._thread.is_alive():
+            return
+        with contextlib.suppress(queue.Full):
+            self._q.put(None, timeout=drain_s)
+        self._thread.join(timeout=drain_s)
 
 
 class LoopStats:
@@ -377,19 +507,32 @@ class InboxService:
             "queued": self.inbox.qsize(),
         }
 
-    def inbox_snapshot(self, counts: dict[str, Any], unit: str) -> Snapshot:
+    def inbox_snapshot(
+        self, counts: dict[str, Any], unit: str, losses: dict[str, int] | None = None
+    ) -> Snapshot:
         """Health snapshot (services/health.py ``Snapshot``): the inbox counts, then
-        ``counts`` and the bad-input counts; loop timing per ``unit``; degraded when the inbox
-        dropped a message or a publication failed. Subclasses hold ``bad`` (BadInput),
-        ``loop`` (LoopStats) and ``publish_errors``."""
+        ``counts`` and the bad-input counts; loop timing per ``unit``; "degraded" with the
+        reason while the inbox drops, publications fail, the handler fails or a counter of
+        ``losses`` (e.g. seq gaps) grows, and for a few seconds after (:class:`LossMonitor`).
+        Subclasses hold ``bad`` (BadInput), ``loop`` (LoopStats) and ``publish_errors``."""
         from .health import Snapshot  # health imports zenoh: only when used
 
         bad: BadInput = self.bad  # type: ignore[attr-defined]
-        degraded = self.inbox.drops or self.publish_errors  # type: ignore[attr-defined]
+        monitor = self.__dict__.get("losses")
+        if monitor is None:
+            monitor = self.__dict__["losses"] = LossMonitor(bad.log)
+        bad_counts = bad.snapshot()
+        lost = {
+            "dropped": self.inbox.drops,
+            "publish_errors": self.publish_errors,  # type: ignore[attr-defined]
+            "handler_error": bad_counts.get("handler_error", 0),
+            **(losses or {}),
+        }
+        degraded = monitor.update(lost)
         return Snapshot(
-            counts={**self.inbox_counts(), **counts, **bad.snapshot()},
+            counts={**self.inbox_counts(), **counts, **bad_counts},
             timing=self.loop.summary(unit),  # type: ignore[attr-defined]
-            last_error=bad.last_error,
+            last_error=monitor.reason or bad.last_error,
             status="degraded" if degraded else "ok",
         )
 

@@ -53,7 +53,7 @@ from .config import CommonConfig, register_section
 from .health import Health, Snapshot
 from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
-from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_publisher, key
+from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_stream_publisher, key
 
 PROCESS = "segmenter"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -187,9 +187,9 @@ class SegmenterService(InboxService):
         self._seq = {"state": 0, "estimates": 0, "events": 0}
         rig = config.common.rig
         self._pubs = {
-            "state": declare_publisher(session, key(rig, STATE)),
-            "estimates": declare_publisher(session, key(rig, ESTIMATES)),
-            "events": declare_publisher(session, key(rig, EVENTS)),
+            "state": declare_stream_publisher(session, rig, STATE),
+            "estimates": declare_stream_publisher(session, rig, ESTIMATES),
+            "events": declare_stream_publisher(session, rig, EVENTS),
         }
         self._state_bytes: bytes | None = None
         self._est_bytes: bytes = to_json(estimates_message({}, 0, 0, -1, 1))
@@ -360,7 +360,9 @@ class SegmenterService(InboxService):
             **{f"published_{k}": v for k, v in self.published.items()},
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
         }
-        return self.inbox_snapshot(counts, "sample")
+        counts["query_dropped"] = sum(a.dropped for a in self._answerers)
+        losses = {"seq_gaps": self.seq.missing, "query_dropped": counts["query_dropped"]}
+        return self.inbox_snapshot(counts, "sample", losses)
 
     def close(self) -> None:
         self._unsubscribe()

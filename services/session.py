@@ -138,19 +138,50 @@ def declare_publisher(
     lossless: bool = True,
     express: bool = False,
     priority: zenoh.Priority | None = None,
+    block: bool | None = None,
 ) -> zenoh.Publisher:
     """A JSON publisher. ``lossless`` (default): reliable transport with congestion control
     BLOCK (a slow receiver slows the publisher; after ~5 s the transport is closed) for data
-    that must not be lost. ``lossless=False``: best effort with DROP (health and the like)."""
+    that must not be lost. ``lossless=False``: best effort with DROP (health and the like).
+    ``block=False`` keeps the reliable transport but drops, for the congested link only,
+    what its full queue cannot take (see :data:`STREAM_QOS`)."""
+    if block is None:
+        block = lossless
     return session.declare_publisher(
         key_expr,
         encoding=zenoh.Encoding.APPLICATION_JSON,
         congestion_control=(
-            zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+            zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         ),
         reliability=zenoh.Reliability.RELIABLE if lossless else zenoh.Reliability.BEST_EFFORT,
         express=express,
         priority=priority,
+    )
+
+
+#: Priority of each data stream. Every stream is reliable and DROPs on a congested link
+#: (a stopped subscriber's full queue): with BLOCK, one stopped recorder would stall each
+#: publisher — and through it every other subscriber of that key — for up to 5 s. What a
+#: subscriber misses shows in its ``seq`` counts (health "degraded"). Small, rare messages a
+#: user acts on (events, estimates) go first; the 10 kHz data before the per-sample state.
+STREAM_QOS: dict[str, zenoh.Priority] = {
+    RAW: zenoh.Priority.DATA_HIGH,
+    SAMPLE: zenoh.Priority.DATA_HIGH,
+    TRUTH: zenoh.Priority.DATA,
+    STATE: zenoh.Priority.DATA,
+    ESTIMATES: zenoh.Priority.INTERACTIVE_LOW,
+    EVENTS: zenoh.Priority.INTERACTIVE_LOW,
+}
+
+
+def declare_stream_publisher(
+    session: zenoh.Session, rig: str, suffix: str, *, block: bool = False
+) -> zenoh.Publisher:
+    """The publisher of data stream ``suffix`` (a key of :data:`STREAM_QOS`) on ``rig``:
+    reliable, DROP on congestion (``block=True``: BLOCK, for runs that want back-pressure,
+    e.g. the controller at speed "max"), the stream's priority."""
+    return declare_publisher(
+        session, key(rig, suffix), block=block, priority=STREAM_QOS.get(suffix)
     )
 
 
