@@ -138,7 +138,9 @@ class ControllerConfig:
     ``["decimator", "recorder"]``) whose liveliness tokens must exist before the first block
     is published (at most ``wait_timeout_s``), so nothing is published into the void.
     ``publish_queue`` bounds the loop → publishing-thread queue (messages; full = dropped,
-    counted in health, except at speed "max" where the loop waits).
+    counted in health, except at speed "max" where the loop waits); while subscribers that
+    were there are gone (a router outage) the publishing thread holds the queue up to
+    ``hold_s`` s (0 = never), so a short outage delays the data instead of losing it.
     """
 
     common: CommonConfig = field(default_factory=CommonConfig)
@@ -156,6 +158,7 @@ class ControllerConfig:
     wait_timeout_s: float = 30.0
     health_period_s: float = 1.0
     publish_queue: int = 2000
+    hold_s: float = 10.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.publish_queue, int) or self.publish_queue < 1:
@@ -176,7 +179,7 @@ class ControllerConfig:
             )
         if self.trials < 0:
             raise ConfigError("controller.trials", "an integer >= 0 (0 = forever)", self.trials)
-        for name in ("pause_s", "max_trial_s", "wait_timeout_s", "health_period_s"):
+        for name in ("pause_s", "max_trial_s", "wait_timeout_s", "health_period_s", "hold_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"controller.{name}", "a finite number >= 0 (seconds)", v)

@@ -125,6 +125,7 @@ class ControllerService:
             {"raw": encode_raw_block, "truth": encode_truth_block},
             config.publish_queue,
             block=max_mode,
+            hold_s=0.0 if max_mode else config.hold_s,
             name="controller-publish",
         )
         self.c = _Counters()
@@ -225,9 +226,14 @@ class ControllerService:
             "publish_dropped": self.pq.dropped,
             "publish_queued": self.pq.qsize(),
             "publish_queue_high_water": self.pq.high_water,
+            "publish_held_ms": int(self.pq.held_s * 1e3),
         }
         timing.update(self.pq.put_stats.summary("put"))
-        lost = {"publish_dropped": self.pq.dropped, "publish_errors": c.publish_errors}
+        lost = {
+            "publish_dropped": self.pq.dropped,
+            "publish_errors": c.publish_errors,
+            "publish_held_ms": int(self.pq.held_s * 1e3),  # subscribers gone: data delayed
+        }
         degraded = self.losses.update(lost)
         reason = self.losses.reason or c.last_error
         return Snapshot(counts, timing, reason, "degraded" if degraded else "ok")

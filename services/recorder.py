@@ -681,9 +681,10 @@ def snapshot(rec: Recorder) -> object:
     )
 
 
-#: ``propid record`` exit codes: clean; messages dropped before the writer (its buffer was
-#: full); messages lost to write errors (disk full, permissions: the summary says how many).
-EXIT_OK, EXIT_DROPPED, EXIT_WRITE_ERRORS = 0, 1, 3
+#: ``propid record`` exit codes: clean; messages missed (dropped before the writer because
+#: its buffer was full, or never received: seq gaps); messages lost to write errors (disk
+#: full, permissions: the summary says how many).
+EXIT_OK, EXIT_MISSED, EXIT_WRITE_ERRORS = 0, 1, 3
 
 
 def main(config: Config, session: object, stop: threading.Event | None = None) -> int:
@@ -691,9 +692,9 @@ def main(config: Config, session: object, stop: threading.Event | None = None) -
 
     Liveliness token ``alive/recorder``, health on ``health/recorder`` every
     ``health_period_s`` (services/health.py).  Prints one JSON line with the files and what
-    reached disk (``written``), was dropped or lost to write errors; returns EXIT_OK (0),
-    EXIT_WRITE_ERRORS (3) after any write error, else EXIT_DROPPED (1) if a message was
-    dropped. A write error never ends the recorder with a traceback.
+    reached disk (``written``), was dropped, missed or lost to write errors; returns EXIT_OK
+    (0), EXIT_WRITE_ERRORS (3) after any write error, else EXIT_MISSED (1) if a message was
+    dropped or missed (seq gaps). A write error never ends the recorder with a traceback.
     """
     from .health import Health
     from .runtime import install_stop_signals, setup_logging
@@ -735,4 +736,4 @@ def main(config: Config, session: object, stop: threading.Event | None = None) -
     print(json.dumps({"recorder": {"out": config.out, "files": files, **summary}}), flush=True)
     if h["write_errors"]:
         return EXIT_WRITE_ERRORS
-    return EXIT_DROPPED if h["drops"] else EXIT_OK
+    return EXIT_MISSED if h["drops"] or h["seq_gaps"] else EXIT_OK

@@ -230,6 +230,11 @@ class PublishQueue:
     for the network; with ``block=True`` (runs that want back-pressure, e.g. speed "max")
     ``offer`` waits for room instead. ``published``/``errors`` count per name; ``put_stats``
     times each put. ``close()`` publishes what is queued (at most ``drain_s``) and stops.
+
+    ``hold_s`` > 0: when a publisher that had matching subscribers has none (e.g. the router
+    is down), the thread holds its messages (they queue up, within ``maxsize``) for up to
+    ``hold_s`` s until subscribers match again, so a short outage delays data instead of
+    losing it; ``held_s`` sums the time spent holding.
     """
 
     def __init__(
@@ -239,9 +244,14 @@ class PublishQueue:
         maxsize: int = 1000,
         *,
         block: bool = False,
+        hold_s: float = 0.0,
         name: str = "publish",
     ) -> None:
         self._pubs = publishers
+        self.hold_s = hold_s
+        self._matched: set[str] = set()
+        self._closing = threading.Event()
+        self.held_s = 0.0
         self._enc = encoders
         self._block = block
         self._q: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=maxsize)
@@ -275,9 +285,31 @@ class PublishQueue:
     def qsize(self) -> int:
         return self._q.qsize()
 
+    def _hold(self, name: str, pub: Any) -> None:
+        """Wait (at most ``hold_s``) for a publisher that lost its subscribers to match again."""
+        try:
+            if pub.matching_status.matching:
+                self._matched.add(name)
+                return
+        except Exception:  # noqa: BLE001 - no matching status: publish as is
+            return
+        if name not in self._matched:
+            return
+        t0 = time.monotonic()
+        while not self._closing.is_set() and time.monotonic() - t0 < self.hold_s:
+            if self._closing.wait(0.01):
+                break
+            if pub.matching_status.matching:
+                break
+        else:
+            self._matched.discard(name)  # gave up: publish without waiting until matched again
+        self.held_s += time.monotonic() - t0
+
     def _run(self) -> None:
         while (item := self._q.get()) is not None:
             name, obj = item
+            if self.hold_s > 0:
+                self._hold(name, self._pubs[name])
             t = time.perf_counter()
             try:
                 self._pubs[name].put(self._enc[name](obj))
@@ -291,6 +323,7 @@ class PublishQueue:
         """Publish what is queued (up to ``drain_s`` s), then stop the thread."""
         if not self._thread.is_alive():
             return
+        self._closing.set()
         with contextlib.suppress(queue.Full):
             self._q.put(None, timeout=drain_s)
         self._thread.join(timeout=drain_s)
