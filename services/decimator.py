@@ -2,6 +2,8 @@
 
 The Zenoh callback only enqueues (runtime.Inbox); a worker thread decodes, decimates
 (core/decimate.py) and publishes reliably, dropping on a congested link (session.STREAM_QOS).
+Raw blocks it missed (a seq jump its stamps agree with) make its output ``seq`` skip the
+samples they would have given, so downstream a loss is not mistaken for a trial boundary.
 Bad payloads are counted by kind, the first
 of each kind logged with its reason, and skipped. Health on ``health/decimator``.
 """
@@ -17,7 +19,9 @@ import zenoh
 
 from propid.core.stream.decimate import Decimator
 from propid.core.stream.messages import MessageError, decode_raw_block, encode_sample
+from propid.core.stream.raw import RawBlock
 from propid.core.stream.seq import SeqTracker
+from propid.core.stream.trials import SAMPLE_PERIOD_NS
 
 from .config import DecimatorServiceConfig
 from .health import Health, Snapshot
@@ -42,6 +46,10 @@ class DecimatorService(InboxService):
         self.publish_errors = 0
         self._seq = 0
         self.seq = SeqTracker()  # raw blocks' seq (forgery-proof; the core's own count is not)
+        self.seq_skipped = 0  # output seq numbers skipped over missed source time
+        self._prev_raw: tuple[int, int, int] | None = None  # seq, end stamp, duration (ns)
+        self._bump = False
+        self._last_out: int | None = None
         rig = config.common.rig
         self._pub = declare_stream_publisher(session, rig, SAMPLE)
         self._sub: zenoh.Subscriber | None = session.declare_subscriber(key(rig, RAW), self.inbox)
@@ -55,12 +63,20 @@ class DecimatorService(InboxService):
             self.bad.report("bad_raw_block", str(e))
             return
         self.seq.update(block.seq)
+        self._bump |= self._raw_loss(block)
         before = dict(self.decimator.errors)
         samples = self.decimator.update(block)
         for kind, n in self.decimator.errors.items():
             if n > before.get(kind, 0):
                 self.bad.report(f"raw_{kind}", self.decimator.last_error)
         for s in samples:
+            if self._bump and self._last_out is not None:
+                k = round((s.stamp_ns - self._last_out) / SAMPLE_PERIOD_NS) - 1
+                if k > 0:  # the samples the missed blocks would have given: seq says so
+                    self._seq += k
+                    self.seq_skipped += k
+                self._bump = False
+            self._last_out = s.stamp_ns
             try:
                 self._pub.put(encode_sample(s, self._seq))
                 self._seq += 1
@@ -69,6 +85,20 @@ class DecimatorService(InboxService):
                 self.publish_errors += 1
                 self.bad.report("publish", str(e))
         self.loop.add(time.perf_counter() - t)
+
+    def _raw_loss(self, block: RawBlock) -> bool:
+        """True when raw blocks were missed before ``block``: its seq jumped forward and its
+        stamp agrees (within one block). The output seq then skips the samples those blocks
+        would have given, so the segmenter tells loss from a pause of the source
+        (core/stream/trials.py). A forged seq or stamp alone does not agree."""
+        dur = block.n * block.period_ns
+        prev, self._prev_raw = self._prev_raw, (block.seq, block.stamp_ns + dur, dur)
+        if prev is None:
+            return False
+        jump = block.seq - prev[0]
+        if not 1 < jump <= self.seq.max_jump:
+            return False
+        return abs((block.stamp_ns - prev[1]) - (jump - 1) * prev[2]) <= prev[2]
 
     def snapshot(self) -> Snapshot:
         d = self.decimator.counts
@@ -80,6 +110,7 @@ class DecimatorService(InboxService):
             "raw_missing_blocks": self.seq.missing,
             "raw_seq_resets": self.seq.resets,
             "raw_seq_outliers": self.seq.outliers,
+            "seq_skipped": self.seq_skipped,
         }
         return self.inbox_snapshot(counts, "block", {"raw_missing_blocks": self.seq.missing})
 

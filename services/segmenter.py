@@ -35,6 +35,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -46,6 +47,7 @@ from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.messages import decode_sample_with_seq, to_json
+from propid.core.stream.sample import Sample
 from propid.core.stream.seq import SeqTracker
 from propid.core.stream.trials import TrialSplitter
 
@@ -54,6 +56,7 @@ from .health import Health, Snapshot
 from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
 from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_stream_publisher, key
+from .trial_record import TrialRecord
 
 PROCESS = "segmenter"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -69,7 +72,12 @@ class Config:
     published states. ``refine`` is the joint refinement's RefineConfig
     (``[segmenter.refine]``; its compliance is taken from ``common.arm_compliance`` and
     ``common.arm_angular_compliance`` when those are set), ``refine_enabled`` turns it off,
-    ``refine_period_s`` bounds how often it runs while samples stream."""
+    ``refine_period_s`` bounds how often it runs while samples stream. ``trial_confirm``
+    samples in a row decide a stamp jump (core/stream/trials.py: fewer forged samples never
+    split a trial). ``checkpoint`` (a file path, "" = off) is where the current trial's record
+    is saved every ``checkpoint_period_s``; a segmenter started with one resumes that trial
+    when its first sample comes at most ``resume_gap_s`` of source time after the record's
+    last."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
     core: SegmenterConfig = field(default_factory=SegmenterConfig)
@@ -81,8 +89,18 @@ class Config:
     refine: RefineConfig = field(default_factory=RefineConfig)
     refine_enabled: bool = True
     refine_period_s: float = 1.0
+    trial_confirm: int = 25
+    checkpoint: str = ""
+    checkpoint_period_s: float = 1.0
+    resume_gap_s: float = 30.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.trial_confirm, int) or self.trial_confirm < 1:
+            raise ConfigError("segmenter.trial_confirm", "an integer >= 1", self.trial_confirm)
+        for k in ("checkpoint_period_s", "resume_gap_s"):
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"segmenter.{k}", "a positive number (s)", v)
         if not (math.isfinite(self.refine_period_s) and self.refine_period_s > 0):
             raise ConfigError(
                 "segmenter.refine_period_s", "a positive number (s)", self.refine_period_s
@@ -134,9 +152,17 @@ def estimates_message(
     samples: int = 0,
     refined_samples: int = -1,
     refining: bool = False,
+    record: TrialRecord | None = None,
 ) -> dict[str, Any]:
-    """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json)."""
+    """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json); ``record``
+    gives ``complete`` (seen from the start, nothing missing), ``gaps``, ``missing_samples``
+    and ``resumed``."""
+    rec = record or TrialRecord()
     return {
+        "complete": rec.complete,
+        "gaps": rec.gaps,
+        "missing_samples": rec.missing,
+        "resumed": rec.resumed,
         "stamp_ns": stamp_ns,
         "seq": seq,
         "trial": trial,
@@ -173,7 +199,12 @@ class SegmenterService(InboxService):
         self._refine_due = 0.0  # monotonic time before which no periodic refinement runs
         self._last_stamp = 0
         self._last_subtask = 1
-        self.splitter = TrialSplitter(config.gap_ns)
+        self.splitter = TrialSplitter(config.gap_ns, config.trial_confirm)
+        self.record = TrialRecord()
+        self.stray = 0  # held samples discarded by the splitter (forged, misrouted)
+        self._resume: TrialRecord | None = self._load_checkpoint()
+        self._saved_at = 0.0
+        self._saved_len = -1
         self.inbox = Inbox(config.queue_size)
         self.bad = BadInput(_log)
         self.loop = LoopStats()
@@ -206,7 +237,8 @@ class SegmenterService(InboxService):
     # -- per message ----------------------------------------------------------------------
 
     def handle(self, payload: bytes) -> None:
-        """Decode one sample payload, step the segmenter, publish what it produced."""
+        """Decode one sample payload, split trials, step the segmenter on what the splitter
+        feeds, publish what it produced."""
         t = time.perf_counter()
         self.samples += 1
         try:
@@ -215,8 +247,27 @@ class SegmenterService(InboxService):
             self.bad.report("bad_sample", str(e))
             return
         self._count_seq(seq)
-        if self.splitter.update(sample):
-            self._new_trial(sample.stamp_ns)
+        if self._resume is not None:
+            self._try_resume(sample)
+        sp = self.splitter.step(sample, seq)
+        if sp.outliers:
+            self.stray += sp.outliers
+            self.bad.report("stray_sample", f"{sp.outliers} held sample(s) did not continue")
+        if sp.new_trial:
+            self._new_trial(sp.feed[0].stamp_ns, sp.reason, self.trial >= 0 or seq == 0)
+        elif sp.missing:
+            self.record.gaps += 1
+            self.record.missing += sp.missing
+            _log.info("trial %d: %s", self.trial, sp.reason or f"{sp.missing} samples missing")
+        for s in sp.feed:
+            self._step(s)
+        stamp, last_seq = self.splitter.last
+        self.record.last_stamp = -1 if stamp is None else stamp
+        self.record.last_seq = -1 if last_seq is None else last_seq
+        self.loop.add(time.perf_counter() - t)
+
+    def _step(self, sample: Sample) -> None:
+        self.record.add(sample)
         state = self.segmenter.update(sample)
         if self.refiner is not None:
             self.refiner.update(sample, state)
@@ -241,7 +292,57 @@ class SegmenterService(InboxService):
         if state.estimates_changed:
             self._chained = self.segmenter.estimates().to_dict()
             self._publish_estimates()
-        self.loop.add(time.perf_counter() - t)
+
+    # -- checkpoint and resume ------------------------------------------------------------
+
+    def _load_checkpoint(self) -> TrialRecord | None:
+        path = self.config.checkpoint
+        if not path or not Path(path).exists():
+            return None
+        try:
+            return TrialRecord.load(path)
+        except MessageError as e:
+            self.bad.report("checkpoint", f"{e}; starting afresh")
+            return None
+
+    def _try_resume(self, sample: Sample) -> None:
+        """Resume the checkpointed trial if ``sample`` continues it: re-feed its samples to
+        the fresh segmenter and refiner (nothing published), then go on."""
+        rec, self._resume = self._resume, None
+        assert rec is not None
+        d = sample.stamp_ns - rec.last_stamp
+        if not (len(rec) and 0 < d <= self.config.resume_gap_s * 1e9):
+            _log.info("checkpoint of trial %d not continued (%.3f s later)", rec.trial, d * 1e-9)
+            return
+        self.trial, self.record = rec.trial, TrialRecord(rec.trial, rec.from_start)
+        for s in rec.samples():
+            self.record.add(s)
+            state = self.segmenter.update(s)
+            if self.refiner is not None:
+                self.refiner.update(s, state)
+            if not state.skipped:
+                self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
+        self.record.gaps, self.record.missing = rec.gaps, rec.missing
+        self.record.resumed = True
+        self.splitter.resume(rec.trial, rec.last_stamp, rec.last_seq if rec.last_seq >= 0 else None)
+        self._chained = self.segmenter.estimates().to_dict()
+        self._refine_stale = self.refiner is not None
+        _log.info("resumed trial %d from its checkpoint (%d samples)", rec.trial, len(rec))
+
+    def save_checkpoint(self, force: bool = False) -> None:
+        """Write the trial record to ``checkpoint`` (at most every ``checkpoint_period_s``)."""
+        if not self.config.checkpoint or self.trial < 0:
+            return
+        now = time.monotonic()
+        if not force and (now - self._saved_at < self.config.checkpoint_period_s):
+            return
+        if len(self.record) == self._saved_len and not force:
+            return
+        try:
+            self.record.save(self.config.checkpoint)
+        except OSError as e:
+            self.bad.report("checkpoint", f"cannot write {self.config.checkpoint}: {e}")
+        self._saved_at, self._saved_len = now, len(self.record)
 
     def _estimates_bytes(self, seq: int) -> bytes:
         chained = self._chained
@@ -258,6 +359,7 @@ class SegmenterService(InboxService):
             samples=self.samples,
             refined_samples=self._refined_at,
             refining=self._refine_stale,
+            record=self.record,
         )
         return to_json(msg)
 
@@ -294,19 +396,23 @@ class SegmenterService(InboxService):
     def _count_seq(self, seq: int) -> None:
         self.seq.update(seq)
 
-    def _new_trial(self, stamp_ns: int) -> None:
+    def _new_trial(self, stamp_ns: int, reason: str = "", from_start: bool = True) -> None:
         if self.trial >= 0:
             self.refresh_refined()  # the previous trial's last estimates are its final ones
             self.segmenter.reset()
             if self.refiner is not None:
                 self.refiner.reset()
         self.trial += 1
+        self.record = TrialRecord(self.trial, from_start)
+        self.save_checkpoint(force=True)
         self._chained, self._refined, self._refined_at = {}, None, -1
         self._refine_stale = False
         self._last_stamp, self._last_subtask = stamp_ns, 1
         first = self.task.subtasks[0]
         self._est_bytes = to_json(
-            estimates_message({}, stamp_ns, 0, self.trial, 1, samples=self.samples)
+            estimates_message(
+                {}, stamp_ns, 0, self.trial, 1, samples=self.samples, record=self.record
+            )
         )
         self._event(
             {
@@ -316,10 +422,16 @@ class SegmenterService(InboxService):
                 "stamp_ns": stamp_ns,
                 "detected_ns": stamp_ns,
                 "attempt": 1,
-                "reason": f"trial {self.trial} begins",
+                "reason": f"trial {self.trial} begins" + (f" ({reason})" if reason else ""),
             }
         )
-        _log.info("trial %d begins at %.3f s", self.trial, stamp_ns * 1e-9)
+        _log.info(
+            "trial %d begins at %.3f s%s%s",
+            self.trial,
+            stamp_ns * 1e-9,
+            f" ({reason})" if reason else "",
+            "" if from_start else "; started mid-trial: its estimates are flagged incomplete",
+        )
 
     def _event(self, d: dict[str, Any]) -> None:
         d["seq"] = self._seq["events"]
@@ -341,9 +453,11 @@ class SegmenterService(InboxService):
         """Refine when the stream paused (``item`` None) or the refine period passed."""
         if self._refine_stale and (item is None or time.monotonic() >= self._refine_due):
             self.refresh_refined()
+        self.save_checkpoint()
 
     def finish(self) -> None:
         self.refresh_refined()
+        self.save_checkpoint(force=True)
 
     def snapshot(self) -> Snapshot:
         counts = {
@@ -352,6 +466,11 @@ class SegmenterService(InboxService):
             "refinements": self.refinements,
             "refine_pending": int(self._refine_stale or self._publishing),
             "rejected": self.rejected,
+            "trial_gaps": self.record.gaps,
+            "trial_missing_samples": self.record.missing,
+            "trial_complete": int(self.record.complete),
+            "stray_samples": self.stray,
+            "held_samples": self.splitter.held,
             "seq_gaps": self.seq.missing,
             "seq_backwards": self.seq.backwards,
             "seq_resets": self.seq.resets,
@@ -361,7 +480,11 @@ class SegmenterService(InboxService):
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
         }
         counts["query_dropped"] = sum(a.dropped for a in self._answerers)
-        losses = {"seq_gaps": self.seq.missing, "query_dropped": counts["query_dropped"]}
+        losses = {
+            "seq_gaps": self.seq.missing,
+            "query_dropped": counts["query_dropped"],
+            "trial_missing_samples": self.record.missing,
+        }
         return self.inbox_snapshot(counts, "sample", losses)
 
     def close(self) -> None:

@@ -1,4 +1,4 @@
-"""core/trials.py: trial splitting by forward stamp gaps."""
+"""core/stream/trials.py: trial splitting that loss, restarts and forged samples cannot fool."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ from dataclasses import dataclass
 import pytest
 
 from propid.core.errors import ConfigError
-from propid.core.stream.trials import TrialSplitter, split_trials
+from propid.core.stream.trials import Split, TrialSplitter, split_trials
+
+MS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -15,69 +17,100 @@ class S:
     stamp_ns: int
 
 
-def _stamps(*runs: tuple[int, int]) -> list[S]:
-    """Runs (start_ms, count) at 20 ms spacing."""
-    return [S(int((start + 20 * i) * 1e6)) for start, n in runs for i in range(n)]
+def _run(start_ms: int, n: int, seq0: int) -> list[tuple[S, int]]:
+    """``n`` samples at 20 ms spacing from ``start_ms``, seq from ``seq0``."""
+    return [(S((start_ms + 20 * i) * MS), seq0 + i) for i in range(n)]
 
 
-def test_first_sample_starts_trial_zero_and_gaps_start_the_next() -> None:
-    sp = TrialSplitter(500_000_000)
-    assert sp.trial == -1
-    flags = [sp.update(s) for s in _stamps((0, 5), (2000, 3))]
-    assert flags == [True, False, False, False, False, True, False, False]
+def _steps(sp: TrialSplitter, stream: list[tuple[S, int]]) -> list[Split]:
+    return [sp.step(s, q) for s, q in stream]
+
+
+def _fed(splits: list[Split]) -> list[S]:
+    return [s for sp in splits for s in sp.feed]
+
+
+def test_first_sample_starts_trial_zero_and_a_pause_the_next_after_confirm() -> None:
+    sp = TrialSplitter(500 * MS, confirm=5)
+    stream = _run(0, 10, 0) + _run(2000, 8, 10)  # the controller's pause: seq keeps counting
+    out = _steps(sp, stream)
+    assert out[0].new_trial and out[0].reason == "first sample"
+    assert [o.new_trial for o in out].count(True) == 2
+    assert out[14].new_trial and "paused" in out[14].reason  # the 5th sample after the pause
+    assert [len(o.feed) for o in out[10:14]] == [0, 0, 0, 0]  # held, then fed at once
+    assert _fed(out) == [s for s, _ in stream]  # nothing lost, order kept
     assert sp.trial == 1
 
 
-def test_gap_exactly_at_threshold_is_not_a_new_trial() -> None:
-    sp = TrialSplitter(100)
-    assert [sp.update(S(t)) for t in (0, 100, 201, 150, 200, 301)] == [
-        True,
-        False,
-        True,
-        False,
-        False,
-        False,
-    ]
+def test_gap_exactly_at_threshold_is_not_a_jump() -> None:
+    sp = TrialSplitter(100, confirm=1)
+    out = [sp.step(S(t)) for t in (0, 100, 201)]
+    assert [o.new_trial for o in out] == [True, False, True]
 
 
-def test_single_backward_and_bad_stamps_never_start_a_trial_nor_move_the_reference() -> None:
-    sp = TrialSplitter(1000)
-    assert sp.update(S(10_000))
-    assert not sp.update(S(0))  # out of order by far more than the gap
-    assert not sp.update(S(10_500))  # measured from 10_000, not from 0
-    assert not sp.update(S(True))  # type: ignore[arg-type]
-    assert not sp.update(object())
-    assert sp.update(S(12_000))
+def test_loss_that_seq_agrees_with_is_not_a_new_trial() -> None:
+    """The decimator stalled 10 s: its seq advanced over the source time it missed."""
+    sp = TrialSplitter(500 * MS, confirm=25)
+    stream = _run(0, 50, 0) + _run(1000 + 10_000, 60, 50 + 500)
+    out = _steps(sp, stream)
+    assert [o.new_trial for o in out].count(True) == 1 and sp.trial == 0
+    missing = [o.missing for o in out if o.missing]
+    assert missing == [500] and _fed(out) == [s for s, _ in stream]
 
 
-def test_restarted_source_starts_a_trial_after_resync_contiguous_samples() -> None:
-    sp = TrialSplitter(500_000_000, resync=3)
-    first = _stamps((60_000, 10))  # a trial at 60 s of source time
-    restarted = _stamps((0, 5))  # the controller restarted: its clock begins at 0 again
-    flags = [sp.update(s) for s in first + restarted]
-    assert flags == [True] + [False] * 9 + [False, False, True, False, False]
-    assert sp.trial == 1
-
-
-def test_backward_samples_that_do_not_continue_one_another_never_resync() -> None:
-    sp = TrialSplitter(1000, resync=3)
-    assert sp.update(S(100_000))
-    # far behind, but scattered (each jump > gap) or repeated: out of order, not a restart
-    assert not any(sp.update(S(t)) for t in (0, 5_000, 10_000, 10_000, 10_000))
+def test_restarted_decimator_mid_trial_is_the_same_trial() -> None:
+    sp = TrialSplitter(500 * MS, confirm=25)
+    stream = _run(0, 100, 0) + _run(2000 + 1500, 60, 0)  # seq back to 0, stamps 1.5 s on
+    out = _steps(sp, stream)
     assert sp.trial == 0
+    assert [o.reason for o in out if o.reason][1].startswith("publisher restarted")
+    assert sum(o.missing for o in out) == (3500 - 1980) // 20 - 1  # by stamps
+
+
+def test_restarted_source_clock_starts_a_trial() -> None:
+    sp = TrialSplitter(500 * MS, confirm=3)
+    out = _steps(sp, _run(60_000, 10, 0) + _run(0, 5, 10))
+    assert sp.trial == 1
+    assert [o.new_trial for o in out] == [True] + [False] * 11 + [True, False, False]
+    assert out[12].reason == "source clock restarted"
+
+
+@pytest.mark.parametrize("burst", [True, False])
+def test_twenty_forged_samples_never_split_a_trial(burst: bool) -> None:
+    sp = TrialSplitter(500 * MS, confirm=25)
+    real = _run(0, 200, 0)
+    forged = _run(10**9, 20, 7)  # 11.6 days ahead, continuing one another
+    if burst:
+        stream = real[:100] + forged + real[100:]
+    else:
+        stream = real[:100] + [x for pair in zip(forged, real[100:120], strict=True) for x in pair]
+        stream += real[120:]
+    out = _steps(sp, stream)
+    assert sp.trial == 0 and [o.new_trial for o in out].count(True) == 1
+    assert _fed(out) == [s for s, _ in real]  # the forged ones are never fed
+    assert sum(o.outliers for o in out) == 20
+    assert sum(o.missing for o in out) == 0
+
+
+def test_backward_and_bad_stamps_are_fed_for_the_segmenter_to_reject() -> None:
+    sp = TrialSplitter(1000)
+    assert sp.step(S(10_000)).new_trial
+    o = sp.step(S(9_500))  # out of order within the gap: fed, rejected downstream
+    assert o.feed and not o.new_trial
+    assert sp.step(S(True)).feed == [S(True)]  # type: ignore[arg-type]
+    assert not sp.step(S(10_500)).new_trial
 
 
 def test_split_trials_groups_in_order() -> None:
-    samples = _stamps((0, 4), (5000, 2), (9000, 1))
-    groups = list(split_trials(samples, 500_000_000))
-    assert [len(g) for g in groups] == [4, 2, 1]
-    assert [s for g in groups for s in g] == samples
+    samples = [s for s, _ in _run(0, 30, 0) + _run(5000, 30, 30)]
+    groups = list(split_trials(samples, 500 * MS))
+    assert [len(g) for g in groups] == [30, 30]
     assert list(split_trials([], 1)) == []
 
 
-def test_gap_is_checked() -> None:
+def test_config_checked() -> None:
     for bad in (0, -1, 1.5, True):
-        with pytest.raises(ConfigError):
+        with pytest.raises(ConfigError, match="trial_gap"):
             TrialSplitter(bad)  # type: ignore[arg-type]
-    with pytest.raises(ConfigError):
-        TrialSplitter(1000, resync=0)
+    with pytest.raises(ConfigError, match="trial_confirm"):
+        TrialSplitter(1000, confirm=0)

@@ -169,7 +169,9 @@ def test_malformed_payloads_are_counted_and_change_nothing(
         assert_same_estimates(svc.segmenter.estimates().to_dict(), identify(samples).estimates)
         counts = svc.snapshot().counts
         assert counts["bad_sample"] == 6  # not JSON, 2 schema-invalid, NaN, huge, not an object
-        assert counts["rejected"] == 2  # the out-of-order and the duplicated stamp
+        # the two far-earlier stamps were held as candidates of a restarted clock, then
+        # discarded as stray when the stream went on (core/stream/trials.py): never fed
+        assert (counts["stray_samples"], counts["rejected"]) == (2, 0)
         assert counts["samples"] == len(mixed)
         # seq 11, 12 after 299: a reset (backward jump continued); then 300, 301: a gap
         assert (counts["seq_resets"], counts["seq_backwards"]) == (1, 0)
