@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import socket
@@ -175,10 +176,17 @@ class Monitor:
         self._sub.undeclare()
 
 
-def _pipeline(rig: Rig, out: Path, *, trials: int = 0, extra: tuple[str, ...] = ()) -> None:
+def _pipeline(
+    rig: Rig,
+    out: Path,
+    *,
+    trials: int = 0,
+    extra: tuple[str, ...] = (),
+    segmenter: tuple[str, ...] = (),
+) -> None:
     rig.start("record", "--out", str(out), name="recorder")
     rig.start("decimator")
-    rig.start("segmenter")
+    rig.start("segmenter", *segmenter)
     rig.start(
         "controller",
         "--speed",
@@ -420,6 +428,70 @@ def router_outage(workdir: Path, outage_s: float) -> dict[str, Any]:
     }
 
 
+# ---------------------------------------------------------------------------- restart
+
+
+def rel_change(a: dict[str, Any], b: dict[str, Any]) -> float:
+    """Largest |a − b| / |b| over the properties both estimate (inf when keys differ)."""
+    if sorted(a) != sorted(b):
+        return math.inf
+    worst = 0.0
+    for k in b:
+        ref = b[k]["value"]
+        worst = max(worst, abs(a[k]["value"] - ref) / max(abs(ref), 1e-12))
+    return worst
+
+
+def segmenter_restart(workdir: Path, kill_after_s: float = 8.0) -> dict[str, Any]:
+    from propid.core.ident.identify import identify
+    from propid.core.stream.messages import decode_sample
+    from propid.services.archive import iter_messages
+
+    rig = Rig(workdir / "restart")
+    rig.workdir.mkdir(parents=True, exist_ok=True)
+    out = rig.workdir / "archive"
+    ckpt = ("--set", f"segmenter.checkpoint={rig.workdir / 'segmenter.npz'}")
+    _pipeline(rig, out, trials=1, extra=("--set", "controller.max_trial_s=40"), segmenter=ckpt)
+    s = rig.session()
+    mon = Monitor(s, rig.rig)
+    try:
+        ok = mon.wait(lambda: len(mon.times.get("ident/state", [])) > 50 * kill_after_s, 90)
+        assert ok, "pipeline did not start"
+        seg = rig.procs[2]
+        seg.signal(signal.SIGKILL)
+        seg.p.wait(5)
+        t_kill = time.monotonic()
+        rig.start("segmenter", *ckpt, name="segmenter-restarted")
+        controller = rig.procs[3]
+        controller.p.wait(120)
+        time.sleep(3.0)  # the last refinement
+        downtime = (
+            min((t for t in mon.times.get("ident/state", []) if t > t_kill), default=math.nan)
+            - t_kill
+        )
+        last = [m for m in mon.estimates if m.get("trial") == 0]
+    finally:
+        mon.close()
+        s.close()
+        rcs = rig.stop_all()
+    samples = [
+        decode_sample(m.data)
+        for m in iter_messages([out])
+        if m.topic == f"propid/{rig.rig}/teleop/sample"
+    ]
+    ref = identify(samples).estimates
+    final = last[-1] if last else {}
+    return {
+        "rel_change": rel_change(final.get("chained", {}), ref) if final else math.nan,
+        "complete": final.get("complete"),
+        "resumed": final.get("resumed"),
+        "gaps": final.get("gaps"),
+        "downtime_s": downtime,
+        "samples": len(samples),
+        "exit_codes": rcs,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default="crafted,stall,outage,restart")
@@ -446,6 +518,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.verbose:
                 print(json.dumps(r), file=sys.stderr)
             print(f"router_outage_lost_s: {r['lost_per_outage_s']:.3f}", flush=True)
+        if "restart" in only:
+            r = segmenter_restart(work)
+            if args.verbose:
+                print(json.dumps(r), file=sys.stderr)
+            print(f"segmenter_restart_estimate_rel_change: {r['rel_change']:.3g}", flush=True)
     return 0
 
 

@@ -192,7 +192,8 @@ class DecimatorServiceConfig:
     """``[decimator]``: the decimator service (services/decimator.py); ``mode``,
     ``max_fill_ms``, ``switch_window_ms`` and ``resync_blocks`` are those of
     core/decimate.py's DecimatorConfig; ``queue_size`` bounds the callback → worker queue
-    (overflow is counted as drops)."""
+    (overflow is counted as drops); the last ``recent_s`` s of samples published are kept and
+    answered on ``teleop/recent`` (a restarted segmenter catches up from them; 0 = off)."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
     mode: Literal["filter", "subsample"] = "subsample"
@@ -201,8 +202,11 @@ class DecimatorServiceConfig:
     resync_blocks: int = 3
     queue_size: int = 10_000
     health_period_s: float = 1.0
+    recent_s: float = 30.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.recent_s) and self.recent_s >= 0):
+            raise ConfigError("decimator.recent_s", "a number >= 0 (s)", self.recent_s)
         if self.queue_size < 1:
             raise ConfigError("decimator.queue_size", "an integer >= 1", self.queue_size)
         if not (math.isfinite(self.health_period_s) and self.health_period_s > 0):

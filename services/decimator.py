@@ -14,6 +14,7 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 
 import zenoh
 
@@ -26,7 +27,7 @@ from propid.core.stream.trials import SAMPLE_PERIOD_NS
 from .config import DecimatorServiceConfig
 from .health import Health, Snapshot
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
-from .session import RAW, SAMPLE, declare_stream_publisher, key
+from .session import RAW, RECENT, SAMPLE, Answerer, declare_stream_publisher, key
 
 PROCESS = "decimator"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -52,6 +53,10 @@ class DecimatorService(InboxService):
         self._last_out: int | None = None
         rig = config.common.rig
         self._pub = declare_stream_publisher(session, rig, SAMPLE)
+        self._recent: deque[bytes] = deque(maxlen=max(1, int(config.recent_s * 50)))
+        self._answer = (
+            Answerer(session, key(rig, RECENT), self.recent_reply) if config.recent_s > 0 else None
+        )
         self._sub: zenoh.Subscriber | None = session.declare_subscriber(key(rig, RAW), self.inbox)
 
     def handle(self, payload: bytes) -> None:
@@ -78,7 +83,9 @@ class DecimatorService(InboxService):
                 self._bump = False
             self._last_out = s.stamp_ns
             try:
-                self._pub.put(encode_sample(s, self._seq))
+                data = encode_sample(s, self._seq)
+                self._recent.append(data)
+                self._pub.put(data)
                 self._seq += 1
                 self.published += 1
             except (MessageError, zenoh.ZError) as e:
@@ -100,6 +107,10 @@ class DecimatorService(InboxService):
             return False
         return abs((block.stamp_ns - prev[1]) - (jump - 1) * prev[2]) <= prev[2]
 
+    def recent_reply(self) -> bytes:
+        """``{"samples": [sample, ...]}``: the samples published in the last ``recent_s``."""
+        return b'{"samples":[' + b",".join(list(self._recent)) + b"]}"
+
     def snapshot(self) -> Snapshot:
         d = self.decimator.counts
         counts = {
@@ -116,6 +127,8 @@ class DecimatorService(InboxService):
 
     def close(self) -> None:
         self._unsubscribe()
+        if self._answer is not None:
+            self._answer.stop()
         self._pub.undeclare()
 
 

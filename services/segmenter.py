@@ -46,7 +46,12 @@ from propid.core.ident.refine import RefineConfig, RefineResult, final_estimates
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.task import TaskDecomposition, load_task
-from propid.core.stream.messages import decode_sample_with_seq, to_json
+from propid.core.stream.messages import (
+    decode_sample_with_seq,
+    parse_json,
+    sample_from_dict_with_seq,
+    to_json,
+)
 from propid.core.stream.sample import Sample
 from propid.core.stream.seq import SeqTracker
 from propid.core.stream.trials import TrialSplitter
@@ -55,7 +60,18 @@ from .config import CommonConfig, register_section
 from .health import Health, Snapshot
 from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
-from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_stream_publisher, key
+from .session import (
+    ESTIMATES,
+    EVENTS,
+    RECENT,
+    SAMPLE,
+    STATE,
+    TASK,
+    Answerer,
+    declare_stream_publisher,
+    key,
+    query,
+)
 from .trial_record import TrialRecord
 
 PROCESS = "segmenter"
@@ -202,11 +218,15 @@ class SegmenterService(InboxService):
         self.splitter = TrialSplitter(config.gap_ns, config.trial_confirm)
         self.record = TrialRecord()
         self.stray = 0  # held samples discarded by the splitter (forged, misrouted)
-        self._resume: TrialRecord | None = self._load_checkpoint()
+        self._resume: TrialRecord | None = None
+        self._skip_until = -1  # live samples up to this stamp were fed by the catch-up
+        self.caught_up = 0
+        self.caught_up_duplicates = 0
         self._saved_at = 0.0
         self._saved_len = -1
         self.inbox = Inbox(config.queue_size)
         self.bad = BadInput(_log)
+        self._resume = self._load_checkpoint()
         self.loop = LoopStats()
         self.samples = 0  # payloads handled (bad ones included)
         self.rejected = 0  # decoded samples the core skipped (bad input)
@@ -233,6 +253,8 @@ class SegmenterService(InboxService):
         self._sub: zenoh.Subscriber | None = session.declare_subscriber(
             key(rig, SAMPLE), self.inbox
         )
+        # subscribed first, then asked: the catch-up and the live stream overlap, never gap
+        self._recent = self._fetch_recent() if self._resume is not None else []
 
     # -- per message ----------------------------------------------------------------------
 
@@ -249,6 +271,14 @@ class SegmenterService(InboxService):
         self._count_seq(seq)
         if self._resume is not None:
             self._try_resume(sample)
+        if sample.stamp_ns <= self._skip_until:
+            self.caught_up_duplicates += 1  # already fed from the decimator's recent samples
+            return
+        self._ingest(sample, seq)
+        self.loop.add(time.perf_counter() - t)
+
+    def _ingest(self, sample: Sample, seq: int) -> None:
+        """Split trials and feed the segmenter what the splitter hands back."""
         sp = self.splitter.step(sample, seq)
         if sp.outliers:
             self.stray += sp.outliers
@@ -264,7 +294,6 @@ class SegmenterService(InboxService):
         stamp, last_seq = self.splitter.last
         self.record.last_stamp = -1 if stamp is None else stamp
         self.record.last_seq = -1 if last_seq is None else last_seq
-        self.loop.add(time.perf_counter() - t)
 
     def _step(self, sample: Sample) -> None:
         self.record.add(sample)
@@ -325,9 +354,38 @@ class SegmenterService(InboxService):
         self.record.gaps, self.record.missing = rec.gaps, rec.missing
         self.record.resumed = True
         self.splitter.resume(rec.trial, rec.last_stamp, rec.last_seq if rec.last_seq >= 0 else None)
+        recent = [(s, q) for s, q in self._recent if s.stamp_ns > rec.last_stamp]
+        self._recent = []
+        for s, q in recent:  # what was published while this process was down
+            self._ingest(s, q)
+        self.caught_up = len(recent)
+        self._skip_until = recent[-1][0].stamp_ns if recent else -1
         self._chained = self.segmenter.estimates().to_dict()
         self._refine_stale = self.refiner is not None
-        _log.info("resumed trial %d from its checkpoint (%d samples)", rec.trial, len(rec))
+        _log.info(
+            "resumed trial %d from its checkpoint (%d samples) and caught up %d",
+            rec.trial,
+            len(rec),
+            len(recent),
+        )
+
+    def _fetch_recent(self) -> list[tuple[Sample, int]]:
+        """The decimator's recent samples (``teleop/recent``), decoded and bounded like any
+        input; [] when nobody answers."""
+        try:
+            replies = query(self.session, key(self.config.common.rig, RECENT), timeout_s=3.0)
+        except Exception as e:  # noqa: BLE001 - no catch-up: the gap is flagged instead
+            self.bad.report("catch_up", f"no recent samples: {e}")
+            return []
+        out: list[tuple[Sample, int]] = []
+        for _, payload in replies[:1]:
+            try:
+                items = parse_json(payload).get("samples")
+                for d in items if isinstance(items, list) else []:
+                    out.append(sample_from_dict_with_seq(d))
+            except MessageError as e:
+                self.bad.report("catch_up", f"bad recent sample: {e}")
+        return sorted(out, key=lambda x: x[0].stamp_ns)
 
     def save_checkpoint(self, force: bool = False) -> None:
         """Write the trial record to ``checkpoint`` (at most every ``checkpoint_period_s``)."""
@@ -470,6 +528,8 @@ class SegmenterService(InboxService):
             "trial_missing_samples": self.record.missing,
             "trial_complete": int(self.record.complete),
             "stray_samples": self.stray,
+            "caught_up": self.caught_up,
+            "caught_up_duplicates": self.caught_up_duplicates,
             "held_samples": self.splitter.held,
             "seq_gaps": self.seq.missing,
             "seq_backwards": self.seq.backwards,

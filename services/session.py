@@ -41,6 +41,7 @@ from .config import CommonConfig
 #: Key suffixes under ``propid/<rig>/`` (DESIGN.md).
 RAW = "teleop/raw"
 SAMPLE = "teleop/sample"
+RECENT = "teleop/recent"  # queryable: the decimator's latest samples (a resuming segmenter)
 TRUTH = "sim/truth"
 STATE = "ident/state"
 ESTIMATES = "ident/estimates"

@@ -236,3 +236,70 @@ def test_config_nests_the_core_config_and_names_bad_keys(tmp_path) -> None:
         Config(trial_gap_s=math.inf)
     with pytest.raises(ConfigError):
         Config(task_file=str(tmp_path / "missing.toml"))
+
+
+def test_restart_resumes_the_trial_from_its_checkpoint_with_the_same_estimates(
+    samples: list[Any], common_config, zenoh_session_factory, tmp_path
+) -> None:
+    """Killed after sample 400, restarted: the record is re-fed, the samples published while
+    it was down (the decimator's recent ones, here 400..449) are caught up, live ones it already
+    has are skipped; the estimates equal an uninterrupted run's to 1e-9, flagged complete."""
+    from propid.services.session import RECENT, Answerer
+
+    ckpt = tmp_path / "segmenter.ckpt.npz"
+    payloads = _payloads(samples)
+    cfg = Config(common=common_config, checkpoint=str(ckpt))
+    first = SegmenterService(cfg, zenoh_session_factory())
+    try:
+        _feed(first, payloads[:400])
+        first.save_checkpoint(force=True)
+    finally:
+        first.close()
+    recent = b'{"samples":[' + b",".join(payloads[380:450]) + b"]}"
+    decimator = zenoh_session_factory()
+    answer = Answerer(decimator, key(common_config.rig, RECENT), lambda: recent)
+    second = SegmenterService(cfg, zenoh_session_factory())
+    try:
+        _feed(second, payloads[440:])  # live again from 440: 440..449 are duplicates
+        got = second.segmenter.estimates().to_dict()
+        counts = second.snapshot().counts
+        msg = json.loads(second.estimates_reply())
+    finally:
+        second.close()
+        answer.stop()
+    assert_same_estimates(got, identify(samples).estimates, tol=1e-9)
+    assert (counts["caught_up"], counts["caught_up_duplicates"]) == (50, 10)
+    assert counts["trials"] == 1 and counts["trial_gaps"] == 0
+    assert (msg["complete"], msg["resumed"], msg["gaps"]) == (True, True, 0)
+
+
+def test_restart_without_catch_up_flags_the_estimates(
+    samples: list[Any], common_config, zsession, tmp_path
+) -> None:
+    ckpt = tmp_path / "segmenter.ckpt.npz"
+    payloads = _payloads(samples)
+    cfg = Config(common=common_config, checkpoint=str(ckpt))
+    first = SegmenterService(cfg, zsession)
+    try:
+        _feed(first, payloads[:400])
+        first.save_checkpoint(force=True)
+    finally:
+        first.close()
+    second = SegmenterService(cfg, zsession)  # nobody answers teleop/recent
+    try:
+        _feed(second, payloads[500:])  # 100 samples (2 s) lost while it was down
+        msg = json.loads(second.estimates_reply())
+    finally:
+        second.close()
+    assert (msg["trial"], msg["resumed"], msg["complete"]) == (0, True, False)
+    assert (msg["gaps"], msg["missing_samples"]) == (1, 100)
+
+
+def test_started_mid_trial_flags_its_estimates(samples: list[Any], common_config, zsession) -> None:
+    svc = SegmenterService(Config(common=common_config), zsession)
+    try:
+        _feed(svc, _payloads(samples[300:], seq0=300))
+        msg = json.loads(svc.estimates_reply())
+    finally:
+        svc.close()
+    assert (msg["complete"], msg["resumed"], msg["trial"]) == (False, False, 0)
