@@ -469,7 +469,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .runtime import setup_logging
 
     common = getattr(config, "common", None) or cfgmod.load_common(args.config, sets=args.set)
-    setup_logging(common.log_level, cmd.name)
+    setup_logging(common.log_level, cmd.name, zenoh_level=common.zenoh_log_level, route_zenoh=True)
     entry = _resolve(cmd.main)
     if cmd.name == "up" and args.config:
         import os

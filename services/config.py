@@ -74,6 +74,8 @@ class CommonConfig:
     (services/session.py explains why this survives any process restarting). "client" connects
     to the routers in ``connect`` (``tcp/127.0.0.1:<port>`` when empty).
     ``zenoh_config`` optionally names a Zenoh JSON5 file used as the base configuration.
+    ``zenoh_log_level``: Zenoh's own log, routed through Python logging to stderr, from this
+    level up (a peer dialling itself on the shared port is logged at DEBUG only).
 
     ``arm_compliance`` (m/N) and ``arm_angular_compliance`` (rad/(N·m)) are the rig's
     calibrated remote-arm compliance (1/stiffness): the encoders lag the tip by the contact
@@ -91,6 +93,7 @@ class CommonConfig:
     multicast_scouting: bool = False
     zenoh_config: str = ""
     log_level: str = "INFO"
+    zenoh_log_level: str = "WARNING"
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
 
@@ -106,6 +109,11 @@ class CommonConfig:
         self.log_level = str(self.log_level).upper()
         if self.log_level not in _LOG_LEVELS:
             raise ConfigError("common.log_level", f"one of {_LOG_LEVELS}", self.log_level)
+        self.zenoh_log_level = str(self.zenoh_log_level).upper()
+        if self.zenoh_log_level not in _LOG_LEVELS:
+            raise ConfigError(
+                "common.zenoh_log_level", f"one of {_LOG_LEVELS}", self.zenoh_log_level
+            )
         for name in ("arm_compliance", "arm_angular_compliance"):
             v = getattr(self, name)
             if v is not None and not (

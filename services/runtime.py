@@ -2,7 +2,8 @@
 
 * :func:`install_stop_signals` — SIGINT/SIGTERM set a stop event (a second one of the same
   kind falls back to the default action, so a hung shutdown can still be interrupted).
-* :func:`setup_logging` — one stderr format for every process; Zenoh's own log at "error".
+* :func:`setup_logging` — one stderr format for every process; Zenoh's own log routed through
+  Python logging to stderr (:func:`route_zenoh_log`), benign self-connection noise at DEBUG.
 * :class:`BadInput` — "report each kind of bad input once with a reason, count all".
 * :class:`Inbox` — the only thing a Zenoh callback should do: copy the payload into a bounded
   queue (drops counted), never block; a worker thread drains it.
@@ -17,7 +18,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import queue
+import re
 import signal
 import sys
 import threading
@@ -33,13 +36,23 @@ if TYPE_CHECKING:
 
 _log = logging.getLogger("propid")
 _zenoh_log_done = False
+_stdout_saved = False  # sys.stdout writes to a copy of the original fd 1
 _handler: logging.Handler | None = None
 
 
-def setup_logging(level: str = "INFO", process: str = "propid") -> logging.Logger:
+def setup_logging(
+    level: str = "INFO",
+    process: str = "propid",
+    *,
+    zenoh_level: str = "WARNING",
+    route_zenoh: bool = False,
+) -> logging.Logger:
     """Configure stderr logging ``<time> <process> <LEVEL> <message>``; returns the
-    process's logger (``propid.<process>``)."""
-    global _zenoh_log_done, _handler
+    process's logger (``propid.<process>``). ``route_zenoh`` (the command-line entry point
+    sets it; once per process): Zenoh's own log, which it can only write to stdout, goes
+    through Python logging (logger ``zenoh``, at ``zenoh_level`` and above) to stderr instead
+    (:func:`route_zenoh_log`), so stdout carries only the command's output."""
+    global _handler
     root = logging.getLogger()
     if _handler is not None:
         root.removeHandler(_handler)
@@ -49,15 +62,85 @@ def setup_logging(level: str = "INFO", process: str = "propid") -> logging.Logge
     )
     root.addHandler(_handler)
     root.setLevel(level.upper())
-    if not _zenoh_log_done:
-        try:
-            import zenoh
-
-            zenoh.init_log_from_env_or("error")
-        except Exception:  # noqa: BLE001 - logging must never stop a service
-            pass
-        _zenoh_log_done = True
+    logging.getLogger("zenoh").setLevel(zenoh_level.upper())
+    if route_zenoh:
+        route_zenoh_log(zenoh_level)
     return logging.getLogger(f"propid.{process}")
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+_ZENOH_LINE = re.compile(
+    r"^\S+\s+(TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:.*?ThreadId\(\d+\)\s+)?(\S+?):\s(.*)$"
+)
+_SOURCE_REF = re.compile(r" at /\S+\.rs:\d+\.?")
+_ZENOH_LEVELS = {"TRACE": 5, "DEBUG": 10, "INFO": 20, "WARN": 30, "ERROR": 40}
+#: Messages that are part of normal operation of the embedded default (a peer dialling itself
+#: on the shared port, a peer that is not the port holder): logged at DEBUG only.
+_ZENOH_BENIGN = (
+    "CONNECTION_TO_SELF",
+    "Attempt to establish transport to itself",
+    "Address already in use",
+    "Scouting delay elapsed before start conditions are met",
+)
+_RUST_FILTER = {"DEBUG": "debug", "INFO": "info", "WARNING": "warn", "ERROR": "error"}
+
+
+def zenoh_record(line: str) -> tuple[int, str, str] | None:
+    """One line of Zenoh's log → (logging level, target, message without colour codes and
+    source paths); None when it is not a log line. Benign messages get DEBUG."""
+    m = _ZENOH_LINE.match(_ANSI.sub("", line).rstrip())
+    if m is None:
+        return None
+    level = _ZENOH_LEVELS[m.group(1)]
+    msg = _SOURCE_REF.sub("", m.group(3))
+    if any(b in msg for b in _ZENOH_BENIGN):
+        level = logging.DEBUG
+    return level, m.group(2), msg
+
+
+def route_zenoh_log(level: str = "WARNING") -> bool:
+    """Point file descriptor 1 (where Zenoh's Rust logger writes) at a pipe read by a thread
+    that re-emits each line through logger ``zenoh``; ``sys.stdout`` keeps writing to the
+    original stdout. Then start Zenoh's logger at ``level``. Once per process; False when
+    already done or not possible (the log then stays off)."""
+    global _zenoh_log_done, _stdout_saved
+    if _zenoh_log_done:
+        return False
+    _zenoh_log_done = True
+    try:
+        import zenoh
+
+        sys.stdout.flush()
+        saved = os.dup(1)
+        r, w = os.pipe()
+        os.dup2(w, 1)
+        os.close(w)
+        sys.stdout = open(saved, "w", buffering=1, encoding="utf-8", closefd=False)  # noqa: SIM115
+        _stdout_saved = True
+        threading.Thread(target=_forward_zenoh, args=(r,), name="zenoh-log", daemon=True).start()
+        zenoh.init_log_from_env_or(_RUST_FILTER.get(level.upper(), "warn"))
+    except Exception:  # noqa: BLE001 - logging must never stop a service
+        return False
+    return True
+
+
+def _forward_zenoh(fd: int) -> None:
+    log = logging.getLogger("zenoh")
+    seen: dict[str, int] = {}
+    with open(fd, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            rec = zenoh_record(line)
+            if rec is None:
+                if line.strip():
+                    log.info("%s", _ANSI.sub("", line).rstrip())
+                continue
+            level, target, msg = rec
+            n = seen.get(msg, 0) + 1
+            if len(seen) < 10_000:
+                seen[msg] = n
+            if n == 1 or str(n).rstrip("0") == "1":  # 1st, 10th, 100th ... of a repeat
+                more = "" if n == 1 else f" ({n} times)"
+                log.log(level, "%s: %s%s", target, msg, more)
 
 
 def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
@@ -425,8 +508,12 @@ class Supervisor:
         import subprocess
 
         out = self.output(c.name) if self.output else None
+        if out is None and _zenoh_log_done and _stdout_saved:
+            out_fd: Any = sys.stdout  # fd 1 is Zenoh's log pipe: the children get real stdout
+        else:
+            out_fd = out
         c.proc = subprocess.Popen(
-            c.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=out, stderr=out
+            c.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=out_fd, stderr=out
         )
         c.starts += 1
         self._started_at[c.name] = time.monotonic()
