@@ -104,8 +104,8 @@ def route_zenoh_log(level: str = "WARNING") -> bool:
     original stdout. Then start Zenoh's logger at ``level``. Once per process; False when
     already done or not possible (the log then stays off)."""
     global _zenoh_log_done, _stdout_saved
-    if _zenoh_log_done:
-        return False
+    if _zenoh_log_done or sys.stdout is not sys.__stdout__:
+        return False  # done, or stdout is captured (a test running a command in-process)
     _zenoh_log_done = True
     try:
         import zenoh
