@@ -55,17 +55,26 @@ def free_port() -> int:
 class Proc:
     """One service process, output to a file, stopped by its PID."""
 
-    def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
+    def __init__(
+        self,
+        args: list[str],
+        env: dict[str, str],
+        log: Path,
+        preexec: Callable[[], None] | None = None,
+    ) -> None:
         self.args = args
         self.log = log
         self._out = log.open("wb")
+        self.err_log = log.with_suffix(".err")
+        self._err = self.err_log.open("wb")
         self.p = subprocess.Popen(
             [*SERVICES, *args],
             env=env,
             stdout=self._out,
-            stderr=subprocess.STDOUT,
+            stderr=self._err,
             stdin=subprocess.DEVNULL,
             start_new_session=True,
+            preexec_fn=preexec,
         )
 
     @property
@@ -89,10 +98,16 @@ class Proc:
                 self.p.kill()
         rc = int(self.p.wait(5))
         self._out.close()
+        self._err.close()
         return rc
 
     def output(self) -> str:
+        """What it printed on stdout."""
         return self.log.read_text(errors="replace")
+
+    def errors(self) -> str:
+        """What it wrote on stderr (its log)."""
+        return self.err_log.read_text(errors="replace")
 
 
 class Rig:
@@ -111,9 +126,11 @@ class Rig:
             )
         self.procs: list[Proc] = []
 
-    def start(self, *args: str, name: str | None = None) -> Proc:
+    def start(
+        self, *args: str, name: str | None = None, preexec: Callable[[], None] | None = None
+    ) -> Proc:
         log = self.workdir / f"{name or args[0]}-{len(self.procs)}.log"
-        p = Proc(list(args), self.env, log)
+        p = Proc(list(args), self.env, log, preexec)
         self.procs.append(p)
         return p
 
@@ -142,6 +159,7 @@ class Monitor:
         self.times: dict[str, list[float]] = {}
         self.health: dict[str, dict[str, Any]] = {}
         self.estimates: list[dict[str, Any]] = []
+        self.statuses: dict[str, set[str]] = {}
         self._sub = session.declare_subscriber(f"propid/{rig}/**", self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
@@ -158,6 +176,12 @@ class Monitor:
                     self.estimates.append(d)
                 else:
                     self.health[rel[7:]] = d
+                    self.statuses.setdefault(rel[7:], set()).add(str(d.get("status")))
+
+    def counts(self, process: str) -> dict[str, int]:
+        """The latest health counts of ``process`` ({} before its first report)."""
+        with self.lock:
+            return dict(self.health.get(process, {}).get("counts", {}))
 
     def count(self, rel: str, t0: float, t1: float) -> int:
         with self.lock:

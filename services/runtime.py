@@ -200,6 +200,18 @@ class BadInput:
             return dict(self.counts)
 
 
+def trim_memory() -> bool:
+    """Give free heap memory back to the OS (glibc ``malloc_trim``): after a refused oversized
+    payload, the buffers the transport grew to receive it are free but would stay mapped.
+    False where unavailable."""
+    try:
+        import ctypes
+
+        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0))
+    except (OSError, AttributeError):
+        return False
+
+
 class LossMonitor:
     """Loss → "degraded": ``update(counters)`` (the cumulative loss counters by name, e.g.
     ``{"dropped": 3, "seq_gaps": 12}``, from each health snapshot) notes which grew. While
@@ -270,13 +282,26 @@ class Inbox:
     is dropped and counted (``drops``) rather than blocking Zenoh's thread.
     """
 
-    def __init__(self, maxsize: int = 10_000) -> None:
+    def __init__(self, maxsize: int = 10_000, max_bytes: int | None = None) -> None:
+        from propid.core.stream.messages import MAX_PAYLOAD_BYTES
+
         self._q: queue.Queue[Received] = queue.Queue(maxsize=maxsize)
+        self.max_bytes = MAX_PAYLOAD_BYTES if max_bytes is None else max_bytes
         self.received = 0
         self.drops = 0
+        self.oversized = 0  # payloads over max_bytes: refused uncopied
+        self.last_oversized = 0  # size of the latest (bytes)
+        self.trim_due = False  # memory to give back after an oversized payload
 
     def __call__(self, sample: Any) -> None:
         try:
+            n = len(sample.payload)
+            if n > self.max_bytes:
+                self.received += 1
+                self.oversized += 1
+                self.last_oversized = n
+                self.trim_due = True
+                return
             item = Received(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
             self._q.put_nowait(item)
             self.received += 1
@@ -609,10 +634,22 @@ class InboxService:
     def run(self, stop: threading.Event) -> None:
         """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
         still queued, so nothing received is lost."""
+        seen_oversized = 0
         while not stop.is_set():
             item = self.inbox.get(timeout=0.1)
             if item is not None:
                 self.guarded(item.payload)
+            if self.inbox.trim_due:  # refused unread; give the transport's buffers back
+                self.inbox.trim_due = False
+                n, seen_oversized = self.inbox.oversized - seen_oversized, self.inbox.oversized
+                bad: BadInput = self.bad  # type: ignore[attr-defined]
+                for _ in range(n):
+                    bad.report(
+                        "oversized",
+                        f"payload of {self.inbox.last_oversized} bytes exceeds the "
+                        f"{self.inbox.max_bytes}-byte limit (refused unread)",
+                    )
+                trim_memory()
             self.after(item)
         self._unsubscribe()
         while (item := self.inbox.get(timeout=0)) is not None:
