@@ -165,8 +165,8 @@ class ControllerConfig:
     wait_for: list[str] = field(default_factory=list)
     wait_timeout_s: float = 30.0
     health_period_s: float = 1.0
-    publish_queue: int = 2000
-    hold_s: float = 10.0
+    publish_queue: int = 6000
+    hold_s: float = 30.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.publish_queue, int) or self.publish_queue < 1:

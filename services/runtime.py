@@ -341,8 +341,9 @@ class PublishQueue:
 
     ``hold_s`` > 0: when a publisher that had matching subscribers has none (e.g. the router
     is down), the thread holds its messages (they queue up, within ``maxsize``) for up to
-    ``hold_s`` s until subscribers match again, so a short outage delays data instead of
-    losing it; ``held_s`` sums the time spent holding.
+    ``hold_s`` s until subscribers match again (and ``hold_grace_s`` more, so the others
+    reconnect too), so a short outage delays data instead of losing it; ``held_s`` sums the
+    time spent holding.
     """
 
     def __init__(
@@ -357,6 +358,7 @@ class PublishQueue:
     ) -> None:
         self._pubs = publishers
         self.hold_s = hold_s
+        self.hold_grace_s = 1.5
         self._matched: set[str] = set()
         self._closing = threading.Event()
         self.held_s = 0.0
@@ -408,6 +410,10 @@ class PublishQueue:
             if self._closing.wait(0.01):
                 break
             if pub.matching_status.matching:
+                # the first subscriber is back; give the others a moment to reconnect too
+                self._closing.wait(
+                    min(self.hold_grace_s, max(0.0, self.hold_s - (time.monotonic() - t0)))
+                )
                 break
         else:
             self._matched.discard(name)  # gave up: publish without waiting until matched again

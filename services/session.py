@@ -103,9 +103,11 @@ def zenoh_settings(common: CommonConfig) -> dict[str, Any]:
         s["connect/exit_on_failure"] = False
         s["connect/retry"] = dict(_RETRY)
     else:
-        # a client needs its router: wait up to 10 s at open, then fail with a clear error
+        # a client needs its router: wait up to 10 s at open, then fail with a clear error;
+        # after an outage, redial it as a peer would (every 0.1 s doubling up to 1 s)
         s["connect/timeout_ms"] = 10_000
         s["connect/exit_on_failure"] = True
+        s["connect/retry"] = dict(_RETRY)
     return s
 
 
