@@ -137,7 +137,8 @@ class ControllerConfig:
 
     ``speed`` is the simulated-time rate relative to wall time (2.0 = twice real time) or
     "max" (as fast as subscribers take the data: reliable + BLOCK publishers); ``pacing`` is
-    services/pacing.py's mode for the per-block deadlines, ``rt_priority`` its SCHED_FIFO
+    services/pacing.py's mode for the per-block deadlines ("spin", "sleep"), or "step": each
+    100 µs step at its own deadline (sleep then spin), ``rt_priority`` its SCHED_FIFO
     priority (0 = normal scheduling; 10 is what bench/controller.py measures; needs
     CAP_SYS_NICE, refused with a warning otherwise). ``trials`` runs
     that many trials one after another (0 = forever), ``pause_s`` of wall time apart; trial k
@@ -155,7 +156,7 @@ class ControllerConfig:
     seed: int = 0
     randomise: bool = False
     speed: float | Literal["max"] = 1.0
-    pacing: Literal["spin", "sleep"] = "spin"
+    pacing: Literal["spin", "sleep", "step"] = "spin"
     rt_priority: int = 0
     block: int = 100
     trials: int = 1

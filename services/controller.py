@@ -2,7 +2,9 @@
 
 Each trial is a ``propid.core.sim.trial.SimulatedTrial`` stepped in blocks of ``block`` 10 kHz
 steps, paced block by block (services/pacing.py, absolute deadlines, ``pacing`` = "spin" or
-"sleep") to ``speed`` × real time, or "max":
+"sleep") or step by step (``pacing`` = "step": each 100 µs step at its own deadline, sleep then
+spin, SCHED_FIFO with ``rt_priority``; lateness and overruns in health are then per step) to
+``speed`` × real time, or "max":
 as fast as the reliable, BLOCKing publishers let it. The loop never waits for the network:
 blocks go through a bounded queue (runtime.PublishQueue, ``publish_queue`` messages) to a
 publishing thread; a full queue drops (counted, health "degraded"), and the publishers DROP on
@@ -131,16 +133,18 @@ class ControllerService:
         self.c = _Counters()
         self.loop = LoopStats()
         self.losses = LossMonitor(_log)
+        self.per_step = config.pacing == "step" and not max_mode
         self.pacer = Pacer(
             PacingConfig(
-                mode="max" if max_mode else config.pacing,
-                period_ns=config.block * CONTROL_PERIOD_NS,
+                mode="max" if max_mode else ("spin" if self.per_step else config.pacing),
+                period_ns=CONTROL_PERIOD_NS if self.per_step else config.block * CONTROL_PERIOD_NS,
                 speed=1.0 if max_mode else float(config.speed),
                 rt_priority=0 if max_mode else config.rt_priority,
             )
         )
         self._overruns = 0
         self._resyncs = 0
+        self._paced = 0
         self._wall0 = time.monotonic()
         self._src0 = 0
 
@@ -174,9 +178,19 @@ class ControllerService:
                 _log.info("pacing: %s", ", ".join(self.pacer.realtime_report))
             end = offset
             while not trial.done and not stop.is_set():
-                self.pacer.wait()  # block k is due k block periods / speed after the start
                 t = time.perf_counter()
-                raw, truth = _restamped(*trial.run_block(cfg.block), offset, seq)
+                if self.per_step:  # each 100 µs step at its own deadline
+                    for _ in range(cfg.block):
+                        self.pacer.wait()
+                        trial.step()
+                        if trial.done:
+                            break
+                    block = trial.take_block()
+                else:
+                    self.pacer.wait()  # block k is due k block periods / speed after the start
+                    t = time.perf_counter()
+                    block = trial.run_block(cfg.block)
+                raw, truth = _restamped(*block, offset, seq)
                 self.pq.offer("raw", raw)  # never waits (except at speed "max")
                 if self._truth is not None:
                     self.pq.offer("truth", truth)
@@ -212,7 +226,9 @@ class ControllerService:
         }
         pacing = self.pacer.stats.snapshot(self.pacer.clock.now_ns())  # since the last report
         timing.update({k: v for k, v in pacing.items() if k.startswith("lateness")})
+        timing["paced_rate_hz"] = pacing["rate_hz"]  # steps (step mode) or blocks per second
         self._overruns += int(pacing["overruns"])
+        self._paced += int(pacing["steps"])
         self._resyncs += int(pacing["resyncs"])
         counts = {
             "blocks": c.blocks,
@@ -222,6 +238,7 @@ class ControllerService:
             "trials_completed": c.trials_completed,
             "overruns": self._overruns,
             "resyncs": self._resyncs,
+            "paced": self._paced,
             "publish_offered": self.pq.offered,
             "publish_dropped": self.pq.dropped,
             "publish_queued": self.pq.qsize(),

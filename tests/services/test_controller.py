@@ -77,3 +77,29 @@ def test_controller_process_finishes_and_stops_on_sigterm(
     assert forever.stop(signal.SIGTERM, timeout=15) == 0
     summary = json.loads(forever.output().strip().splitlines()[-1])["controller"]
     assert summary["trials"] and summary["trials"][-1]["completed"] is False
+
+
+def test_per_step_pacing_paces_every_step_and_reports_lateness(
+    zenoh_session_factory: Callable[..., zenoh.Session],
+    common_config: CommonConfig,
+    rig: str,
+    collect: Callable,
+    wait_until: Callable,
+) -> None:
+    sub_session = zenoh_session_factory()
+    raws = collect(sub_session, key(rig, RAW))
+    config = ControllerConfig(
+        common=common_config, speed=1.0, pacing="step", trials=1, max_trial_s=0.1, truth=False
+    )
+    svc = ctl.ControllerService(config, zenoh_session_factory())
+    try:
+        wait_until(lambda: svc._raw.matching_status.matching, message="no raw subscriber")
+        svc.run(threading.Event())
+        snap = svc.snapshot()  # pacing stats since the trial's start: one entry per step
+    finally:
+        svc.close()
+    assert svc.per_step and svc.pacer.period_ns == 100_000
+    assert svc.c.blocks == 10 and len(raws.wait(10, timeout=30)) == 10
+    assert {"lateness_us_p50", "lateness_us_p99", "lateness_us_max"} <= set(snap.timing)
+    assert snap.counts["paced"] == 1000  # every step waited for its deadline, not every block
+    assert "overruns" in snap.counts and "paced_rate_hz" in snap.timing
