@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 
@@ -134,9 +134,12 @@ class ControllerService:
         self.loop = LoopStats()
         self.losses = LossMonitor(_log)
         self.per_step = config.pacing == "step" and not max_mode
+        mode: Literal["spin", "sleep", "max"] = "max" if max_mode else "spin"
+        if not max_mode and config.pacing == "sleep":
+            mode = "sleep"
         self.pacer = Pacer(
             PacingConfig(
-                mode="max" if max_mode else ("spin" if self.per_step else config.pacing),
+                mode=mode,
                 period_ns=CONTROL_PERIOD_NS if self.per_step else config.block * CONTROL_PERIOD_NS,
                 speed=1.0 if max_mode else float(config.speed),
                 rt_priority=0 if max_mode else config.rt_priority,

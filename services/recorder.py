@@ -649,7 +649,9 @@ def _timestamp_ns(ts: object) -> int | None:
 
 
 def _plain(obj: object) -> object:
-    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    return obj
 
 
 def snapshot(rec: Recorder) -> object:
@@ -658,7 +660,8 @@ def snapshot(rec: Recorder) -> object:
     from .health import Snapshot
 
     h = rec.health()
-    names = ("received", "filtered", "written", "accepted", "lost_on_write", "flushed")
+    names: tuple[str, ...] = ("received", "filtered", "written", "accepted", "lost_on_write")
+    names += ("flushed",)
     names += ("drops", "queued", "queued_bytes", "seq_gaps", "seq_resets", "seq_backwards")
     names += ("seq_outliers", "write_errors", "files", "bytes_written")
     counts = {k: int(h[k]) for k in names}  # type: ignore[call-overload]

@@ -110,7 +110,8 @@ def route_zenoh_log(level: str = "WARNING") -> bool:
     try:
         import zenoh
 
-        sys.stdout.flush()
+        if sys.stdout is not None:
+            sys.stdout.flush()
         saved = os.dup(1)
         r, w = os.pipe()
         os.dup2(w, 1)

@@ -55,8 +55,8 @@ class TrialRecord:
         k = len(FLOAT_FIELDS)
         v = self._values
         for i, stamp in enumerate(self._stamps):
-            row = v[i * k : (i + 1) * k]
-            yield Sample(stamp, *row, switch=bool(self._switch[i]))
+            values = dict(zip(FLOAT_FIELDS, v[i * k : (i + 1) * k], strict=True))
+            yield Sample(stamp_ns=stamp, switch=bool(self._switch[i]), **values)
 
     @property
     def complete(self) -> bool:
