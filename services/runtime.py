@@ -296,14 +296,15 @@ class Inbox:
 
     def __call__(self, sample: Any) -> None:
         try:
-            n = len(sample.payload)
+            payload = sample.payload
+            n = len(payload) if hasattr(payload, "__len__") else 0
             if n > self.max_bytes:
                 self.received += 1
                 self.oversized += 1
                 self.last_oversized = n
                 self.trim_due = True
                 return
-            item = Received(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            item = Received(str(sample.key_expr), payload.to_bytes(), time.time_ns())
             self._q.put_nowait(item)
             self.received += 1
         except queue.Full:

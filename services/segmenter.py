@@ -308,7 +308,7 @@ class SegmenterService(InboxService):
         state.seq = self._seq["state"]
         d = state.to_dict()
         d["trial"] = self.trial
-        d["samples"] = self.samples
+        d["samples"] = self.samples + self.inbox.oversized  # payloads handled, bad included
         data = to_json(d)
         self._state_bytes = data
         self._put("state", data)
@@ -519,7 +519,7 @@ class SegmenterService(InboxService):
 
     def snapshot(self) -> Snapshot:
         counts = {
-            "samples": self.samples,
+            "samples": self.samples + self.inbox.oversized,
             "trials": self.trial + 1,
             "refinements": self.refinements,
             "refine_pending": int(self._refine_stale or self._publishing),

@@ -58,7 +58,7 @@ def _bad_payloads(good: RawBlock) -> list[bytes]:
         json.dumps({"stamp_ns": 1}).encode(),
         json.dumps(wrong).encode(),
         nan,
-        b"[" + b"1," * 9_000_000 + b"1]",  # huge (> 16 MiB)
+        b"[" + b"1," * 9_000_000 + b"1]",  # huge (> 16 MiB): refused uncopied, "oversized"
         old,
     ]
 
@@ -119,7 +119,7 @@ def test_service_equals_offline_and_survives_malformed_payloads(
     c = final["counts"]
     assert final["status"] == "stopping"
     assert c["received"] == len(mixed) and c["dropped"] == 0
-    assert c["bad_raw_block"] == 6 and c["raw_stale"] == 1
+    assert c["bad_raw_block"] == 5 and c["oversized"] == 1 and c["raw_stale"] == 1
     assert c["published"] == len(want)
 
 

@@ -133,9 +133,11 @@ def test_live_pipeline_survives_malformed_and_query_returns_live_estimates(
         assert {"recorder", "decimator", "segmenter"} <= set(status["alive"])
         dec_counts = status["health"]["decimator"]["counts"]
         seg_counts = status["health"]["segmenter"]["counts"]
-        assert dec_counts["bad_raw_block"] == len(bad_raw)
-        assert seg_counts["bad_sample"] == len(bad_samples) - 1
-        assert seg_counts["rejected"] == 1  # the out-of-order stamp
+        # the huge ones are refused in the callback, uncopied ("oversized")
+        assert dec_counts["bad_raw_block"] == len(bad_raw) - 1 and dec_counts["oversized"] == 1
+        assert seg_counts["bad_sample"] == len(bad_samples) - 2 and seg_counts["oversized"] == 1
+        # the far-earlier stamp was held as a restarted clock's candidate, then found stray
+        assert seg_counts["stray_samples"] == 1 and seg_counts["rejected"] == 0
         assert seg_counts["dropped"] == 0 and dec_counts["dropped"] == 0
     finally:
         raw_pub.undeclare()
