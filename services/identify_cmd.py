@@ -1,5 +1,5 @@
-"""``propid identify FILE… [--json] [--source sample|raw]``: the identification core run
-in-process over an archive.
+"""``propid identify FILE… [--json] [--source sample|raw] [--jobs N]``: the identification
+core run in-process over an archive.
 
 The archive's 50 Hz samples (recorded, or the raw blocks re-decimated) are split into trials
 exactly as the live segmenter service splits them (core/trials.py, ``trial_gap_s``), and each
@@ -12,12 +12,21 @@ Output (``--json``: one JSON object)::
 
     {"estimates": {KEY: {"value", "std", "n", "source", ...}},   # last trial, final
      "chained": {...}, "refined": {...},                          # last trial
-     "truth": {KEY: V},            # only when the archive has sim/truth
+     "truth": {KEY: V},            # the last trial's, only when the archive has sim/truth
      "files": [...], "n_samples": N, "bad_input": {...}, "n_trials": T,
-     "trials": [{"trial", "start_ns", "n_samples", "estimates", "bad_input"}, ...]}  # T > 1
+     "trials": [{"trial", "start_ns", "end_ns", "n_samples", "estimates", "chained",
+                 "refined", "bad_input", "truth" (when recorded),
+                 "intervals": [{"subtask", "name", "attempt", "start_ns", "end_ns",
+                                "data_end_ns", "decided_ns"}],   # located start/end
+                 "events": [{"kind", "subtask", "name", "stamp_ns", "detected_ns",
+                             "attempt", "reason"}]}, ...]}
 
-Without ``--json``: a table (mm, slope) of the last trial against the truth. A progress bar
-goes to stderr for long archives (total from ``archive.count_messages``).
+``start_ns``/``end_ns`` are the subtask's boundaries located in hindsight, ``decided_ns`` the
+sample at which its entry was decided (its ``enter`` event's ``detected_ns``). Without
+``--json``: one labelled table (mm, slope) per trial against that trial's truth. A progress
+bar goes to stderr for long archives when stderr is a terminal (total from
+``archive.count_messages``); exit 2 for a missing or non-MCAP file, 1 for an MCAP file with no
+propid data or no samples.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import math
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
@@ -35,10 +45,11 @@ from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import identify_refined
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
-from propid.core.model.task import load_task
+from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.trials import split_trials
 
 from .config import register_section
+from .parallel import map_trials
 
 #: Archives with at least this many messages get a progress bar (unless ``progress`` is off).
 PROGRESS_MIN_MESSAGES = 20_000
@@ -52,7 +63,8 @@ class Config:
     (keep them equal to get the live results), ``progress`` "auto" | "on" | "off";
     ``refine`` the joint refinement's config and ``refine_enabled`` whether to run it;
     ``arm_compliance`` (m/N) / ``arm_angular_compliance`` (rad/(N·m)): None = the rig's, from
-    the archive's metadata (no compensation when the archive has none)."""
+    the archive's metadata (no compensation when the archive has none); ``jobs`` worker
+    processes identifying the trials in parallel (services/parallel.py; same answers)."""
 
     files: list[str] = field(default_factory=list)
     json: bool = False
@@ -66,8 +78,11 @@ class Config:
     refine_enabled: bool = True
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
+    jobs: int = 1
 
     def __post_init__(self) -> None:
+        if not isinstance(self.jobs, int) or isinstance(self.jobs, bool) or self.jobs < 1:
+            raise ConfigError("identify.jobs", "an integer >= 1 (worker processes)", self.jobs)
         if self.source not in ("sample", "raw"):
             raise ConfigError("identify.source", "'sample' or 'raw'", self.source)
         if not (
@@ -123,10 +138,11 @@ def run_identify(
     refine_enabled: bool = True,
     arm_compliance: float | None = None,
     arm_angular_compliance: float | None = None,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read."""
-    from .replay import samples_from_archive, truth_from_archive
+    from .replay import samples_from_archive, truth_at, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
     paths = [str(f) for f in files]
@@ -140,21 +156,9 @@ def run_identify(
     )
     errors: list[str] = []
     samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)
-    trials: list[dict[str, Any]] = []
-    for k, chunk in enumerate(split_trials(samples, int(round(trial_gap_s * 1e9)))):
-        res, refined = identify_refined(chunk, task, core, rcfg)
-        final = final_estimates(res.estimates, refined) if refine_enabled else res.estimates
-        trials.append(
-            {
-                "trial": k,
-                "start_ns": chunk[0].stamp_ns,
-                "n_samples": res.n_samples,
-                "estimates": final,
-                "chained": res.estimates,
-                "refined": refined.to_dict() if refine_enabled else None,
-                "bad_input": dict(res.bad_counts),
-            }
-        )
+    one = partial(_identify_trial, task=task, core=core, rcfg=rcfg, refine=refine_enabled)
+    chunks = split_trials(samples, int(round(trial_gap_s * 1e9)))
+    trials = [{"trial": k, **t} for k, t in enumerate(map_trials(one, chunks, jobs))]
     last = trials[-1] if trials else {}
     out: dict[str, Any] = {
         "estimates": last.get("estimates", {}),
@@ -162,17 +166,57 @@ def run_identify(
         "refined": last.get("refined"),
         "compliance": {"m_per_n": rcfg.compliance, "rad_per_nm": rcfg.angular_compliance},
     }
-    truth = truth_from_archive(paths, rig=rig or None)
-    if truth is not None:
-        out["truth"] = truth.as_properties()
+    truths = truths_from_archive(paths, rig=rig or None)
+    for t in trials:
+        geometry = truth_at(truths, t["start_ns"])
+        if geometry is not None:
+            t["truth"] = geometry.as_properties()
+    if trials and "truth" in trials[-1]:
+        out["truth"] = trials[-1]["truth"]
     out["files"] = paths
     out["n_samples"] = sum(t["n_samples"] for t in trials)
     out["n_trials"] = len(trials)
     out["bad_input"] = trials[-1]["bad_input"] if trials else {}
     out["undecodable"] = len(errors)
-    if len(trials) > 1:
-        out["trials"] = trials
+    out["trials"] = trials
     return out
+
+
+def trial_timeline(res: Any) -> dict[str, Any]:
+    """A trial's ``intervals`` (located start/end; ``decided_ns``: the ``detected_ns`` of the
+    enter event at the interval's start, None for the subtask the trial starts in),
+    ``events`` and ``end_ns`` (its last interval's end) as plain data."""
+    decided = {(e.subtask, e.stamp_ns): e.detected_ns for e in res.events if e.kind == "enter"}
+    intervals = [
+        {**iv.to_dict(), "decided_ns": decided.get((iv.subtask, iv.start_ns))}
+        for iv in res.intervals
+    ]
+    ends = [iv["end_ns"] for iv in intervals if iv["end_ns"] is not None]
+    return {
+        "end_ns": max(ends) if ends else None,
+        "intervals": intervals,
+        "events": [e.to_dict() for e in res.events],
+    }
+
+
+def _identify_trial(
+    chunk: list[Any],
+    task: TaskDecomposition,
+    core: SegmenterConfig,
+    rcfg: RefineConfig,
+    refine: bool,
+) -> dict[str, Any]:
+    """One trial's entry of the output (without its index)."""
+    res, refined = identify_refined(chunk, task, core, rcfg)
+    return {
+        "start_ns": chunk[0].stamp_ns,
+        "n_samples": res.n_samples,
+        "estimates": final_estimates(res.estimates, refined) if refine else res.estimates,
+        "chained": res.estimates,
+        "refined": refined.to_dict() if refine else None,
+        "bad_input": dict(res.bad_counts),
+        **trial_timeline(res),
+    }
 
 
 def archived_common(paths: Iterable[str | Path]) -> dict[str, Any]:
@@ -208,19 +252,43 @@ def format_table(estimates: dict[str, Any], truth: dict[str, float] | None) -> s
     return "\n".join(lines)
 
 
-def main(config: Config) -> int:
-    """``propid identify``: 0 on success, 2 when no file is given or readable."""
-    from .archive import ArchiveError, count_messages
+def format_trials(out: dict[str, Any]) -> str:
+    """One labelled table per trial: ``trial K: start S s, N samples`` and its table."""
+    blocks = []
+    for t in out.get("trials", []):
+        span = ""
+        if t.get("end_ns") is not None:
+            span = f"–{t['end_ns'] / 1e9:.3f}"
+        head = (
+            f"trial {t['trial']} ({t['start_ns'] / 1e9:.3f}{span} s, {t['n_samples']} samples, "
+            f"{len(t.get('intervals', []))} subtask runs)"
+        )
+        blocks.append(head + "\n" + format_table(t["estimates"], t.get("truth")))
+    return "\n\n".join(blocks)
 
-    if not config.files:
-        print("propid identify: error: give at least one MCAP file or folder", file=sys.stderr)
-        return 2
+
+def _progress_enabled(setting: str, total: int | None, stream: TextIO) -> bool:
+    """``on``: always; ``auto``: a long archive and ``stream`` a terminal; ``off``: never."""
+    if setting == "on":
+        return True
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return setting == "auto" and tty and (total or 0) >= PROGRESS_MIN_MESSAGES
+
+
+def main(config: Config) -> int:
+    """``propid identify``: 0 on success; 2 when a file is missing, not MCAP or unreadable;
+    1 when the files hold no propid samples."""
+    from .archive import ArchiveError, count_messages
+    from .inputs import InputError, archive_inputs, require_propid_data
+
+    try:
+        require_propid_data(archive_inputs(config.files))
+    except InputError as e:
+        print(f"propid identify: error: {e}", file=sys.stderr)
+        return e.rc
     try:
         total = count_messages(config.files) if config.progress != "off" else None
-        enabled = config.progress == "on" or (
-            config.progress == "auto" and (total or 0) >= PROGRESS_MIN_MESSAGES
-        )
-        bar = _Progress(total, sys.stderr, enabled)
+        bar = _Progress(total, sys.stderr, _progress_enabled(config.progress, total, sys.stderr))
         out = run_identify(
             config.files,
             source=config.source,
@@ -233,14 +301,23 @@ def main(config: Config) -> int:
             refine_enabled=config.refine_enabled,
             arm_compliance=config.arm_compliance,
             arm_angular_compliance=config.arm_angular_compliance,
+            jobs=config.jobs,
         )
         bar.done()
     except (ArchiveError, OSError) as e:
         print(f"propid identify: error: {e}", file=sys.stderr)
         return 2
+    if not out["n_trials"]:
+        print(
+            f"propid identify: error: no {config.source} messages in {config.files}"
+            + (f" for rig {config.rig!r}" if config.rig else ""),
+            file=sys.stderr,
+        )
+        return 1
     if config.json:
         print(json.dumps(out))
     else:
         print(f"{out['n_samples']} samples in {out['n_trials']} trial(s) from {out['files']}")
-        print(format_table(out["estimates"], out.get("truth")))
+        print()
+        print(format_trials(out))
     return 0

@@ -62,8 +62,8 @@ def setup_logging(
     )
     root.addHandler(_handler)
     root.setLevel(level.upper())
-    logging.getLogger("zenoh").setLevel(zenoh_level.upper())
     if route_zenoh:
+        logging.getLogger("zenoh").setLevel(zenoh_level.upper())
         route_zenoh_log(zenoh_level)
     return logging.getLogger(f"propid.{process}")
 

@@ -38,7 +38,7 @@ from propid.core.errors import PropidError
 
 from .config import CommonConfig
 
-#: Key suffixes under ``propid/<rig>/`` (DESIGN.md).
+#: Key suffixes under ``propid/<rig>/`` (docs/design.md).
 RAW = "teleop/raw"
 SAMPLE = "teleop/sample"
 RECENT = "teleop/recent"  # queryable: the decimator's latest samples (a resuming segmenter)
@@ -108,6 +108,25 @@ def zenoh_settings(common: CommonConfig) -> dict[str, Any]:
         s["connect/timeout_ms"] = 10_000
         s["connect/exit_on_failure"] = True
         s["connect/retry"] = dict(_RETRY)
+    s.update(credential_settings(common))
+    return s
+
+
+def credential_settings(common: CommonConfig) -> dict[str, Any]:
+    """The authentication entries for ``common``: user/password and the TLS files (this
+    host's certificate both to connect and, in peer mode, to listen; mutual TLS)."""
+    s: dict[str, Any] = {}
+    if common.user:
+        s["transport/auth/usrpwd/user"] = common.user
+        s["transport/auth/usrpwd/password"] = str.__str__(common.password)
+    if common.tls_ca:
+        tls = "transport/link/tls/"
+        s[tls + "root_ca_certificate"] = common.tls_ca
+        s[tls + "connect_certificate"] = common.tls_cert
+        s[tls + "connect_private_key"] = common.tls_key
+        s[tls + "listen_certificate"] = common.tls_cert
+        s[tls + "listen_private_key"] = common.tls_key
+        s[tls + "enable_mtls"] = True
     return s
 
 
@@ -117,7 +136,7 @@ def zenoh_config(common: CommonConfig) -> zenoh.Config:
     settings = zenoh_settings(common)
     if common.zenoh_config:
         # the file decides everything the user did not set explicitly
-        explicit = {"mode"}
+        explicit = {"mode", *credential_settings(common)}
         if common.connect:
             explicit |= {k for k in settings if k.startswith("connect/")}
         if common.listen:

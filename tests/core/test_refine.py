@@ -12,12 +12,14 @@ import pytest
 from propid.core.errors import ConfigError
 from propid.core.ident.identify import identify
 from propid.core.ident.refine import (
+    ANGULAR_COMPLIANCE_PRIOR,
     RefineConfig,
     accepted_indices,
     lowest_corner_depth,
     refine,
     refine_data,
 )
+from propid.core.ident.segmenter import Interval
 from propid.core.model.properties import Contact, Geometry
 from propid.core.model.task import load_task
 from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
@@ -54,7 +56,11 @@ def test_exact_data_recovers_every_property() -> None:
     trial = kinematic_trial(KinematicConfig(geometry=GEOMETRY, noise=False))
     res = refine_data(_truth_data(trial), RefineConfig(std_floor=1e-12))
     assert res.ok, res.message
-    truth = GEOMETRY.as_properties()
+    # the kinematic arm is rigid: its compliance (unknown by default) comes out 0; exact
+    # data have no torque, so the angular one stays at its prior (mean, std)
+    truth = {**GEOMETRY.as_properties(), "arm_compliance": 0.0}
+    ang = res.estimates.pop("arm_angular_compliance")
+    assert (ang["value"], ang["std"]) == pytest.approx(ANGULAR_COMPLIANCE_PRIOR, rel=1e-9)
     assert set(res.estimates) == set(truth)
     for k, t in truth.items():
         assert abs(res.estimates[k]["value"] - t) < 1e-9, k
@@ -89,7 +95,7 @@ def test_compliance_compensation_removes_the_deflection() -> None:
     for d in data.values():
         d[:, 0] += c * d[:, 5]
         d[:, 1] += c * d[:, 6]
-    off = refine_data(data, RefineConfig(std_floor=1e-12))
+    off = refine_data(data, RefineConfig(std_floor=1e-12, compliance=0.0))  # a rigid arm
     on = refine_data(data, RefineConfig(std_floor=1e-12, compliance=c))
     err_off = abs(off.estimates["table_offset"]["value"] - GEOMETRY.table_offset)
     err_on = abs(on.estimates["table_offset"]["value"] - GEOMETRY.table_offset)
@@ -105,8 +111,8 @@ def test_accepted_indices_follow_windows_intervals_and_guard() -> None:
     st = [SimpleNamespace(stamp_ns=i, subtask=1 if i < 20 else 2, attempt=1,
                           accepted=(i == 30 or i == 45), skipped=(i == 27))
           for i in range(60)]  # fmt: skip
-    iv = [{"subtask": 1, "start_ns": 0, "end_ns": 20, "attempt": 1},
-          {"subtask": 2, "start_ns": 20, "end_ns": 50, "attempt": 1}]  # fmt: skip
+    iv = [Interval(subtask=1, name="a", start_ns=0, end_ns=20, attempt=1),
+          Interval(subtask=2, name="b", start_ns=20, end_ns=50, attempt=1)]  # fmt: skip
     got = accepted_indices(st, iv, window=10, guard=2)
     # window of 10 good samples ending at 30 (27 skipped) → 20..30 less 27, clipped at 22;
     # window ending at 45 → 36..45, clipped at the end guard (< 48)
