@@ -686,7 +686,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     common = getattr(config, "common", None) or cfgmod.load_common(
         args.config, sets=args.set, overrides=level
     )
-    setup_logging(common.log_level, cmd.name)
+    setup_logging(common.log_level, cmd.name, zenoh_level=common.zenoh_log_level, route_zenoh=True)
     entry = _resolve(cmd.main)
     if cmd.name == "up":
         from pathlib import Path

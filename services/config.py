@@ -74,6 +74,8 @@ class CommonConfig:
     (services/session.py explains why this survives any process restarting). "client" connects
     to the routers in ``connect`` (``tcp/127.0.0.1:<port>`` when empty).
     ``zenoh_config`` optionally names a Zenoh JSON5 file used as the base configuration.
+    ``zenoh_log_level``: Zenoh's own log, routed through Python logging to stderr, from this
+    level up (a peer dialling itself on the shared port is logged at DEBUG only).
 
     ``arm_compliance`` (m/N) and ``arm_angular_compliance`` (rad/(N·m)) are the rig's
     calibrated remote-arm compliance (1/stiffness): the encoders lag the tip by the contact
@@ -97,6 +99,7 @@ class CommonConfig:
     multicast_scouting: bool = False
     zenoh_config: str = ""
     log_level: str = "INFO"
+    zenoh_log_level: str = "WARNING"
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
     user: str = ""
@@ -118,6 +121,11 @@ class CommonConfig:
         self.log_level = str(self.log_level).upper()
         if self.log_level not in _LOG_LEVELS:
             raise ConfigError("common.log_level", f"one of {_LOG_LEVELS}", self.log_level)
+        self.zenoh_log_level = str(self.zenoh_log_level).upper()
+        if self.zenoh_log_level not in _LOG_LEVELS:
+            raise ConfigError(
+                "common.zenoh_log_level", f"one of {_LOG_LEVELS}", self.zenoh_log_level
+            )
         for name in ("arm_compliance", "arm_angular_compliance"):
             v = getattr(self, name)
             if v is not None and not (
@@ -177,7 +185,8 @@ class ControllerConfig:
 
     ``speed`` is the simulated-time rate relative to wall time (2.0 = twice real time) or
     "max" (as fast as subscribers take the data: reliable + BLOCK publishers); ``pacing`` is
-    services/pacing.py's mode for the per-block deadlines, ``rt_priority`` its SCHED_FIFO
+    services/pacing.py's mode for the per-block deadlines ("spin", "sleep"), or "step": each
+    100 µs step at its own deadline (sleep then spin), ``rt_priority`` its SCHED_FIFO
     priority (0 = normal scheduling; 10 is what bench/controller.py measures; needs
     CAP_SYS_NICE, refused with a warning otherwise). ``trials`` runs
     that many trials one after another (0 = forever), ``pause_s`` of wall time apart; trial k
@@ -185,13 +194,17 @@ class ControllerConfig:
     ``max_trial_s`` caps a trial's simulated time. ``wait_for`` names processes (e.g.
     ``["decimator", "recorder"]``) whose liveliness tokens must exist before the first block
     is published (at most ``wait_timeout_s``), so nothing is published into the void.
+    ``publish_queue`` bounds the loop → publishing-thread queue (messages; full = dropped,
+    counted in health, except at speed "max" where the loop waits); while subscribers that
+    were there are gone (a router outage) the publishing thread holds the queue up to
+    ``hold_s`` s (0 = never), so a short outage delays the data instead of losing it.
     """
 
     common: CommonConfig = field(default_factory=CommonConfig)
     seed: int = 0
     randomise: bool = False
     speed: float | Literal["max"] = 1.0
-    pacing: Literal["spin", "sleep"] = "spin"
+    pacing: Literal["spin", "sleep", "step"] = "spin"
     rt_priority: int = 0
     block: int = 100
     trials: int = 1
@@ -201,8 +214,14 @@ class ControllerConfig:
     wait_for: list[str] = field(default_factory=list)
     wait_timeout_s: float = 30.0
     health_period_s: float = 1.0
+    publish_queue: int = 6000
+    hold_s: float = 30.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.publish_queue, int) or self.publish_queue < 1:
+            raise ConfigError(
+                "controller.publish_queue", "an integer >= 1 (messages)", self.publish_queue
+            )
         if self.speed != "max" and not (
             isinstance(self.speed, (int, float)) and math.isfinite(self.speed) and self.speed > 0
         ):
@@ -217,7 +236,7 @@ class ControllerConfig:
             )
         if self.trials < 0:
             raise ConfigError("controller.trials", "an integer >= 0 (0 = forever)", self.trials)
-        for name in ("pause_s", "max_trial_s", "wait_timeout_s", "health_period_s"):
+        for name in ("pause_s", "max_trial_s", "wait_timeout_s", "health_period_s", "hold_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"controller.{name}", "a finite number >= 0 (seconds)", v)
@@ -230,7 +249,8 @@ class DecimatorServiceConfig:
     """``[decimator]``: the decimator service (services/decimator.py); ``mode``,
     ``max_fill_ms``, ``switch_window_ms`` and ``resync_blocks`` are those of
     core/decimate.py's DecimatorConfig; ``queue_size`` bounds the callback → worker queue
-    (overflow is counted as drops)."""
+    (overflow is counted as drops); the last ``recent_s`` s of samples published are kept and
+    answered on ``teleop/recent`` (a restarted segmenter catches up from them; 0 = off)."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
     mode: Literal["filter", "subsample"] = "subsample"
@@ -239,8 +259,11 @@ class DecimatorServiceConfig:
     resync_blocks: int = 3
     queue_size: int = 10_000
     health_period_s: float = 1.0
+    recent_s: float = 30.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.recent_s) and self.recent_s >= 0):
+            raise ConfigError("decimator.recent_s", "a number >= 0 (s)", self.recent_s)
         if self.queue_size < 1:
             raise ConfigError("decimator.queue_size", "an integer >= 1", self.queue_size)
         if not (math.isfinite(self.health_period_s) and self.health_period_s > 0):

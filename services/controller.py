@@ -2,8 +2,16 @@
 
 Each trial is a ``propid.core.sim.trial.SimulatedTrial`` stepped in blocks of ``block`` 10 kHz
 steps, paced block by block (services/pacing.py, absolute deadlines, ``pacing`` = "spin" or
-"sleep") to ``speed`` × real time, or "max": as fast as the reliable, BLOCKing publishers
-let it. The source clock is continuous over trials: trial k+1 starts
+"sleep") or step by step (``pacing`` = "step": each 100 µs step at its own deadline, sleep then
+spin, SCHED_FIFO with ``rt_priority``; lateness and overruns in health are then per step) to
+``speed`` × real time, or "max":
+as fast as the reliable, BLOCKing publishers let it. The loop never waits for the network:
+blocks go through a bounded queue (runtime.PublishQueue, ``publish_queue`` messages) to a
+publishing thread; a full queue drops (counted, health "degraded"), and the publishers DROP on
+a congested link (session.STREAM_QOS) so a stopped subscriber costs its own data only. At
+speed "max" the queue and the publishers block instead (back-pressure is the point).
+
+The source clock is continuous over trials: trial k+1 starts
 ``max(pause_s, 1 s)`` of source time after trial k ended (so downstream filters see a gap and
 restart), and ``seq`` keeps counting. Health reports the achieved rate, lateness and overruns.
 Prints one JSON line at the end: the trials run with their true geometry.
@@ -17,18 +25,18 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 
-from propid.core.stream.messages import MessageError, encode_raw_block, encode_truth_block
+from propid.core.stream.messages import encode_raw_block, encode_truth_block
 from propid.core.stream.raw import CONTROL_PERIOD_NS, RawBlock, TruthBlock
 
 from .config import ControllerConfig
 from .health import Health, Snapshot, alive_key
 from .pacing import Pacer, PacingConfig
-from .runtime import LoopStats, install_stop_signals
-from .session import RAW, TRUTH, declare_publisher, key
+from .runtime import LoopStats, LossMonitor, PublishQueue, install_stop_signals
+from .session import RAW, TRUTH, declare_stream_publisher
 
 PROCESS = "controller"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -106,32 +114,51 @@ class ControllerService:
         self.config = config
         self.session = session
         rig = config.common.rig
-        self._raw = declare_publisher(session, key(rig, RAW))
-        self._truth = declare_publisher(session, key(rig, TRUTH)) if config.truth else None
+        max_mode = config.speed == "max"
+        self._raw = declare_stream_publisher(session, rig, RAW, block=max_mode)
+        self._truth = (
+            declare_stream_publisher(session, rig, TRUTH, block=max_mode) if config.truth else None
+        )
+        pubs: dict[str, Any] = {"raw": self._raw}
+        if self._truth is not None:
+            pubs["truth"] = self._truth
+        self.pq = PublishQueue(
+            pubs,
+            {"raw": encode_raw_block, "truth": encode_truth_block},
+            config.publish_queue,
+            block=max_mode,
+            hold_s=0.0 if max_mode else config.hold_s,
+            name="controller-publish",
+        )
         self.c = _Counters()
         self.loop = LoopStats()
-        max_mode = config.speed == "max"
+        self.losses = LossMonitor(_log)
+        self.per_step = config.pacing == "step" and not max_mode
+        mode: Literal["spin", "sleep", "max"] = "max" if max_mode else "spin"
+        if not max_mode and config.pacing == "sleep":
+            mode = "sleep"
         self.pacer = Pacer(
             PacingConfig(
-                mode="max" if max_mode else config.pacing,
-                period_ns=config.block * CONTROL_PERIOD_NS,
+                mode=mode,
+                period_ns=CONTROL_PERIOD_NS if self.per_step else config.block * CONTROL_PERIOD_NS,
                 speed=1.0 if max_mode else float(config.speed),
                 rt_priority=0 if max_mode else config.rt_priority,
             )
         )
         self._overruns = 0
         self._resyncs = 0
+        self._paced = 0
         self._wall0 = time.monotonic()
         self._src0 = 0
 
-    def _put(self, pub: zenoh.Publisher, data: bytes) -> bool:
-        try:
-            pub.put(data)
-            return True
-        except zenoh.ZError as e:
-            self.c.publish_errors += 1
-            self.c.last_error = f"publish: {e}"
-            return False
+    def _sync_counts(self) -> None:
+        """Counters of what the publishing thread actually published."""
+        pq = self.pq
+        self.c.blocks = pq.published["raw"]
+        self.c.truth_blocks = pq.published.get("truth", 0)
+        self.c.publish_errors = pq.errors
+        if pq.last_error:
+            self.c.last_error = pq.last_error
 
     def run(self, stop: threading.Event) -> None:
         cfg = self.config
@@ -154,18 +181,22 @@ class ControllerService:
                 _log.info("pacing: %s", ", ".join(self.pacer.realtime_report))
             end = offset
             while not trial.done and not stop.is_set():
-                self.pacer.wait()  # block k is due k block periods / speed after the start
                 t = time.perf_counter()
-                raw, truth = _restamped(*trial.run_block(cfg.block), offset, seq)
-                try:
-                    ok = self._put(self._raw, encode_raw_block(raw))
-                    if self._truth is not None:
-                        self.c.truth_blocks += self._put(self._truth, encode_truth_block(truth))
-                except MessageError as e:  # a non-finite simulation value: count, go on
-                    ok = False
-                    self.c.publish_errors += 1
-                    self.c.last_error = f"encode: {e}"
-                self.c.blocks += ok
+                if self.per_step:  # each 100 µs step at its own deadline
+                    for _ in range(cfg.block):
+                        self.pacer.wait()
+                        trial.step()
+                        if trial.done:
+                            break
+                    block = trial.take_block()
+                else:
+                    self.pacer.wait()  # block k is due k block periods / speed after the start
+                    t = time.perf_counter()
+                    block = trial.run_block(cfg.block)
+                raw, truth = _restamped(*block, offset, seq)
+                self.pq.offer("raw", raw)  # never waits (except at speed "max")
+                if self._truth is not None:
+                    self.pq.offer("truth", truth)
                 rec.blocks += 1
                 seq += 1
                 end = raw.stamp_ns + raw.n * raw.period_ns
@@ -187,6 +218,7 @@ class ControllerService:
                 stop.wait(cfg.pause_s)
 
     def snapshot(self) -> Snapshot:
+        self._sync_counts()
         c = self.c
         wall = max(time.monotonic() - self._wall0, 1e-9)
         timing = {
@@ -197,7 +229,9 @@ class ControllerService:
         }
         pacing = self.pacer.stats.snapshot(self.pacer.clock.now_ns())  # since the last report
         timing.update({k: v for k, v in pacing.items() if k.startswith("lateness")})
+        timing["paced_rate_hz"] = pacing["rate_hz"]  # steps (step mode) or blocks per second
         self._overruns += int(pacing["overruns"])
+        self._paced += int(pacing["steps"])
         self._resyncs += int(pacing["resyncs"])
         counts = {
             "blocks": c.blocks,
@@ -207,8 +241,22 @@ class ControllerService:
             "trials_completed": c.trials_completed,
             "overruns": self._overruns,
             "resyncs": self._resyncs,
+            "paced": self._paced,
+            "publish_offered": self.pq.offered,
+            "publish_dropped": self.pq.dropped,
+            "publish_queued": self.pq.qsize(),
+            "publish_queue_high_water": self.pq.high_water,
+            "publish_held_ms": int(self.pq.held_s * 1e3),
         }
-        return Snapshot(counts, timing, c.last_error, "degraded" if c.publish_errors else "ok")
+        timing.update(self.pq.put_stats.summary("put"))
+        lost = {
+            "publish_dropped": self.pq.dropped,
+            "publish_errors": c.publish_errors,
+            "publish_held_ms": int(self.pq.held_s * 1e3),  # subscribers gone: data delayed
+        }
+        degraded = self.losses.update(lost)
+        reason = self.losses.reason or c.last_error
+        return Snapshot(counts, timing, reason, "degraded" if degraded else "ok")
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -218,6 +266,8 @@ class ControllerService:
 
     def close(self) -> None:
         self.pacer.close()  # leaves SCHED_FIFO if it was entered
+        self.pq.close()
+        self._sync_counts()
         self._raw.undeclare()
         if self._truth is not None:
             self._truth.undeclare()
@@ -248,4 +298,4 @@ def main(
         svc.close()
         restore()
     print(json.dumps({PROCESS: svc.summary()}), flush=True)
-    return 1 if svc.c.publish_errors else 0
+    return 1 if svc.c.publish_errors or svc.pq.dropped else 0

@@ -9,10 +9,12 @@ and ends the current chunk at least every ``flush_s`` so SIGKILL loses at most t
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import fnmatch
 import json
+import logging
 import queue
 import re
 import threading
@@ -20,15 +22,19 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from mcap.writer import CompressionType, IndexType, Writer
 
 from propid import __version__
 from propid.core.errors import ConfigError
 from propid.core.model.task import DEFAULT_TASK, default_task_text
+from propid.core.stream.seq import SeqTracker
 
 from .config import CommonConfig, register_section
+
+if TYPE_CHECKING:
+    from .runtime import LossMonitor
 
 #: Topic (relative to ``propid/<rig>/``) glob → schema name in ``schemas/``.
 TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
@@ -43,7 +49,8 @@ TOPIC_SCHEMAS: tuple[tuple[str, str], ...] = (
     ("health", "health"),
 )
 METADATA_NAME = "propid"
-_SEQ = re.compile(rb'"seq"\s*:\s*(-?\d+)')
+_log = logging.getLogger("propid.recorder")
+_SEQ = re.compile(rb'"seq"\s*:\s*(\d{1,19})\b')
 
 
 def relative_topic(key: str) -> str:
@@ -79,12 +86,12 @@ def utc_stamp(ns: int) -> str:
 
 @dataclass
 class SeqCounter:
-    """Per-key ``seq`` bookkeeping: ``gaps`` counts missing numbers, ``resets`` a seq that
-    did not increase (publisher restarted or reordered), ``missing`` payloads without seq."""
+    """Per-key ``seq`` bookkeeping (core/stream/seq.py ``SeqTracker`` per key, so a forged
+    value costs one outlier, not 10^30 gaps): ``gaps`` counts missing messages per key,
+    ``resets`` confirmed discontinuities that are not losses (publisher restarted),
+    ``backwards`` duplicates and late messages, ``missing`` payloads without a readable seq."""
 
-    last: dict[str, int] = field(default_factory=dict)
-    gaps: dict[str, int] = field(default_factory=dict)
-    resets: dict[str, int] = field(default_factory=dict)
+    trackers: dict[str, SeqTracker] = field(default_factory=dict)
     missing: int = 0
 
     def update(self, key: str, data: bytes) -> None:
@@ -92,19 +99,33 @@ class SeqCounter:
         if m is None:
             self.missing += 1
             return
-        seq = int(m.group(1))
-        prev = self.last.get(key)
-        self.last[key] = seq
-        if prev is None:
-            return
-        if seq > prev + 1:
-            self.gaps[key] = self.gaps.get(key, 0) + seq - prev - 1
-        elif seq <= prev:
-            self.resets[key] = self.resets.get(key, 0) + 1
+        t = self.trackers.get(key)
+        if t is None:
+            t = self.trackers[key] = SeqTracker()
+        t.update(int(m.group(1)))
+
+    def _per_key(self, attr: str) -> dict[str, int]:
+        return {k: getattr(t, attr) for k, t in self.trackers.items() if getattr(t, attr)}
+
+    @property
+    def gaps(self) -> dict[str, int]:
+        return self._per_key("missing")
+
+    @property
+    def resets(self) -> dict[str, int]:
+        return self._per_key("resets")
+
+    @property
+    def backwards(self) -> dict[str, int]:
+        return self._per_key("backwards")
+
+    @property
+    def outliers(self) -> int:
+        return sum(t.outliers for t in self.trackers.values())
 
     @property
     def total_gaps(self) -> int:
-        return sum(self.gaps.values())
+        return sum(t.missing for t in self.trackers.values())
 
 
 class ArchiveWriter:
@@ -142,7 +163,10 @@ class ArchiveWriter:
         self._schema_cache: dict[str, bytes | None] = {}
         self.paths: list[Path] = []
         self.seq = SeqCounter()
-        self.messages = 0
+        self.messages = 0  # accepted into a chunk
+        self.durable = 0  # in chunks ended without error: on disk
+        self.lost = 0  # accepted or offered, then lost to a write error
+        self._unflushed = 0
         self.payload_bytes = 0
         self.counts: dict[str, int] = {}
         self._file: IO[bytes] | None = None
@@ -188,9 +212,26 @@ class ArchiveWriter:
     def _finish(self) -> None:
         if self._writer is None or self._file is None:
             return
-        self._writer.finish()
-        self._file.close()
+        try:
+            self._writer.finish()
+            self._file.close()
+        except Exception:
+            self._abandon()
+            raise
         self._writer = self._file = None
+        self.durable += self._unflushed
+        self._unflushed = 0
+
+    def _abandon(self) -> None:
+        """After a write error: the messages not yet in an ended chunk count as lost, the
+        file is closed as it is (``propid recover`` salvages it) and the next write opens a
+        new one (so a disk that has room again is used again)."""
+        self.lost += self._unflushed
+        self._unflushed = 0
+        f, self._file, self._writer = self._file, None, None
+        if f is not None:
+            with contextlib.suppress(Exception):
+                f.close()
 
     def _channel(self, topic: str) -> int:
         ch = self._channels.get(topic)
@@ -220,25 +261,31 @@ class ArchiveWriter:
         """Append one message (``topic`` the full key expression, times in ns)."""
         log_time_ns = max(int(log_time_ns), self._last_log_ns)
         self._last_log_ns = log_time_ns
-        if self._writer is not None and (
-            log_time_ns - self._file_start_ns >= self.max_duration_ns
-            or self._file_tell() >= self.max_bytes
-        ):
-            self._finish()
-        if self._writer is None:
-            self._open(log_time_ns)
-        assert self._writer is not None
-        self._writer.add_message(
-            self._channel(topic),
-            log_time=log_time_ns,
-            data=data,
-            publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
-            sequence=self.counts.get(topic, 0),
-        )
+        self.seq.update(topic, data)
+        try:
+            if self._writer is not None and (
+                log_time_ns - self._file_start_ns >= self.max_duration_ns
+                or self._file_tell() >= self.max_bytes
+            ):
+                self._finish()
+            if self._writer is None:
+                self._open(log_time_ns)
+            assert self._writer is not None
+            self._writer.add_message(
+                self._channel(topic),
+                log_time=log_time_ns,
+                data=data,
+                publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
+                sequence=self.counts.get(topic, 0),
+            )
+        except Exception:
+            self._abandon()
+            self.lost += 1
+            raise
+        self._unflushed += 1
         self.counts[topic] = self.counts.get(topic, 0) + 1
         self.messages += 1
         self.payload_bytes += len(data)
-        self.seq.update(topic, data)
 
     def _file_tell(self) -> int:
         return self._file.tell() if self._file is not None else 0
@@ -246,7 +293,13 @@ class ArchiveWriter:
     def flush(self) -> None:
         """End the current chunk and push it to the OS (survives a kill of this process)."""
         if self._writer is not None:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except Exception:
+                self._abandon()
+                raise
+            self.durable += self._unflushed
+            self._unflushed = 0
 
     def close(self) -> None:
         """Finish the current file: summary, chunk and metadata index, footer."""
@@ -254,20 +307,30 @@ class ArchiveWriter:
 
     @property
     def bytes_written(self) -> int:
-        done = sum(p.stat().st_size for p in self.paths[:-1]) if self.paths else 0
+        def size(p: Path) -> int:
+            try:
+                return p.stat().st_size
+            except OSError:
+                return 0
+
+        done = sum(size(p) for p in self.paths[:-1]) if self.paths else 0
         if self.paths:
-            done += self._file_tell() if self._writer is not None else self.paths[-1].stat().st_size
+            done += self._file_tell() if self._writer is not None else size(self.paths[-1])
         return done
 
     def stats(self) -> dict[str, object]:
         return {
             "messages": self.messages,
+            "durable": self.durable,
+            "lost": self.lost,
             "payload_bytes": self.payload_bytes,
             "files": len(self.paths),
             "current_file": str(self.current_path) if self.current_path else "",
             "seq_gaps": self.seq.total_gaps,
             "seq_gaps_by_key": dict(self.seq.gaps),
             "seq_resets": sum(self.seq.resets.values()),
+            "seq_backwards": sum(self.seq.backwards.values()),
+            "seq_outliers": self.seq.outliers,
             "seq_missing": self.seq.missing,
             "counts": dict(self.counts),
         }
@@ -303,9 +366,11 @@ class Config:
     ``exclude`` are globs on the topic relative to ``propid/<rig>/`` (``fnmatch``: ``*``
     spans ``/``); a file is closed and the next begun at ``max_file_mb`` MiB or
     ``max_file_s`` seconds of log time; the current chunk is ended every ``flush_s``
-    (what a SIGKILL can lose) or at ``chunk_kib`` KiB uncompressed.  ``queue_size`` bounds
-    the callback → writer queue (overflow is counted as drops); ``task_file`` (a path) and
-    the effective config go into each file's metadata.
+    (what a SIGKILL can lose) or at ``chunk_kib`` KiB uncompressed.  ``queue_size``
+    (messages) and ``queue_max_mb`` (MiB of payload) bound the recorder's own buffer between
+    the callback and the writer (overflow is counted as drops; health says how far behind the
+    writer is, ``behind_s``); ``task_file`` (a path) and the effective config go into each
+    file's metadata.
     """
 
     common: CommonConfig = field(default_factory=CommonConfig)
@@ -317,6 +382,7 @@ class Config:
     chunk_kib: int = 1024
     flush_s: float = 0.5
     queue_size: int = 100_000
+    queue_max_mb: float = 256.0
     health_period_s: float = 1.0
     task_file: str = ""
 
@@ -329,7 +395,7 @@ class Config:
                 raise ConfigError(f"recorder.{key}", "a list of glob patterns", v)
         if not self.include:
             raise ConfigError("recorder.include", "at least one glob pattern", self.include)
-        for key in ("max_file_mb", "max_file_s", "flush_s", "health_period_s"):
+        for key in ("max_file_mb", "max_file_s", "flush_s", "health_period_s", "queue_max_mb"):
             v = getattr(self, key)
             if not isinstance(v, int | float) or not 0 < v < float("inf"):
                 raise ConfigError(f"recorder.{key}", "a positive finite number", v)
@@ -376,6 +442,10 @@ class Recorder:
         self.drops = 0
         self.write_errors = 0
         self.last_error = ""
+        self._queued_bytes = 0
+        self._max_queued_bytes = int(config.queue_max_mb * 2**20)
+        self._writing_log_ns = 0  # log time of the message the writer took last
+        self.losses: LossMonitor | None = None  # created by snapshot() (health thread)
         self._lock = threading.Lock()  # writer state (writer thread vs health())
         self._count_lock = threading.Lock()  # callback counters
         self._flushed = threading.Condition()
@@ -435,14 +505,21 @@ class Recorder:
         return self._put(key, data, self._clock_ns() if log_ns is None else log_ns, None)
 
     def _put(self, key: str, data: bytes, log_ns: int, pub_ns: int | None) -> bool:
-        try:
-            self._queue.put_nowait((key, data, log_ns, pub_ns))
-            ok = True
-        except queue.Full:
-            ok = False
         with self._count_lock:  # never held for more than a few instructions
             self.received += 1
-            self.drops += not ok
+            ok = self._queued_bytes + len(data) <= self._max_queued_bytes
+            if ok:
+                self._queued_bytes += len(data)
+        if ok:
+            try:
+                self._queue.put_nowait((key, data, log_ns, pub_ns))
+            except queue.Full:
+                ok = False
+                with self._count_lock:
+                    self._queued_bytes -= len(data)
+        if not ok:
+            with self._count_lock:
+                self.drops += 1
         return ok
 
     # ---- writer thread ------------------------------------------------------------------
@@ -464,7 +541,11 @@ class Recorder:
             self._queue.put(_STOP)
             self._thread.join()
             self._thread = None
-        self.writer.close()
+        try:
+            with self._lock:
+                self.writer.close()
+        except Exception as exc:  # noqa: BLE001 - disk full at the end: counted, summarised
+            self._error(exc)
 
     def _run(self) -> None:
         flush_s = self.config.flush_s
@@ -479,6 +560,9 @@ class Recorder:
                 self._queue.task_done()
                 break
             if item is not None:
+                with self._count_lock:
+                    self._queued_bytes -= len(item[1])
+                self._writing_log_ns = item[2]
                 self._write(item)
                 self._queue.task_done()
                 dirty = True
@@ -489,25 +573,34 @@ class Recorder:
                     dirty = False
                 next_flush = now + flush_s
 
+    def _error(self, exc: BaseException) -> None:
+        self.write_errors += 1
+        self.last_error = f"write: {type(exc).__name__}: {exc}"[:300]
+
     def _write(self, item: tuple[str, bytes, int, int | None]) -> None:
         try:
             with self._lock:
                 self.writer.write(item[0], item[1], item[2], item[3])
         except Exception as exc:  # noqa: BLE001 - disk full, permissions: count, go on
-            self.write_errors += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._error(exc)
 
     def _flush(self) -> None:
         try:
             with self._lock:
                 self.writer.flush()
         except Exception as exc:  # noqa: BLE001
-            self.write_errors += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._error(exc)
             return
         with self._flushed:
-            self.flushed_messages = self.writer.messages
+            self.flushed_messages = self.writer.durable
             self._flushed.notify_all()
+
+    def behind_s(self) -> float:
+        """How far (s of log time) the writer is behind the newest message received: 0 when
+        the queue is empty."""
+        if self._queue.qsize() == 0:
+            return 0.0
+        return max(0.0, (self._clock_ns() - self._writing_log_ns) * 1e-9)
 
     def wait_flushed(self, messages: int, timeout: float) -> bool:
         """Block until at least ``messages`` messages are on disk in ended chunks (tests)."""
@@ -527,13 +620,19 @@ class Recorder:
         return {
             "received": self.received,
             "filtered": self.filtered,
-            "written": w["messages"],
+            "written": w["durable"],
+            "accepted": w["messages"],
+            "lost_on_write": w["lost"],
+            "queued_bytes": self._queued_bytes,
+            "behind_s": self.behind_s(),
             "flushed": self.flushed_messages,
             "drops": self.drops,
             "queued": self._queue.qsize(),
             "seq_gaps": w["seq_gaps"],
             "seq_gaps_by_key": w["seq_gaps_by_key"],
             "seq_resets": w["seq_resets"],
+            "seq_backwards": w["seq_backwards"],
+            "seq_outliers": w["seq_outliers"],
             "write_errors": self.write_errors,
             "last_error": self.last_error,
             "files": w["files"],
@@ -551,7 +650,9 @@ def _timestamp_ns(ts: object) -> int | None:
 
 
 def _plain(obj: object) -> object:
-    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    return obj
 
 
 def snapshot(rec: Recorder) -> object:
@@ -560,25 +661,44 @@ def snapshot(rec: Recorder) -> object:
     from .health import Snapshot
 
     h = rec.health()
-    names = ("received", "filtered", "written", "flushed", "drops", "queued", "seq_gaps")
-    names += ("seq_resets", "write_errors", "files", "bytes_written")
+    names: tuple[str, ...] = ("received", "filtered", "written", "accepted", "lost_on_write")
+    names += ("flushed",)
+    names += ("drops", "queued", "queued_bytes", "seq_gaps", "seq_resets", "seq_backwards")
+    names += ("seq_outliers", "write_errors", "files", "bytes_written")
     counts = {k: int(h[k]) for k in names}  # type: ignore[call-overload]
     gaps: dict[str, int] = h["seq_gaps_by_key"]  # type: ignore[assignment]
     counts.update({f"seq_gaps:{k}": int(v) for k, v in gaps.items()})
+    if rec.losses is None:
+        from .runtime import LossMonitor
+
+        rec.losses = LossMonitor(_log)
+    lost = ("drops", "write_errors", "lost_on_write", "seq_gaps")
+    degraded = rec.losses.update({k: counts[k] for k in lost})
+    fill = max(
+        counts["queued"] / rec.config.queue_size, counts["queued_bytes"] / rec._max_queued_bytes
+    )
     return Snapshot(
         counts=counts,
-        timing={"queue_fill_ratio": counts["queued"] / rec.config.queue_size},
-        last_error=str(h["last_error"]),
-        status="degraded" if counts["drops"] or counts["write_errors"] else "ok",
+        timing={"queue_fill_ratio": fill, "behind_s": float(h["behind_s"])},  # type: ignore[arg-type]
+        last_error=rec.losses.reason + (f"; {h['last_error']}" if h["last_error"] else ""),
+        status="degraded" if degraded else "ok",
     )
+
+
+#: ``propid record`` exit codes: clean; messages missed (dropped before the writer because
+#: its buffer was full, or never received: seq gaps); messages lost to write errors (disk
+#: full, permissions: the summary says how many).
+EXIT_OK, EXIT_MISSED, EXIT_WRITE_ERRORS = 0, 1, 3
 
 
 def main(config: Config, session: object, stop: threading.Event | None = None) -> int:
     """``propid record``: archive until SIGTERM/SIGINT (or ``stop``), then finish the file.
 
     Liveliness token ``alive/recorder``, health on ``health/recorder`` every
-    ``health_period_s`` (services/health.py).  Prints one JSON line with the files written;
-    returns 0, or 1 if any message was dropped or failed to be written.
+    ``health_period_s`` (services/health.py).  Prints one JSON line with the files and what
+    reached disk (``written``), was dropped, missed or lost to write errors; returns EXIT_OK
+    (0), EXIT_WRITE_ERRORS (3) after any write error, else EXIT_MISSED (1) if a message was
+    dropped or missed (seq gaps). A write error never ends the recorder with a traceback.
     """
     from .health import Health
     from .runtime import install_stop_signals, setup_logging
@@ -606,7 +726,18 @@ def main(config: Config, session: object, stop: threading.Event | None = None) -
         restore()
     h = rec.health()
     files = [str(p) for p in rec.writer.paths]
-    log.info("finished %d file(s), %d messages, %d drops", len(files), h["written"], h["drops"])
-    summary = {k: h[k] for k in ("received", "written", "drops", "seq_gaps", "write_errors")}
+    names = ("received", "written", "drops", "lost_on_write", "seq_gaps", "write_errors")
+    summary = {k: h[k] for k in names}
+    log.info(
+        "finished %d file(s): %d messages on disk, %d dropped, %d lost to %d write error(s)%s",
+        len(files),
+        h["written"],
+        h["drops"],
+        h["lost_on_write"],
+        h["write_errors"],
+        f" (last: {h['last_error']})" if h["write_errors"] else "",
+    )
     print(json.dumps({"recorder": {"out": config.out, "files": files, **summary}}), flush=True)
-    return 1 if h["drops"] or h["write_errors"] else 0
+    if h["write_errors"]:
+        return EXIT_WRITE_ERRORS
+    return EXIT_MISSED if h["drops"] or h["seq_gaps"] else EXIT_OK

@@ -2,7 +2,8 @@
 
 * :func:`install_stop_signals` — SIGINT/SIGTERM set a stop event (a second one of the same
   kind falls back to the default action, so a hung shutdown can still be interrupted).
-* :func:`setup_logging` — one stderr format for every process; Zenoh's own log at "error".
+* :func:`setup_logging` — one stderr format for every process; Zenoh's own log routed through
+  Python logging to stderr (:func:`route_zenoh_log`), benign self-connection noise at DEBUG.
 * :class:`BadInput` — "report each kind of bad input once with a reason, count all".
 * :class:`Inbox` — the only thing a Zenoh callback should do: copy the payload into a bounded
   queue (drops counted), never block; a worker thread drains it.
@@ -15,8 +16,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import queue
+import re
 import signal
 import sys
 import threading
@@ -32,13 +36,23 @@ if TYPE_CHECKING:
 
 _log = logging.getLogger("propid")
 _zenoh_log_done = False
+_stdout_saved = False  # sys.stdout writes to a copy of the original fd 1
 _handler: logging.Handler | None = None
 
 
-def setup_logging(level: str = "INFO", process: str = "propid") -> logging.Logger:
+def setup_logging(
+    level: str = "INFO",
+    process: str = "propid",
+    *,
+    zenoh_level: str = "WARNING",
+    route_zenoh: bool = False,
+) -> logging.Logger:
     """Configure stderr logging ``<time> <process> <LEVEL> <message>``; returns the
-    process's logger (``propid.<process>``)."""
-    global _zenoh_log_done, _handler
+    process's logger (``propid.<process>``). ``route_zenoh`` (the command-line entry point
+    sets it; once per process): Zenoh's own log, which it can only write to stdout, goes
+    through Python logging (logger ``zenoh``, at ``zenoh_level`` and above) to stderr instead
+    (:func:`route_zenoh_log`), so stdout carries only the command's output."""
+    global _handler
     root = logging.getLogger()
     if _handler is not None:
         root.removeHandler(_handler)
@@ -48,15 +62,86 @@ def setup_logging(level: str = "INFO", process: str = "propid") -> logging.Logge
     )
     root.addHandler(_handler)
     root.setLevel(level.upper())
-    if not _zenoh_log_done:
-        try:
-            import zenoh
-
-            zenoh.init_log_from_env_or("error")
-        except Exception:  # noqa: BLE001 - logging must never stop a service
-            pass
-        _zenoh_log_done = True
+    if route_zenoh:
+        logging.getLogger("zenoh").setLevel(zenoh_level.upper())
+        route_zenoh_log(zenoh_level)
     return logging.getLogger(f"propid.{process}")
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+_ZENOH_LINE = re.compile(
+    r"^\S+\s+(TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:.*?ThreadId\(\d+\)\s+)?(\S+?):\s(.*)$"
+)
+_SOURCE_REF = re.compile(r" at /\S+\.rs:\d+\.?")
+_ZENOH_LEVELS = {"TRACE": 5, "DEBUG": 10, "INFO": 20, "WARN": 30, "ERROR": 40}
+#: Messages that are part of normal operation of the embedded default (a peer dialling itself
+#: on the shared port, a peer that is not the port holder): logged at DEBUG only.
+_ZENOH_BENIGN = (
+    "CONNECTION_TO_SELF",
+    "Attempt to establish transport to itself",
+    "Address already in use",
+    "Scouting delay elapsed before start conditions are met",
+)
+_RUST_FILTER = {"DEBUG": "debug", "INFO": "info", "WARNING": "warn", "ERROR": "error"}
+
+
+def zenoh_record(line: str) -> tuple[int, str, str] | None:
+    """One line of Zenoh's log → (logging level, target, message without colour codes and
+    source paths); None when it is not a log line. Benign messages get DEBUG."""
+    m = _ZENOH_LINE.match(_ANSI.sub("", line).rstrip())
+    if m is None:
+        return None
+    level = _ZENOH_LEVELS[m.group(1)]
+    msg = _SOURCE_REF.sub("", m.group(3))
+    if any(b in msg for b in _ZENOH_BENIGN):
+        level = logging.DEBUG
+    return level, m.group(2), msg
+
+
+def route_zenoh_log(level: str = "WARNING") -> bool:
+    """Point file descriptor 1 (where Zenoh's Rust logger writes) at a pipe read by a thread
+    that re-emits each line through logger ``zenoh``; ``sys.stdout`` keeps writing to the
+    original stdout. Then start Zenoh's logger at ``level``. Once per process; False when
+    already done or not possible (the log then stays off)."""
+    global _zenoh_log_done, _stdout_saved
+    if _zenoh_log_done or sys.stdout is not sys.__stdout__:
+        return False  # done, or stdout is captured (a test running a command in-process)
+    _zenoh_log_done = True
+    try:
+        import zenoh
+
+        if sys.stdout is not None:
+            sys.stdout.flush()
+        saved = os.dup(1)
+        r, w = os.pipe()
+        os.dup2(w, 1)
+        os.close(w)
+        sys.stdout = open(saved, "w", buffering=1, encoding="utf-8", closefd=False)  # noqa: SIM115
+        _stdout_saved = True
+        threading.Thread(target=_forward_zenoh, args=(r,), name="zenoh-log", daemon=True).start()
+        zenoh.init_log_from_env_or(_RUST_FILTER.get(level.upper(), "warn"))
+    except Exception:  # noqa: BLE001 - logging must never stop a service
+        return False
+    return True
+
+
+def _forward_zenoh(fd: int) -> None:
+    log = logging.getLogger("zenoh")
+    seen: dict[str, int] = {}
+    with open(fd, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            rec = zenoh_record(line)
+            if rec is None:
+                if line.strip():
+                    log.info("%s", _ANSI.sub("", line).rstrip())
+                continue
+            level, target, msg = rec
+            n = seen.get(msg, 0) + 1
+            if len(seen) < 10_000:
+                seen[msg] = n
+            if n == 1 or str(n).rstrip("0") == "1":  # 1st, 10th, 100th ... of a repeat
+                more = "" if n == 1 else f" ({n} times)"
+                log.log(level, "%s: %s%s", target, msg, more)
 
 
 def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
@@ -116,6 +201,72 @@ class BadInput:
             return dict(self.counts)
 
 
+def trim_memory() -> bool:
+    """Give free heap memory back to the OS (glibc ``malloc_trim``): after a refused oversized
+    payload, the buffers the transport grew to receive it are free but would stay mapped.
+    False where unavailable."""
+    try:
+        import ctypes
+
+        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0))
+    except (OSError, AttributeError):
+        return False
+
+
+class LossMonitor:
+    """Loss → "degraded": ``update(counters)`` (the cumulative loss counters by name, e.g.
+    ``{"dropped": 3, "seq_gaps": 12}``, from each health snapshot) notes which grew. While
+    any grew within the last ``hold_s`` s, ``degraded`` is True and ``reason`` says what was
+    lost ("seq_gaps +12, dropped +3 in the last 4.0 s"). Each episode (losses with less than
+    ``hold_s`` between them) logs one WARNING when it starts and one INFO line with the
+    totals when it ends, whatever the rate of loss."""
+
+    def __init__(
+        self,
+        logger: logging.Logger | None = None,
+        hold_s: float = 5.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.log = logger or _log
+        self.hold_s = hold_s
+        self._clock = clock
+        self._prev: dict[str, int] = {}
+        self._episode: dict[str, int] = {}
+        self._start = 0.0
+        self._last = -float("inf")
+        self.episodes = 0
+        self.reason = ""
+
+    def update(self, counters: dict[str, int]) -> bool:
+        """Note the counters; True while degraded."""
+        now = self._clock()
+        grew = {}
+        for k, v in counters.items():
+            d = int(v) - self._prev.get(k, 0)
+            self._prev[k] = int(v)
+            if d > 0:
+                grew[k] = d
+        if grew:
+            if not self._episode:
+                self.episodes += 1
+                self._start = now
+                what = ", ".join(f"{k} +{d}" for k, d in grew.items())
+                self.log.warning("losing data: %s (status degraded)", what)
+            for k, d in grew.items():
+                self._episode[k] = self._episode.get(k, 0) + d
+            self._last = now
+        elif self._episode and now - self._last >= self.hold_s:
+            what = ", ".join(f"{k} {d}" for k, d in self._episode.items())
+            self.log.info("loss ended after %.1f s: %s in total", self._last - self._start, what)
+            self._episode = {}
+        if self._episode:
+            what = ", ".join(f"{k} +{d}" for k, d in self._episode.items())
+            self.reason = f"lost: {what} in the last {now - self._start:.1f} s"
+        else:
+            self.reason = ""
+        return bool(self._episode)
+
+
 @dataclass(frozen=True)
 class Received:
     """One message from a subscription: key, payload bytes, local receive time (ns)."""
@@ -132,14 +283,28 @@ class Inbox:
     is dropped and counted (``drops``) rather than blocking Zenoh's thread.
     """
 
-    def __init__(self, maxsize: int = 10_000) -> None:
+    def __init__(self, maxsize: int = 10_000, max_bytes: int | None = None) -> None:
+        from propid.core.stream.messages import MAX_PAYLOAD_BYTES
+
         self._q: queue.Queue[Received] = queue.Queue(maxsize=maxsize)
+        self.max_bytes = MAX_PAYLOAD_BYTES if max_bytes is None else max_bytes
         self.received = 0
         self.drops = 0
+        self.oversized = 0  # payloads over max_bytes: refused uncopied
+        self.last_oversized = 0  # size of the latest (bytes)
+        self.trim_due = False  # memory to give back after an oversized payload
 
     def __call__(self, sample: Any) -> None:
         try:
-            item = Received(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            payload = sample.payload
+            n = len(payload) if hasattr(payload, "__len__") else 0
+            if n > self.max_bytes:
+                self.received += 1
+                self.oversized += 1
+                self.last_oversized = n
+                self.trim_due = True
+                return
+            item = Received(str(sample.key_expr), payload.to_bytes(), time.time_ns())
             self._q.put_nowait(item)
             self.received += 1
         except queue.Full:
@@ -164,6 +329,120 @@ class Inbox:
 
     def qsize(self) -> int:
         return self._q.qsize()
+
+
+class PublishQueue:
+    """Publishing off the caller's thread (the controller's real-time loop).
+
+    ``offer(name, obj)`` puts ``(name, obj)`` in a bounded queue and returns at once; a thread
+    encodes (``encoders[name](obj)``) and publishes (``publishers[name].put``). When the queue
+    is full the offered message is dropped and counted (``dropped``), so the caller never waits
+    for the network; with ``block=True`` (runs that want back-pressure, e.g. speed "max")
+    ``offer`` waits for room instead. ``published``/``errors`` count per name; ``put_stats``
+    times each put. ``close()`` publishes what is queued (at most ``drain_s``) and stops.
+
+    ``hold_s`` > 0: when a publisher that had matching subscribers has none (e.g. the router
+    is down), the thread holds its messages (they queue up, within ``maxsize``) for up to
+    ``hold_s`` s until subscribers match again (and ``hold_grace_s`` more, so the others
+    reconnect too), so a short outage delays data instead of losing it; ``held_s`` sums the
+    time spent holding.
+    """
+
+    def __init__(
+        self,
+        publishers: dict[str, Any],
+        encoders: dict[str, Callable[[Any], bytes]],
+        maxsize: int = 1000,
+        *,
+        block: bool = False,
+        hold_s: float = 0.0,
+        name: str = "publish",
+    ) -> None:
+        self._pubs = publishers
+        self.hold_s = hold_s
+        self.hold_grace_s = 1.5
+        self._matched: set[str] = set()
+        self._closing = threading.Event()
+        self.held_s = 0.0
+        self._enc = encoders
+        self._block = block
+        self._q: queue.Queue[tuple[str, Any] | None] = queue.Queue(maxsize=maxsize)
+        self.maxsize = maxsize
+        self.offered = 0
+        self.dropped = 0
+        self.published: dict[str, int] = dict.fromkeys(publishers, 0)
+        self.errors = 0
+        self.last_error = ""
+        self.high_water = 0
+        self.put_stats = LoopStats()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def offer(self, name: str, obj: Any) -> bool:
+        """Queue one message; False when it was dropped (queue full)."""
+        self.offered += 1
+        try:
+            if self._block:
+                self._q.put((name, obj))
+            else:
+                self._q.put_nowait((name, obj))
+        except queue.Full:
+            self.dropped += 1
+            return False
+        n = self._q.qsize()
+        if n > self.high_water:
+            self.high_water = n
+        return True
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+    def _hold(self, name: str, pub: Any) -> None:
+        """Wait (at most ``hold_s``) for a publisher that lost its subscribers to match again."""
+        try:
+            if pub.matching_status.matching:
+                self._matched.add(name)
+                return
+        except Exception:  # noqa: BLE001 - no matching status: publish as is
+            return
+        if name not in self._matched:
+            return
+        t0 = time.monotonic()
+        while not self._closing.is_set() and time.monotonic() - t0 < self.hold_s:
+            if self._closing.wait(0.01):
+                break
+            if pub.matching_status.matching:
+                # the first subscriber is back; give the others a moment to reconnect too
+                self._closing.wait(
+                    min(self.hold_grace_s, max(0.0, self.hold_s - (time.monotonic() - t0)))
+                )
+                break
+        else:
+            self._matched.discard(name)  # gave up: publish without waiting until matched again
+        self.held_s += time.monotonic() - t0
+
+    def _run(self) -> None:
+        while (item := self._q.get()) is not None:
+            name, obj = item
+            if self.hold_s > 0:
+                self._hold(name, self._pubs[name])
+            t = time.perf_counter()
+            try:
+                self._pubs[name].put(self._enc[name](obj))
+                self.published[name] += 1
+            except Exception as e:  # noqa: BLE001 - encode or transport error: count, go on
+                self.errors += 1
+                self.last_error = f"publish {name}: {type(e).__name__}: {e}"[:300]
+            self.put_stats.add(time.perf_counter() - t)
+
+    def close(self, drain_s: float = 5.0) -> None:
+        """Publish what is queued (up to ``drain_s`` s), then stop the thread."""
+        if not self._thread.is_alive():
+            return
+        self._closing.set()
+        with contextlib.suppress(queue.Full):
+            self._q.put(None, timeout=drain_s)
+        self._thread.join(timeout=drain_s)
 
 
 class LoopStats:
@@ -262,8 +541,12 @@ class Supervisor:
         import subprocess
 
         out = self.output(c.name) if self.output else None
+        if out is None and _zenoh_log_done and _stdout_saved:
+            out_fd: Any = sys.stdout  # fd 1 is Zenoh's log pipe: the children get real stdout
+        else:
+            out_fd = out
         c.proc = subprocess.Popen(
-            c.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=out, stderr=out
+            c.argv, env=self.env, stdin=subprocess.DEVNULL, stdout=out_fd, stderr=out
         )
         c.starts += 1
         self._started_at[c.name] = time.monotonic()
@@ -344,17 +627,41 @@ class InboxService:
     def finish(self) -> None:
         """Hook once the queue is drained at stop (nothing by default)."""
 
+    def guarded(self, payload: bytes) -> None:
+        """``handle(payload)`` behind the last-resort guard: an exception it lets out (a bug
+        or an input nothing upstream refused) is counted as ``handler_error`` and reported
+        (first of a kind, then at 10, 100, ...) with the traceback at DEBUG; the process
+        keeps running."""
+        try:
+            self.handle(payload)
+        except Exception as e:  # noqa: BLE001 - no input may take the process down
+            bad: BadInput = self.bad  # type: ignore[attr-defined]
+            bad.report("handler_error", f"{type(e).__name__}: {e}"[:300])
+            _log.debug("handler error", exc_info=True)
+
     def run(self, stop: threading.Event) -> None:
         """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
         still queued, so nothing received is lost."""
+        seen_oversized = 0
         while not stop.is_set():
             item = self.inbox.get(timeout=0.1)
             if item is not None:
-                self.handle(item.payload)
+                self.guarded(item.payload)
+            if self.inbox.trim_due:  # refused unread; give the transport's buffers back
+                self.inbox.trim_due = False
+                n, seen_oversized = self.inbox.oversized - seen_oversized, self.inbox.oversized
+                bad: BadInput = self.bad  # type: ignore[attr-defined]
+                for _ in range(n):
+                    bad.report(
+                        "oversized",
+                        f"payload of {self.inbox.last_oversized} bytes exceeds the "
+                        f"{self.inbox.max_bytes}-byte limit (refused unread)",
+                    )
+                trim_memory()
             self.after(item)
         self._unsubscribe()
         while (item := self.inbox.get(timeout=0)) is not None:
-            self.handle(item.payload)
+            self.guarded(item.payload)
         self.finish()
 
     def inbox_counts(self) -> dict[str, int]:
@@ -365,19 +672,32 @@ class InboxService:
             "queued": self.inbox.qsize(),
         }
 
-    def inbox_snapshot(self, counts: dict[str, Any], unit: str) -> Snapshot:
+    def inbox_snapshot(
+        self, counts: dict[str, Any], unit: str, losses: dict[str, int] | None = None
+    ) -> Snapshot:
         """Health snapshot (services/health.py ``Snapshot``): the inbox counts, then
-        ``counts`` and the bad-input counts; loop timing per ``unit``; degraded when the inbox
-        dropped a message or a publication failed. Subclasses hold ``bad`` (BadInput),
-        ``loop`` (LoopStats) and ``publish_errors``."""
+        ``counts`` and the bad-input counts; loop timing per ``unit``; "degraded" with the
+        reason while the inbox drops, publications fail, the handler fails or a counter of
+        ``losses`` (e.g. seq gaps) grows, and for a few seconds after (:class:`LossMonitor`).
+        Subclasses hold ``bad`` (BadInput), ``loop`` (LoopStats) and ``publish_errors``."""
         from .health import Snapshot  # health imports zenoh: only when used
 
         bad: BadInput = self.bad  # type: ignore[attr-defined]
-        degraded = self.inbox.drops or self.publish_errors  # type: ignore[attr-defined]
+        monitor = self.__dict__.get("losses")
+        if monitor is None:
+            monitor = self.__dict__["losses"] = LossMonitor(bad.log)
+        bad_counts = bad.snapshot()
+        lost = {
+            "dropped": self.inbox.drops,
+            "publish_errors": self.publish_errors,  # type: ignore[attr-defined]
+            "handler_error": bad_counts.get("handler_error", 0),
+            **(losses or {}),
+        }
+        degraded = monitor.update(lost)
         return Snapshot(
-            counts={**self.inbox_counts(), **counts, **bad.snapshot()},
+            counts={**self.inbox_counts(), **counts, **bad_counts},
             timing=self.loop.summary(unit),  # type: ignore[attr-defined]
-            last_error=bad.last_error,
+            last_error=monitor.reason or bad.last_error,
             status="degraded" if degraded else "ok",
         )
 

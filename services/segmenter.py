@@ -35,6 +35,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -45,14 +46,33 @@ from propid.core.ident.refine import RefineConfig, RefineResult, final_estimates
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.task import TaskDecomposition, load_task
-from propid.core.stream.messages import decode_sample_with_seq, to_json
+from propid.core.stream.messages import (
+    decode_sample_with_seq,
+    parse_json,
+    sample_from_dict_with_seq,
+    to_json,
+)
+from propid.core.stream.sample import Sample
+from propid.core.stream.seq import SeqTracker
 from propid.core.stream.trials import TrialSplitter
 
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot
 from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
-from .session import ESTIMATES, EVENTS, SAMPLE, STATE, TASK, Answerer, declare_publisher, key
+from .session import (
+    ESTIMATES,
+    EVENTS,
+    RECENT,
+    SAMPLE,
+    STATE,
+    TASK,
+    Answerer,
+    declare_stream_publisher,
+    key,
+    query,
+)
+from .trial_record import TrialRecord
 
 PROCESS = "segmenter"
 _log = logging.getLogger(f"propid.{PROCESS}")
@@ -68,7 +88,12 @@ class Config:
     published states. ``refine`` is the joint refinement's RefineConfig
     (``[segmenter.refine]``; its compliance is taken from ``common.arm_compliance`` and
     ``common.arm_angular_compliance`` when those are set), ``refine_enabled`` turns it off,
-    ``refine_period_s`` bounds how often it runs while samples stream."""
+    ``refine_period_s`` bounds how often it runs while samples stream. ``trial_confirm``
+    samples in a row decide a stamp jump (core/stream/trials.py: fewer forged samples never
+    split a trial). ``checkpoint`` (a file path, "" = off) is where the current trial's record
+    is saved every ``checkpoint_period_s``; a segmenter started with one resumes that trial
+    when its first sample comes at most ``resume_gap_s`` of source time after the record's
+    last."""
 
     common: CommonConfig = field(default_factory=CommonConfig)
     core: SegmenterConfig = field(default_factory=SegmenterConfig)
@@ -80,8 +105,18 @@ class Config:
     refine: RefineConfig = field(default_factory=RefineConfig)
     refine_enabled: bool = True
     refine_period_s: float = 1.0
+    trial_confirm: int = 25
+    checkpoint: str = ""
+    checkpoint_period_s: float = 1.0
+    resume_gap_s: float = 30.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.trial_confirm, int) or self.trial_confirm < 1:
+            raise ConfigError("segmenter.trial_confirm", "an integer >= 1", self.trial_confirm)
+        for k in ("checkpoint_period_s", "resume_gap_s"):
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"segmenter.{k}", "a positive number (s)", v)
         if not (math.isfinite(self.refine_period_s) and self.refine_period_s > 0):
             raise ConfigError(
                 "segmenter.refine_period_s", "a positive number (s)", self.refine_period_s
@@ -133,9 +168,17 @@ def estimates_message(
     samples: int = 0,
     refined_samples: int = -1,
     refining: bool = False,
+    record: TrialRecord | None = None,
 ) -> dict[str, Any]:
-    """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json)."""
+    """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json); ``record``
+    gives ``complete`` (seen from the start, nothing missing), ``gaps``, ``missing_samples``
+    and ``resumed``."""
+    rec = record or TrialRecord()
     return {
+        "complete": rec.complete,
+        "gaps": rec.gaps,
+        "missing_samples": rec.missing,
+        "resumed": rec.resumed,
         "stamp_ns": stamp_ns,
         "seq": seq,
         "trial": trial,
@@ -172,25 +215,32 @@ class SegmenterService(InboxService):
         self._refine_due = 0.0  # monotonic time before which no periodic refinement runs
         self._last_stamp = 0
         self._last_subtask = 1
-        self.splitter = TrialSplitter(config.gap_ns)
+        self.splitter = TrialSplitter(config.gap_ns, config.trial_confirm)
+        self.record = TrialRecord()
+        self.stray = 0  # held samples discarded by the splitter (forged, misrouted)
+        self._resume: TrialRecord | None = None
+        self._skip_until = -1  # live samples up to this stamp were fed by the catch-up
+        self.caught_up = 0
+        self.caught_up_duplicates = 0
+        self._saved_at = 0.0
+        self._saved_len = -1
         self.inbox = Inbox(config.queue_size)
         self.bad = BadInput(_log)
+        self._resume = self._load_checkpoint()
         self.loop = LoopStats()
         self.samples = 0  # payloads handled (bad ones included)
         self.rejected = 0  # decoded samples the core skipped (bad input)
         self.rejected_by_reason: dict[str, int] = {}
-        self.seq_gaps = 0
-        self.seq_backwards = 0
+        self.seq = SeqTracker()
         self.publish_errors = 0
         self.published = {"state": 0, "estimates": 0, "events": 0}
         self.trial = -1
-        self._last_seq: int | None = None
         self._seq = {"state": 0, "estimates": 0, "events": 0}
         rig = config.common.rig
         self._pubs = {
-            "state": declare_publisher(session, key(rig, STATE)),
-            "estimates": declare_publisher(session, key(rig, ESTIMATES)),
-            "events": declare_publisher(session, key(rig, EVENTS)),
+            "state": declare_stream_publisher(session, rig, STATE),
+            "estimates": declare_stream_publisher(session, rig, ESTIMATES),
+            "events": declare_stream_publisher(session, rig, EVENTS),
         }
         self._state_bytes: bytes | None = None
         self._est_bytes: bytes = to_json(estimates_message({}, 0, 0, -1, 1))
@@ -203,11 +253,14 @@ class SegmenterService(InboxService):
         self._sub: zenoh.Subscriber | None = session.declare_subscriber(
             key(rig, SAMPLE), self.inbox
         )
+        # subscribed first, then asked: the catch-up and the live stream overlap, never gap
+        self._recent = self._fetch_recent() if self._resume is not None else []
 
     # -- per message ----------------------------------------------------------------------
 
     def handle(self, payload: bytes) -> None:
-        """Decode one sample payload, step the segmenter, publish what it produced."""
+        """Decode one sample payload, split trials, step the segmenter on what the splitter
+        feeds, publish what it produced."""
         t = time.perf_counter()
         self.samples += 1
         try:
@@ -216,8 +269,34 @@ class SegmenterService(InboxService):
             self.bad.report("bad_sample", str(e))
             return
         self._count_seq(seq)
-        if self.splitter.update(sample):
-            self._new_trial(sample.stamp_ns)
+        if self._resume is not None:
+            self._try_resume(sample)
+        if sample.stamp_ns <= self._skip_until:
+            self.caught_up_duplicates += 1  # already fed from the decimator's recent samples
+            return
+        self._ingest(sample, seq)
+        self.loop.add(time.perf_counter() - t)
+
+    def _ingest(self, sample: Sample, seq: int) -> None:
+        """Split trials and feed the segmenter what the splitter hands back."""
+        sp = self.splitter.step(sample, seq)
+        if sp.outliers:
+            self.stray += sp.outliers
+            self.bad.report("stray_sample", f"{sp.outliers} held sample(s) did not continue")
+        if sp.new_trial:
+            self._new_trial(sp.feed[0].stamp_ns, sp.reason, self.trial >= 0 or seq == 0)
+        elif sp.missing:
+            self.record.gaps += 1
+            self.record.missing += sp.missing
+            _log.info("trial %d: %s", self.trial, sp.reason or f"{sp.missing} samples missing")
+        for s in sp.feed:
+            self._step(s)
+        stamp, last_seq = self.splitter.last
+        self.record.last_stamp = -1 if stamp is None else stamp
+        self.record.last_seq = -1 if last_seq is None else last_seq
+
+    def _step(self, sample: Sample) -> None:
+        self.record.add(sample)
         state = self.segmenter.update(sample)
         if self.refiner is not None:
             self.refiner.update(sample, state)
@@ -229,7 +308,7 @@ class SegmenterService(InboxService):
         state.seq = self._seq["state"]
         d = state.to_dict()
         d["trial"] = self.trial
-        d["samples"] = self.samples
+        d["samples"] = self.samples + self.inbox.oversized  # payloads handled, bad included
         data = to_json(d)
         self._state_bytes = data
         self._put("state", data)
@@ -242,7 +321,86 @@ class SegmenterService(InboxService):
         if state.estimates_changed:
             self._chained = self.segmenter.estimates().to_dict()
             self._publish_estimates()
-        self.loop.add(time.perf_counter() - t)
+
+    # -- checkpoint and resume ------------------------------------------------------------
+
+    def _load_checkpoint(self) -> TrialRecord | None:
+        path = self.config.checkpoint
+        if not path or not Path(path).exists():
+            return None
+        try:
+            return TrialRecord.load(path)
+        except MessageError as e:
+            self.bad.report("checkpoint", f"{e}; starting afresh")
+            return None
+
+    def _try_resume(self, sample: Sample) -> None:
+        """Resume the checkpointed trial if ``sample`` continues it: re-feed its samples to
+        the fresh segmenter and refiner (nothing published), then go on."""
+        rec, self._resume = self._resume, None
+        assert rec is not None
+        d = sample.stamp_ns - rec.last_stamp
+        if not (len(rec) and 0 < d <= self.config.resume_gap_s * 1e9):
+            _log.info("checkpoint of trial %d not continued (%.3f s later)", rec.trial, d * 1e-9)
+            return
+        self.trial, self.record = rec.trial, TrialRecord(rec.trial, rec.from_start)
+        for s in rec.samples():
+            self.record.add(s)
+            state = self.segmenter.update(s)
+            if self.refiner is not None:
+                self.refiner.update(s, state)
+            if not state.skipped:
+                self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
+        self.record.gaps, self.record.missing = rec.gaps, rec.missing
+        self.record.resumed = True
+        self.splitter.resume(rec.trial, rec.last_stamp, rec.last_seq if rec.last_seq >= 0 else None)
+        recent = [(s, q) for s, q in self._recent if s.stamp_ns > rec.last_stamp]
+        self._recent = []
+        for s, q in recent:  # what was published while this process was down
+            self._ingest(s, q)
+        self.caught_up = len(recent)
+        self._skip_until = recent[-1][0].stamp_ns if recent else -1
+        self._chained = self.segmenter.estimates().to_dict()
+        self._refine_stale = self.refiner is not None
+        _log.info(
+            "resumed trial %d from its checkpoint (%d samples) and caught up %d",
+            rec.trial,
+            len(rec),
+            len(recent),
+        )
+
+    def _fetch_recent(self) -> list[tuple[Sample, int]]:
+        """The decimator's recent samples (``teleop/recent``), decoded and bounded like any
+        input; [] when nobody answers."""
+        try:
+            replies = query(self.session, key(self.config.common.rig, RECENT), timeout_s=3.0)
+        except Exception as e:  # noqa: BLE001 - no catch-up: the gap is flagged instead
+            self.bad.report("catch_up", f"no recent samples: {e}")
+            return []
+        out: list[tuple[Sample, int]] = []
+        for _, payload in replies[:1]:
+            try:
+                items = parse_json(payload).get("samples")
+                for d in items if isinstance(items, list) else []:
+                    out.append(sample_from_dict_with_seq(d))
+            except MessageError as e:
+                self.bad.report("catch_up", f"bad recent sample: {e}")
+        return sorted(out, key=lambda x: x[0].stamp_ns)
+
+    def save_checkpoint(self, force: bool = False) -> None:
+        """Write the trial record to ``checkpoint`` (at most every ``checkpoint_period_s``)."""
+        if not self.config.checkpoint or self.trial < 0:
+            return
+        now = time.monotonic()
+        if not force and (now - self._saved_at < self.config.checkpoint_period_s):
+            return
+        if len(self.record) == self._saved_len and not force:
+            return
+        try:
+            self.record.save(self.config.checkpoint)
+        except OSError as e:
+            self.bad.report("checkpoint", f"cannot write {self.config.checkpoint}: {e}")
+        self._saved_at, self._saved_len = now, len(self.record)
 
     def _estimates_bytes(self, seq: int) -> bytes:
         chained = self._chained
@@ -259,6 +417,7 @@ class SegmenterService(InboxService):
             samples=self.samples,
             refined_samples=self._refined_at,
             refining=self._refine_stale,
+            record=self.record,
         )
         return to_json(msg)
 
@@ -293,27 +452,25 @@ class SegmenterService(InboxService):
         self.loop.add(time.perf_counter() - t)
 
     def _count_seq(self, seq: int) -> None:
-        last = self._last_seq
-        if last is not None:
-            if seq > last + 1:
-                self.seq_gaps += seq - last - 1
-            elif seq <= last:
-                self.seq_backwards += 1
-        self._last_seq = seq
+        self.seq.update(seq)
 
-    def _new_trial(self, stamp_ns: int) -> None:
+    def _new_trial(self, stamp_ns: int, reason: str = "", from_start: bool = True) -> None:
         if self.trial >= 0:
             self.refresh_refined()  # the previous trial's last estimates are its final ones
             self.segmenter.reset()
             if self.refiner is not None:
                 self.refiner.reset()
         self.trial += 1
+        self.record = TrialRecord(self.trial, from_start)
+        self.save_checkpoint(force=True)
         self._chained, self._refined, self._refined_at = {}, None, -1
         self._refine_stale = False
         self._last_stamp, self._last_subtask = stamp_ns, 1
         first = self.task.subtasks[0]
         self._est_bytes = to_json(
-            estimates_message({}, stamp_ns, 0, self.trial, 1, samples=self.samples)
+            estimates_message(
+                {}, stamp_ns, 0, self.trial, 1, samples=self.samples, record=self.record
+            )
         )
         self._event(
             {
@@ -323,10 +480,16 @@ class SegmenterService(InboxService):
                 "stamp_ns": stamp_ns,
                 "detected_ns": stamp_ns,
                 "attempt": 1,
-                "reason": f"trial {self.trial} begins",
+                "reason": f"trial {self.trial} begins" + (f" ({reason})" if reason else ""),
             }
         )
-        _log.info("trial %d begins at %.3f s", self.trial, stamp_ns * 1e-9)
+        _log.info(
+            "trial %d begins at %.3f s%s%s",
+            self.trial,
+            stamp_ns * 1e-9,
+            f" ({reason})" if reason else "",
+            "" if from_start else "; started mid-trial: its estimates are flagged incomplete",
+        )
 
     def _event(self, d: dict[str, Any]) -> None:
         d["seq"] = self._seq["events"]
@@ -348,24 +511,41 @@ class SegmenterService(InboxService):
         """Refine when the stream paused (``item`` None) or the refine period passed."""
         if self._refine_stale and (item is None or time.monotonic() >= self._refine_due):
             self.refresh_refined()
+        self.save_checkpoint()
 
     def finish(self) -> None:
         self.refresh_refined()
+        self.save_checkpoint(force=True)
 
     def snapshot(self) -> Snapshot:
         counts = {
-            "samples": self.samples,
+            "samples": self.samples + self.inbox.oversized,
             "trials": self.trial + 1,
             "refinements": self.refinements,
             "refine_pending": int(self._refine_stale or self._publishing),
             "rejected": self.rejected,
-            "seq_gaps": self.seq_gaps,
-            "seq_backwards": self.seq_backwards,
+            "trial_gaps": self.record.gaps,
+            "trial_missing_samples": self.record.missing,
+            "trial_complete": int(self.record.complete),
+            "stray_samples": self.stray,
+            "caught_up": self.caught_up,
+            "caught_up_duplicates": self.caught_up_duplicates,
+            "held_samples": self.splitter.held,
+            "seq_gaps": self.seq.missing,
+            "seq_backwards": self.seq.backwards,
+            "seq_resets": self.seq.resets,
+            "seq_outliers": self.seq.outliers,
             "publish_errors": self.publish_errors,
             **{f"published_{k}": v for k, v in self.published.items()},
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
         }
-        return self.inbox_snapshot(counts, "sample")
+        counts["query_dropped"] = sum(a.dropped for a in self._answerers)
+        losses = {
+            "seq_gaps": self.seq.missing,
+            "query_dropped": counts["query_dropped"],
+            "trial_missing_samples": self.record.missing,
+        }
+        return self.inbox_snapshot(counts, "sample", losses)
 
     def close(self) -> None:
         self._unsubscribe()

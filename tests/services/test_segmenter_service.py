@@ -169,9 +169,12 @@ def test_malformed_payloads_are_counted_and_change_nothing(
         assert_same_estimates(svc.segmenter.estimates().to_dict(), identify(samples).estimates)
         counts = svc.snapshot().counts
         assert counts["bad_sample"] == 6  # not JSON, 2 schema-invalid, NaN, huge, not an object
-        assert counts["rejected"] == 2  # the out-of-order and the duplicated stamp
+        # the two far-earlier stamps were held as candidates of a restarted clock, then
+        # discarded as stray when the stream went on (core/stream/trials.py): never fed
+        assert (counts["stray_samples"], counts["rejected"]) == (2, 0)
         assert counts["samples"] == len(mixed)
-        assert counts["seq_backwards"] == 1  # seq 11 after 299 (then 12, then 300: a gap)
+        # seq 11, 12 after 299: a reset (backward jump continued); then 300, 301: a gap
+        assert (counts["seq_resets"], counts["seq_backwards"]) == (1, 0)
         assert counts["seq_gaps"] == 300 - 12 - 1
         assert svc.trial == 0
     finally:
@@ -233,3 +236,70 @@ def test_config_nests_the_core_config_and_names_bad_keys(tmp_path) -> None:
         Config(trial_gap_s=math.inf)
     with pytest.raises(ConfigError):
         Config(task_file=str(tmp_path / "missing.toml"))
+
+
+def test_restart_resumes_the_trial_from_its_checkpoint_with_the_same_estimates(
+    samples: list[Any], common_config, zenoh_session_factory, tmp_path
+) -> None:
+    """Killed after sample 400, restarted: the record is re-fed, the samples published while
+    it was down (the decimator's recent ones, here 400..449) are caught up, live ones it already
+    has are skipped; the estimates equal an uninterrupted run's to 1e-9, flagged complete."""
+    from propid.services.session import RECENT, Answerer
+
+    ckpt = tmp_path / "segmenter.ckpt.npz"
+    payloads = _payloads(samples)
+    cfg = Config(common=common_config, checkpoint=str(ckpt))
+    first = SegmenterService(cfg, zenoh_session_factory())
+    try:
+        _feed(first, payloads[:400])
+        first.save_checkpoint(force=True)
+    finally:
+        first.close()
+    recent = b'{"samples":[' + b",".join(payloads[380:450]) + b"]}"
+    decimator = zenoh_session_factory()
+    answer = Answerer(decimator, key(common_config.rig, RECENT), lambda: recent)
+    second = SegmenterService(cfg, zenoh_session_factory())
+    try:
+        _feed(second, payloads[440:])  # live again from 440: 440..449 are duplicates
+        got = second.segmenter.estimates().to_dict()
+        counts = second.snapshot().counts
+        msg = json.loads(second.estimates_reply())
+    finally:
+        second.close()
+        answer.stop()
+    assert_same_estimates(got, identify(samples).estimates, tol=1e-9)
+    assert (counts["caught_up"], counts["caught_up_duplicates"]) == (50, 10)
+    assert counts["trials"] == 1 and counts["trial_gaps"] == 0
+    assert (msg["complete"], msg["resumed"], msg["gaps"]) == (True, True, 0)
+
+
+def test_restart_without_catch_up_flags_the_estimates(
+    samples: list[Any], common_config, zsession, tmp_path
+) -> None:
+    ckpt = tmp_path / "segmenter.ckpt.npz"
+    payloads = _payloads(samples)
+    cfg = Config(common=common_config, checkpoint=str(ckpt))
+    first = SegmenterService(cfg, zsession)
+    try:
+        _feed(first, payloads[:400])
+        first.save_checkpoint(force=True)
+    finally:
+        first.close()
+    second = SegmenterService(cfg, zsession)  # nobody answers teleop/recent
+    try:
+        _feed(second, payloads[500:])  # 100 samples (2 s) lost while it was down
+        msg = json.loads(second.estimates_reply())
+    finally:
+        second.close()
+    assert (msg["trial"], msg["resumed"], msg["complete"]) == (0, True, False)
+    assert (msg["gaps"], msg["missing_samples"]) == (1, 100)
+
+
+def test_started_mid_trial_flags_its_estimates(samples: list[Any], common_config, zsession) -> None:
+    svc = SegmenterService(Config(common=common_config), zsession)
+    try:
+        _feed(svc, _payloads(samples[300:], seq0=300))
+        msg = json.loads(svc.estimates_reply())
+    finally:
+        svc.close()
+    assert (msg["complete"], msg["resumed"], msg["trial"]) == (False, False, 0)
