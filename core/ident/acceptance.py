@@ -41,7 +41,7 @@ from scipy.stats import chi2
 
 from propid.core.errors import ConfigError
 from propid.core.ident.config import SegmenterConfig, TestMode
-from propid.core.ident.window_ls import cholesky
+from propid.core.ident.ls_loops import cholesky
 
 
 def alpha_from_false_accept(prob: float, n: int, k: int) -> float:
