@@ -88,19 +88,21 @@ def slide_p4_k1(s: Whitened, new: Row, old: Row, lay: Layout) -> None:
     (c00, c01, c02, c03), (_, c11, c12, c13), (_, _, c22, c23), (_, _, _, c33) = gram
     r0, r1, r2, te = mean
     (t00, t01, t02), (_, t11, t12), (_, _, t22) = t
+    a0, _, a2, a3, a_tau = new  # rows (X, 1, −sin θ, −cos θ, Y)
+    b0, _, b2, b3, b_tau = old
     h = lay.half
     # u = φ_J,new − r̄, v = φ_J,old − r̄ (columns 0, 2, 3)
-    u0, u1, u2 = new[0] - r0, new[2] - r1, new[3] - r2
-    v0, v1, v2 = old[0] - r0, old[2] - r1, old[3] - r2
+    u0, u1, u2 = a0 - r0, a2 - r1, a3 - r2
+    v0, v1, v2 = b0 - r0, b2 - r1, b3 - r2
     # z = (u T, τ_new − τ̄), o = (v T, τ_old − τ̄): the two rows in z coordinates
     z0 = u0 * t00
     z1 = u0 * t01 + u1 * t11
     z2 = u0 * t02 + u1 * t12 + u2 * t22
-    z3 = new[4] - te
+    z3 = a_tau - te
     o0 = v0 * t00
     o1 = v0 * t01 + v1 * t11
     o2 = v0 * t02 + v1 * t12 + v2 * t22
-    o3 = old[4] - te
+    o3 = b_tau - te
     # δ = z − o, w = o + ½(1 − 1/n) δ
     d0, d1, d2, d3 = z0 - o0, z1 - o1, z2 - o2, z3 - o3
     w0, w1, w2, w3 = o0 + h * d0, o1 + h * d1, o2 + h * d2, o3 + h * d3
@@ -125,7 +127,7 @@ def slide_p4_k1(s: Whitened, new: Row, old: Row, lay: Layout) -> None:
         r0 + (u0 - v0) * inv,
         r1 + (u1 - v1) * inv,
         r2 + (u2 - v2) * inv,
-        te + (new[4] - old[4]) * inv,
+        te + (a_tau - b_tau) * inv,
     )
 
 
@@ -220,17 +222,19 @@ def slide_p2(s: Whitened, new: Row, old: Row, lay: Layout) -> None:
     (c00, c01, c02), (_, c11, c12), (_, _, c22) = gram
     r0, r1, te = mean
     (t00, t01), (_, t11) = t
+    a0, a1, a_tau = new  # rows (cos θ, sin θ, τ)
+    b0, b1, b_tau = old
     h = lay.half
     # u = φ_new − r̄, v = φ_old − r̄
-    u0, u1 = new[0] - r0, new[1] - r1
-    v0, v1 = old[0] - r0, old[1] - r1
+    u0, u1 = a0 - r0, a1 - r1
+    v0, v1 = b0 - r0, b1 - r1
     # z = (u T, τ_new − τ̄), o = (v T, τ_old − τ̄)
     z0 = u0 * t00
     z1 = u0 * t01 + u1 * t11
-    z2 = new[2] - te
+    z2 = a_tau - te
     o0 = v0 * t00
     o1 = v0 * t01 + v1 * t11
-    o2 = old[2] - te
+    o2 = b_tau - te
     # δ = z − o, w = o + ½(1 − 1/n) δ
     d0, d1, d2 = z0 - o0, z1 - o1, z2 - o2
     w0, w1, w2 = o0 + h * d0, o1 + h * d1, o2 + h * d2
@@ -246,7 +250,7 @@ def slide_p2(s: Whitened, new: Row, old: Row, lay: Layout) -> None:
     gram[2] = [c02, c12, c22]
     # r̄ += (u − v)/n, τ̄ += (τ_new − τ_old)/n
     inv = lay.inv
-    mean[:] = (r0 + (u0 - v0) * inv, r1 + (u1 - v1) * inv, te + (new[2] - old[2]) * inv)
+    mean[:] = (r0 + (u0 - v0) * inv, r1 + (u1 - v1) * inv, te + (a_tau - b_tau) * inv)
 
 
 def solve_p2(s: Whitened, lay: Layout) -> Solved:

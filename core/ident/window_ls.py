@@ -59,7 +59,7 @@ import numpy as np
 
 from propid.core.errors import ConfigError
 from propid.core.ident.ls_kernels import KERNELS
-from propid.core.ident.ls_loops import CENTRED, EMPTY, RAW, Kernel, Layout, Whitened
+from propid.core.ident.ls_loops import CENTRED, EMPTY, RAW, Kernel, Layout, Matrix, Whitened
 
 #: Largest accepted |value| in a row: squares and cross products stay far from overflow.
 _BIG = 1e100
@@ -178,7 +178,7 @@ class WindowedLS:
     def update_row(self, row: tuple[float, ...]) -> WindowFit | None:
         """``update`` for a caller that already holds the row as a tuple (φ..., τ) of
         ``n_params + 1`` floats (the segmenter); non-finite or huge values are still refused."""
-        if not _in_range(row):
+        if not math.hypot(*row) <= _BIG:  # _in_range, inline
             self._reject("non-finite or out-of-range value (|x| > 1e100)")
             return None
         rows = self._rows
@@ -242,12 +242,12 @@ class WindowedLS:
         self._since = 0
         p, n = self._p, self._n
         rows = tuple(self._rows)
-        lay = self._layout
-        if detect or lay is None or lay.intercept is None:
+        prev = self._layout
+        if detect or prev is None or prev.intercept is None:
             detect = True
             self._detect_constant_columns(rows)
         else:
-            self._intercept = lay.intercept
+            self._intercept = prev.intercept
         self._layout = None
         a = np.fromiter(chain.from_iterable(rows), float, n * (p + 1)).reshape(n, p + 1)
         mean = np.add.reduce(a, axis=0) / n  # = a.sum(axis=0), without its wrapper
@@ -257,34 +257,30 @@ class WindowedLS:
         self._ref = tuple(ref)
         if self._deficient:
             return _deficient(p, rows)
-        k = self._intercept
-        cols = tuple(j for j in range(p) if j != k)
-        kernel = kernel_for(p, k)
+        lay = self._layout_for(prev, ref)
         d = a - mean
-        t = kernel.whiten((d.T @ d).tolist(), ref, float(n), cols)
+        t = lay.kernel.whiten((d.T @ d).tolist(), ref, lay.nf, lay.cols)
         if t is None:  # a fitted column (numerically) constant, or rank-deficient
             return _deficient(p, rows) if detect else self._refactor(detect=True)
-        # Whiten the rows, then form their Gram matrix (≈ I): slightly more accurate than
-        # transforming the raw Gram matrix, which carries the cond² rounding. The matrix
-        # takes centred raw rows (φ, τ) to z: T in the fitted columns' rows, 1 for τ.
-        q = len(cols)
-        to_z = np.zeros((p + 1, q + 1))
-        for i, c in enumerate(cols):
-            to_z[c, i:q] = t[i][i:]
-        to_z[p, q] = 1.0
-        z = d @ to_z
-        gram = (z.T @ z).tolist()
-        for i in range(1, q + 1):  # symmetric: the lower triangle mirrors the upper
-            gi = gram[i]
-            for j in range(i):
-                gi[j] = gram[j][i]
-        self._state = Whitened(gram, [ref[j] for j in cols] + [ref[p]], t)
-        nf = float(n)
-        self._layout = Layout(
-            p, cols, k, math.nan if k is None else ref[k],
-            nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), float(n - p), kernel,
-        )  # fmt: skip
+        self._state = _whitened(d, t, lay.cols, ref)
+        self._layout = lay
         return self._solve(rows)
+
+    def _layout_for(self, prev: Layout | None, ref: Sequence[float]) -> Layout:
+        """The layout for the current intercept column: ``prev`` when unchanged."""
+        k = self._intercept
+        value = math.nan if k is None else ref[k]
+        if (
+            prev is not None
+            and prev.intercept == k
+            and (k is None or prev.intercept_value == value)
+        ):
+            return prev
+        p, nf = self._p, float(self._n)
+        cols = tuple(j for j in range(p) if j != k)
+        return Layout(
+            p, cols, k, value, nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), nf - p, kernel_for(p, k)
+        )
 
     def _solve(self, rows: Rows) -> WindowFit:
         """The fit of the current state (re-whitening it when it has drifted)."""
@@ -296,7 +292,8 @@ class WindowedLS:
         if solved is None:
             return _deficient(lay.p, rows, ss_tot)
         theta, ss_res = solved
-        ss_res = max(ss_res, 0.0)
+        if ss_res < 0.0:  # rounding
+            ss_res = 0.0
         if ss_res < _CANCEL * ss_tot:
             ss_res = _direct_ss(rows, theta)
             r2 = 1.0 - ss_res / ss_tot
@@ -316,6 +313,27 @@ def _is_int(x: object) -> bool:
 def _in_range(row: tuple[float, ...]) -> bool:
     """Every value finite with |x| ≤ 1e100 (the Euclidean norm is NaN or inf otherwise)."""
     return math.hypot(*row) <= _BIG
+
+
+def _whitened(d: np.ndarray, t: Matrix, cols: tuple[int, ...], ref: Sequence[float]) -> Whitened:
+    """The state from the window's centred raw rows ``d`` (n × (p+1)) and T.
+
+    The rows are whitened first and their Gram matrix (≈ I) formed from them: slightly more
+    accurate than transforming the raw Gram matrix, which carries the cond² rounding. The
+    matrix takes centred raw rows (φ, τ) to z: T in the fitted columns' rows, 1 for τ.
+    """
+    p1, q = d.shape[1], len(cols)
+    to_z = np.zeros((p1, q + 1))
+    for i, c in enumerate(cols):
+        to_z[c, i:q] = t[i][i:]
+    to_z[p1 - 1, q] = 1.0
+    z = d @ to_z
+    gram = (z.T @ z).tolist()
+    for i in range(1, q + 1):  # symmetric: the lower triangle mirrors the upper
+        gi = gram[i]
+        for j in range(i):
+            gi[j] = gram[j][i]
+    return Whitened(gram, [ref[j] for j in cols] + [ref[p1 - 1]], t)
 
 
 def _direct_ss(rows: Rows, theta: tuple[float, ...]) -> float:
