@@ -41,6 +41,7 @@ from scipy.stats import chi2
 
 from propid.core.errors import ConfigError
 from propid.core.ident.config import SegmenterConfig, TestMode
+from propid.core.ident.excitation_kernels import EXCITATION_KERNELS
 from propid.core.ident.ls_loops import cholesky
 
 
@@ -154,7 +155,7 @@ class ExcitationWindow:
     1/λ_min ≤ trace(C⁻¹) = ‖L⁻¹‖_F², so cond² ≤ Gershgorin · ‖L⁻¹‖_F² (≤ p² cond², in
     practice within a few per cent)."""
 
-    __slots__ = ("p", "g", "rows", "head", "count", "refresh", "_pairs", "_zero")
+    __slots__ = ("p", "g", "rows", "head", "count", "refresh", "_pairs", "_zero", "_push", "_bound")
 
     def __init__(self, p: int, window: int) -> None:
         self.p = p
@@ -165,6 +166,10 @@ class ExcitationWindow:
         self.refresh = 4 * window
         self._pairs = [(i, j) for i in range(p) for j in range(i, p)]  # g's (row, column)
         self._zero = (0.0,) * p
+        # the straight-line arithmetic of p = 4 and p = 2 (same bits), else the loops
+        kernel = EXCITATION_KERNELS.get(p)
+        self._push = self._pushed if kernel is None else kernel.push
+        self._bound = self._bound_loops if kernel is None else kernel.bound
 
     def push(self, phi: tuple[float, ...], window: int) -> None:
         """Add the row φ (its first p entries), dropping the oldest once ``window`` are held."""
@@ -182,7 +187,7 @@ class ExcitationWindow:
                 self.count = 0
                 self._recompute()
                 return
-        self.g = self._pushed(self.g, phi, old)
+        self.g = self._push(self.g, phi, old)
 
     def _pushed(self, g: list[float], a: tuple[float, ...], b: tuple[float, ...]) -> list[float]:
         """G + a aᵀ − b bᵀ (upper triangle)."""
@@ -191,22 +196,25 @@ class ExcitationWindow:
     def _recompute(self) -> None:
         g = [0.0] * len(self.g)
         for r in self.rows:
-            g = self._pushed(g, r, self._zero)
+            g = self._push(g, r, self._zero)
         self.g = g
 
     def bound(self) -> float:
         """Upper bound on cond(column-scaled Φ); inf when (numerically) singular."""
+        return self._bound(self.g)
+
+    def _bound_loops(self, g: list[float]) -> float:
         p = self.p
         c = [[1.0] * p for _ in range(p)]  # C = D^(-1/2) G D^(-1/2)
         scale = []
         for k, (i, j) in enumerate(self._pairs):
             if i == j:
-                if not self.g[k] > 0.0:
+                if not g[k] > 0.0:
                     return math.inf
-                scale.append(1.0 / math.sqrt(self.g[k]))
+                scale.append(1.0 / math.sqrt(g[k]))
         for k, (i, j) in enumerate(self._pairs):
             if i != j:
-                c[i][j] = c[j][i] = self.g[k] * scale[i] * scale[j]
+                c[i][j] = c[j][i] = g[k] * scale[i] * scale[j]
         lmax = max(_abs_row_sum(ci) for ci in c)  # Gershgorin: λ_max ≤ max_i Σ_j |C_ij|
         low = cholesky(c, p, 1e-15)
         if low is None:
