@@ -78,7 +78,9 @@ def _slide(steps: int, seed: int, rock: float = 0.08, noise: float = 5e-4) -> Ro
     th = 0.6 + rock * np.sin(2 * np.pi * t / 2.0) + rng.normal(0.0, 1e-3, steps)
     x = 0.015 + 0.015 * np.sin(2 * np.pi * t / 6.0) + rng.normal(0.0, noise, steps)
     y = 0.01 * x - 0.08 + 0.0058 * np.sin(th) + 0.0525 * np.cos(th) + rng.normal(0, noise, steps)
-    return [(a, 1.0, -math.sin(b), -math.cos(b), c) for a, b, c in zip(x, th, y, strict=True)]
+    z = zip(x.tolist(), th.tolist(), y.tolist(), strict=True)
+    out: Rows = [(a, 1.0, -math.sin(b), -math.cos(b), c) for a, b, c in z]
+    return out
 
 
 def _exact_slide(steps: int, intercept: float = 1.0) -> Rows:
@@ -119,7 +121,7 @@ def test_slide_rows(seed: int) -> None:
 
 def test_slide_random_gaussian_columns_and_intercept_value() -> None:
     rng = np.random.default_rng(7)
-    rows = [(a, 2.5, b, c, d) for a, b, c, d in rng.normal(size=(300, 4)).tolist()]
+    rows: Rows = [(a, 2.5, b, c, d) for a, b, c, d in rng.normal(size=(300, 4)).tolist()]
     _both(rows, 4)
 
 
@@ -140,7 +142,7 @@ def test_slide_rank_deficient_between_refactorisations() -> None:
     rows[150:250] = [(0.02 * s + 0.01, 1.0, s, c, y) for _, _, s, c, y in rows[150:250]]
     fits = _both(rows, 4, every=10**6)
     assert any(f is not None and math.isnan(f.theta[0]) for f in fits[200:250])
-    assert not math.isnan(fits[-1].theta[0])  # type: ignore[union-attr]
+    assert not math.isnan(fits[-1].theta[0])
 
 
 def test_slide_rewhitening_and_refactorisations() -> None:
@@ -189,7 +191,7 @@ def test_corner_pause_is_deficient_then_recovers() -> None:
     assert any(f is not None and math.isnan(f.theta[0]) for f in fits[180:230])
     fits = _both(rows, 2)
     assert any(f is not None and math.isnan(f.theta[0]) for f in fits[180:230])
-    assert not math.isnan(fits[-1].theta[0])  # type: ignore[union-attr]
+    assert not math.isnan(fits[-1].theta[0])
 
 
 def test_single_unknown() -> None:
