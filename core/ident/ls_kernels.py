@@ -30,7 +30,6 @@ from propid.core.ident.ls_loops import (
     Row,
     Solved,
     Whitened,
-    rewhiten,
 )
 
 _sqrt = math.sqrt
@@ -165,9 +164,9 @@ def solve_p4_k1(s: Whitened, lay: Layout) -> Solved:
     # SS_res = c_ττ − ‖y‖² (the Schur complement)
     ss_res = c33 - y0 * y0 - y1 * y1 - y2 * y2
     if not (0.5 < l00 < 2.0 and 0.5 < l11 < 2.0 and 0.5 < l22 < 2.0):
-        # C_JJ drifted from I: T ← T L⁻ᵀ (the loop, rare), then x = y
-        low = [[l00, 0.0, 0.0], [l10, l11, 0.0], [l20, l21, l22]]
-        rp0, rp1, rp2 = rewhiten(s, low, [y0, y1, y2], [rp0, rp1, rp2])
+        # C_JJ drifted from I: T ← T L⁻ᵀ, then x = y
+        low = (l00, l10, l11, l20, l21, l22)
+        rp0, rp1, rp2 = _rewhiten_p4_k1(s, low, y0, y1, y2, rp0, rp1, rp2)
         (t00, t01, t02), (_, t11, t12), (_, _, t22) = t
         x0, x1, x2 = y0, y1, y2
     else:  # Lᵀ x = y
@@ -180,6 +179,42 @@ def solve_p4_k1(s: Whitened, lay: Layout) -> Solved:
     th2 = t11 * x1 + t12 * x2
     th3 = t22 * x2
     return (th0, th1, th2, th3), ss_res
+
+
+def _rewhiten_p4_k1(
+    s: Whitened,
+    low: tuple[float, float, float, float, float, float],
+    y0: float,
+    y1: float,
+    y2: float,
+    rp0: float,
+    rp1: float,
+    rp2: float,
+) -> tuple[float, float, float]:
+    """T ← T L⁻ᵀ in place so that C_JJ = I and c_Jτ = y (ls_loops.rewhiten); returns
+    r̄' = r̄ T at the new T. ``low``: L's lower triangle row by row."""
+    gram, _, t = s
+    l00, l10, l11, l20, l21, l22 = low
+    # G = L⁻¹ (lower): G_ii = 1/L_ii, G_ij = −(Σ_{j ≤ m < i} L_im G_mj) G_ii
+    g00 = 1.0 / l00
+    g11 = 1.0 / l11
+    g10 = -(l10 * g00) * g11
+    g22 = 1.0 / l22
+    g21 = -(l21 * g11) * g22
+    g20 = -(l20 * g00 + l21 * g10) * g22
+    # T ← T Gᵀ: (T Gᵀ)_ij = Σ_{i ≤ m ≤ j} T_im G_jm
+    (t00, t01, t02), (_, t11, t12), (_, _, t22) = t
+    t[0] = [t00 * g00, t00 * g10 + t01 * g11, t00 * g20 + t01 * g21 + t02 * g22]
+    t[1] = [0.0, t11 * g11, t11 * g21 + t12 * g22]
+    t[2] = [0.0, 0.0, t22 * g22]
+    # C_JJ = I, c_Jτ = y; c_ττ unchanged
+    c33 = gram[3][3]
+    gram[0] = [1.0, 0.0, 0.0, y0]
+    gram[1] = [0.0, 1.0, 0.0, y1]
+    gram[2] = [0.0, 0.0, 1.0, y2]
+    gram[3] = [y0, y1, y2, c33]
+    # r̄' ← r̄' Gᵀ: (u Gᵀ)_j = Σ_{m ≤ j} u_m G_jm
+    return rp0 * g00, rp0 * g10 + rp1 * g11, rp0 * g20 + rp1 * g21 + rp2 * g22
 
 
 # -- p = 2, no intercept: [cos θ, sin θ] -----------------------------------------------------

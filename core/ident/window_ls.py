@@ -197,13 +197,14 @@ class WindowedLS:
                 return self._refactor()
         if self._since >= self._every:
             return self._refactor()
-        if self._layout is None:
+        lay = self._layout
+        if lay is None:
             if self._deficient:  # constant columns: deficient until one changes
                 return _deficient(self._p, tuple(rows))
             return self._refactor()  # whitening failed: retry on the new window
-        lay = self._layout
-        lay.kernel.slide(self._state, row, old, lay)
-        return self._solve(tuple(rows))
+        state = self._state
+        lay.kernel.slide(state, row, old, lay)
+        return _fit(state, lay, tuple(rows))
 
     def prefill(self, rows: Sequence[tuple[float, ...]]) -> None:
         """``update_row`` on each row in turn, fits discarded; rows that do not complete the
@@ -262,9 +263,9 @@ class WindowedLS:
         t = lay.kernel.whiten((d.T @ d).tolist(), ref, lay.nf, lay.cols)
         if t is None:  # a fitted column (numerically) constant, or rank-deficient
             return _deficient(p, rows) if detect else self._refactor(detect=True)
-        self._state = _whitened(d, t, lay.cols, ref)
+        self._state = state = _whitened(d, t, lay.cols, ref)
         self._layout = lay
-        return self._solve(rows)
+        return _fit(state, lay, rows)
 
     def _layout_for(self, prev: Layout | None, ref: Sequence[float]) -> Layout:
         """The layout for the current intercept column: ``prev`` when unchanged."""
@@ -282,26 +283,6 @@ class WindowedLS:
             p, cols, k, value, nf, 1.0 / nf, 0.5 * (1.0 - 1.0 / nf), nf - p, kernel_for(p, k)
         )
 
-    def _solve(self, rows: Rows) -> WindowFit:
-        """The fit of the current state (re-whitening it when it has drifted)."""
-        lay = self._layout
-        assert lay is not None
-        state = self._state
-        ss_tot = state.gram[-1][-1]  # c_ττ = Σ (τ − τ̄)²
-        solved = lay.kernel.solve(state, lay)
-        if solved is None:
-            return _deficient(lay.p, rows, ss_tot)
-        theta, ss_res = solved
-        if ss_res < 0.0:  # rounding
-            ss_res = 0.0
-        if ss_res < _CANCEL * ss_tot:
-            ss_res = _direct_ss(rows, theta)
-            r2 = 1.0 - ss_res / ss_tot
-        else:
-            r2 = 1.0 - ss_res / ss_tot if ss_tot > 0.0 else math.nan
-        sigma = math.sqrt(ss_res / lay.dof) if lay.dof > 0.0 else 0.0
-        return WindowFit(theta, r2, sigma, ss_res, ss_tot, len(rows), rows)
-
 
 # -- helpers -------------------------------------------------------------------------------
 
@@ -313,6 +294,25 @@ def _is_int(x: object) -> bool:
 def _in_range(row: tuple[float, ...]) -> bool:
     """Every value finite with |x| ≤ 1e100 (the Euclidean norm is NaN or inf otherwise)."""
     return math.hypot(*row) <= _BIG
+
+
+def _fit(state: Whitened, lay: Layout, rows: Rows) -> WindowFit:
+    """The fit of the current state (the kernel re-whitens it when it has drifted)."""
+    ss_tot = state.gram[-1][-1]  # c_ττ = Σ (τ − τ̄)²
+    solved = lay.kernel.solve(state, lay)
+    if solved is None:
+        return _deficient(lay.p, rows, ss_tot)
+    theta, ss_res = solved
+    if ss_res < 0.0:  # rounding
+        ss_res = 0.0
+    if ss_res < _CANCEL * ss_tot:
+        ss_res = _direct_ss(rows, theta)
+        r2 = 1.0 - ss_res / ss_tot
+    else:
+        r2 = 1.0 - ss_res / ss_tot if ss_tot > 0.0 else math.nan
+    dof = lay.dof
+    sigma = math.sqrt(ss_res / dof) if dof > 0.0 else 0.0
+    return WindowFit(theta, r2, sigma, ss_res, ss_tot, len(rows), rows)
 
 
 def _whitened(d: np.ndarray, t: Matrix, cols: tuple[int, ...], ref: Sequence[float]) -> Whitened:
