@@ -32,8 +32,12 @@ Numerics (MODEL.md, "Segmentation tests"):
   the Gram matrix are recomputed from the ring buffer (numpy, O(n p²); the rows are whitened
   before their Gram matrix is formed), bounding the slow rounding drift of T and the sums
   over days of streaming; a constant column that changes triggers one at once.
-- Speed: the add/drop/solve step is plain Python float arithmetic over small lists (numpy's
-  per-call overhead would dominate at p ≤ 6); the refactorisation uses numpy.
+- Speed: the whiten/add/drop/solve arithmetic is plain Python floats (numpy's per-call
+  overhead would dominate at p ≤ 6): written out for the contact models' shapes (p = 4 with
+  the intercept in column 1, p = 2 without, p = 1 with it in column 0;
+  core/ident/ls_kernels.py), as loops for any other p (core/ident/ls_loops.py), the same
+  bits either way; each refactorisation picks one (``kernel_for``). It uses numpy for the
+  O(n p²) sums.
 
 Measured on realistic slide windows (cond of the column-scaled Φ 1e3–1e4): equal to batch
 lstsq to ≤ 2e-10 relative in θ, 1e-12 in R² (bench/rls_speed.py, tests).
