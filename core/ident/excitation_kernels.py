@@ -54,18 +54,9 @@ def push_p4(g: list[float], a: Sequence[float], b: Sequence[float]) -> list[floa
 def bound_p4(g: list[float]) -> float:
     """Upper bound on cond(column-scaled Φ), p = 4."""
     g00, g01, g02, g03, g11, g12, g13, g22, g23, g33 = g
-    if not g00 > 0.0:
+    if not (g00 > 0.0 and g11 > 0.0 and g22 > 0.0 and g33 > 0.0):
         return _INF
-    s0 = 1.0 / _sqrt(g00)
-    if not g11 > 0.0:
-        return _INF
-    s1 = 1.0 / _sqrt(g11)
-    if not g22 > 0.0:
-        return _INF
-    s2 = 1.0 / _sqrt(g22)
-    if not g33 > 0.0:
-        return _INF
-    s3 = 1.0 / _sqrt(g33)
+    s0, s1, s2, s3 = 1.0 / _sqrt(g00), 1.0 / _sqrt(g11), 1.0 / _sqrt(g22), 1.0 / _sqrt(g33)
     # C = D^(-1/2) G D^(-1/2), unit diagonal
     c01, c02, c03 = g01 * s0 * s1, g02 * s0 * s2, g03 * s0 * s3
     c12, c13, c23 = g12 * s1 * s2, g13 * s1 * s3, g23 * s2 * s3
@@ -128,12 +119,9 @@ def push_p2(g: list[float], a: Sequence[float], b: Sequence[float]) -> list[floa
 def bound_p2(g: list[float]) -> float:
     """Upper bound on cond(column-scaled Φ), p = 2."""
     g00, g01, g11 = g
-    if not g00 > 0.0:
+    if not (g00 > 0.0 and g11 > 0.0):
         return _INF
-    s0 = 1.0 / _sqrt(g00)
-    if not g11 > 0.0:
-        return _INF
-    s1 = 1.0 / _sqrt(g11)
+    s0, s1 = 1.0 / _sqrt(g00), 1.0 / _sqrt(g11)
     c01 = g01 * s0 * s1  # C = D^(-1/2) G D^(-1/2)
     lmax = max(1.0 + abs(c01), abs(c01) + 1.0)  # Gershgorin
     # C = L Lᵀ (C_00 = 1 passes the pivot test)
