@@ -32,6 +32,9 @@ from propid.core.model.properties import Contact
 from propid.core.model.regressors import MODELS, ContactModel
 from propid.core.model.task import SubtaskSpec
 
+#: Fewest samples between refactorisations of a window fit.
+_MIN_REFACTOR = 15
+
 #: The window's spread² (m²), read only when a test needs it (core/ident/history.py).
 Spread = Callable[[], float]
 
@@ -79,7 +82,10 @@ class ContactTest:
             self.kind = m.kind
             self.q = tuple(known[k] for k in m.needs)
             self.row = m.row_at(self.q)  # type: ignore[misc]  # (φ..., τ), q bound
-            self.wls = WindowedLS(m.n_params, config.window)
+            # refactorised every half window, but not more often than every 15 samples
+            # (the fast path's short windows would otherwise refactorise every few samples)
+            every = max(config.window // 2, _MIN_REFACTOR)
+            self.wls = WindowedLS(m.n_params, config.window, refactor_every=every)
             if m.n_params >= 2:
                 self.exc = ExcitationWindow(m.n_params, config.window)
             self.thr: Thresholds = thresholds(config, m.n_params, m.has_intercept)

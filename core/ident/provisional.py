@@ -86,7 +86,8 @@ class FastPath:
         self.pending: _Pending | None = None
         self._cusum = 0.0
         self._onset = -1
-        self._variance: dict[int, float] = {}  # id(test) → running in-contact r² variance
+        #: Running in-contact r² variance of each residual test of the watched hypothesis.
+        self._variance: dict[ContactTest, float] = {}
         self._hyp_of: Hypothesis | None = None  # the current hypothesis the CUSUM watches
         self._short: Hypothesis | None = None  # the next subtask over the short window
         self._short_n = 0  # committed samples when it was built
@@ -172,7 +173,7 @@ class FastPath:
         below = fy < cfg.force_threshold
         self._force_run = self._force_run + 1 if below else 0
         self._release_run = 0 if below else self._release_run + 1
-        if not task.subtasks[index].has_contact:
+        if not task.contactful[index]:
             if self._force_run < cfg.fast_force_samples:
                 return None
             nxt = task.next_contact_subtask(index)
@@ -184,9 +185,9 @@ class FastPath:
         following = index + 1
         if known is None or following >= len(task.subtasks):
             return None
-        spec = task.subtasks[following]
-        if not spec.has_contact:
+        if not task.contactful[following]:
             return None
+        spec = task.subtasks[following]
         if self._leaving(current):
             return following, self._onset, "leaving"
         short = self._short_test(spec, known, committed)
@@ -200,6 +201,7 @@ class FastPath:
             return False
         if current is not self._hyp_of:
             self._hyp_of, self._cusum, self._onset = current, 0.0, -1
+            self._variance = {}
         tests = [t for t in current.gates if t.res is not None and t.n >= t.window]
         if not tests:
             return False
@@ -218,14 +220,13 @@ class FastPath:
         """This sample's r² over the test's running in-contact variance (updated by the
         samples that look in contact)."""
         floor = self.config.locate_floor**2
-        key = id(t)
-        v = self._variance.get(key)
+        v = self._variance.get(t)
         if v is None:
             v = max(t.ss / t.window, floor)
         z = t.last_r2 / v
         if z < self.config.fast_cusum_drift:
             v = max(v + _VARIANCE_WEIGHT * (t.last_r2 - v), floor)
-        self._variance[key] = v
+        self._variance[t] = v
         return z
 
     def _short_test(

@@ -147,7 +147,7 @@ class Segmenter:
         self._timeline.new_sample(pose[5], self._attempt)
         self._history.push(pose, fy)
         self._gate.update(fy)
-        if not self._subs[self._index].has_contact:
+        if not self.task.contactful[self._index]:
             changed = self._gate.on_run > 0
             if changed:
                 self._leave_free(pose[5])

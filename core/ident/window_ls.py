@@ -56,7 +56,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 from itertools import chain
 
 import numpy as np
@@ -76,15 +75,17 @@ _SV_TOL = 1e-15
 Rows = tuple[tuple[float, ...], ...]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WindowFit:
-    """Least-squares fit over one full window (paper eq. 6–7, MODEL.md).
+    """Least-squares fit over one full window (paper eq. 6–7, docs/model.md).
 
     ``theta`` in the regressors' order; ``r2`` = 1 − SS_res/SS_tot with SS_tot centred on the
     window mean of τ (NaN when SS_tot == 0); ``sigma`` = sqrt(SS_res / (n − p)) (0.0 when
     p == n), in τ's unit; ``rows`` the window's rows (φ..., τ) in ring order. ``cond``
-    (computed on first access with one small SVD, then cached) is the 2-norm condition
+    (computed on first access with one small SVD, then kept) is the 2-norm condition
     number of the column-scaled window Φ, the excitation measure — inf when rank-deficient.
+    A fit is a record of one window: nothing changes it after it is made (it is not frozen
+    only because a frozen dataclass costs a microsecond more to build, per window step).
     """
 
     theta: tuple[float, ...]
@@ -94,13 +95,17 @@ class WindowFit:
     ss_tot: float
     n: int
     rows: Rows = field(default=(), repr=False, compare=False)
+    _cond: float | None = field(default=None, init=False, repr=False, compare=False)
 
-    @cached_property
+    @property
     def cond(self) -> float:
         """Condition number of the column-scaled window Φ (inf for a deficient window)."""
-        if not self.rows or any(math.isnan(v) for v in self.theta):
-            return math.inf
-        return _scaled_cond(self.rows, len(self.theta))
+        if self._cond is None:
+            if not self.rows or any(math.isnan(v) for v in self.theta):
+                self._cond = math.inf
+            else:
+                self._cond = _scaled_cond(self.rows, len(self.theta))
+        return self._cond
 
 
 class WindowedLS:

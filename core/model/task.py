@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import tomllib
 from dataclasses import dataclass
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -76,24 +77,39 @@ class TaskDecomposition:
             and set(subs[i].contacts) <= set(subs[i + 1].contacts)
         )
 
+    @cached_property
+    def contactful(self) -> tuple[bool, ...]:
+        """Per subtask (0-based): it has contacts."""
+        return tuple(s.has_contact for s in self.subtasks)
+
     def next_contact_subtask(self, i: int) -> int | None:
         """The first subtask with contacts after ``i`` (0-based), None if there is none."""
-        return next(
-            (j for j in range(i + 1, len(self.subtasks)) if self.subtasks[j].has_contact), None
-        )
+        return self._next_contact[i]
 
     def first_contact_subtask(self) -> int:
         """The first subtask with contacts (0-based): where a new cycle starts."""
-        return next(i for i, sp in enumerate(self.subtasks) if sp.has_contact)
+        return self.contactful.index(True)
 
     def release_after(self, i: int) -> int | None:
         """The contact-free subtask that ends subtask ``i``'s run when nothing is left to
         estimate before it (contact subtasks without estimates skipped), or None."""
-        subs = self.subtasks
-        j = i + 1
-        while j < len(subs) and subs[j].has_contact and not subs[j].estimates:
-            j += 1
-        return j if j < len(subs) and not subs[j].has_contact else None
+        return self._release[i]
+
+    @cached_property
+    def _next_contact(self) -> tuple[int | None, ...]:
+        n, has = len(self.subtasks), self.contactful
+        return tuple(next((j for j in range(i + 1, n) if has[j]), None) for i in range(n))
+
+    @cached_property
+    def _release(self) -> tuple[int | None, ...]:
+        subs, has = self.subtasks, self.contactful
+        out: list[int | None] = []
+        for i in range(len(subs)):
+            j = i + 1
+            while j < len(subs) and has[j] and not subs[j].estimates:
+                j += 1
+            out.append(j if j < len(subs) and not has[j] else None)
+        return tuple(out)
 
 
 def _schema() -> dict[str, Any]:
