@@ -18,6 +18,7 @@ install: $(STAMP)
 test: install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy -p propid
 	$(BIN)/python -m pytest -q
 
 # The dev loop: no slow batches, no real processes, no fault or namespace suites.

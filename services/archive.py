@@ -161,7 +161,9 @@ class Salvage:
                         return
                     yield rec
 
-    def _parse(self, raw: bytes) -> Iterator[Schema | Channel | Message | Metadata | Footer]:
+    def _parse(
+        self, raw: bytes
+    ) -> Iterator[Schema | Channel | Message | Metadata | Attachment | Footer]:
         reader = StreamReader(io.BytesIO(raw), skip_magic=True, emit_chunks=True)
         try:
             record = next(reader.records)
@@ -175,7 +177,9 @@ class Salvage:
         else:
             yield from self._accept(record)
 
-    def _accept(self, rec: object) -> Iterator[Schema | Channel | Message | Metadata | Footer]:
+    def _accept(
+        self, rec: object
+    ) -> Iterator[Schema | Channel | Message | Metadata | Attachment | Footer]:
         if isinstance(rec, DataEnd):
             self._summary = True  # what follows repeats the data section's records
             return

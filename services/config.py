@@ -391,7 +391,7 @@ def _env_key(section_cls: type, rest: list[str]) -> list[str] | None:
         if i == len(rest):
             return [name]
         sub = fields_[name]
-        if dataclasses.is_dataclass(sub):
+        if isinstance(sub, type) and dataclasses.is_dataclass(sub):
             tail = _env_key(sub, rest[i:])
             if tail is not None:
                 return [name, *tail]
@@ -413,6 +413,7 @@ def parse_env(env: Mapping[str, str]) -> dict[str, Any]:
             if [t.lower() for t in tokens[:n]] != name.split("_") or len(tokens) <= n:
                 continue
             cls = section_class(name)
+            path: list[str] | None
             if cls is None:
                 path = ["_".join(tokens[n:]).lower()]
             else:
@@ -524,7 +525,7 @@ def _coerce(key: str, tp: Any, value: Any) -> Any:
             if value == member.value or value == member.name:
                 return member
         raise ConfigError(key, " or ".join(repr(m.value) for m in tp), value)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, Mapping):

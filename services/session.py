@@ -214,10 +214,13 @@ def wait_matching(
     ``stop`` is set (False). Polls every 10 ms on an Event, never from a callback."""
     tick = stop or threading.Event()
     deadline = time.monotonic() + timeout_s
-    while not publisher.matching_status.matching:
+    # the stub types matching_status as bool; zenoh 1.x returns a MatchingStatus
+    status: Any = publisher.matching_status
+    while not status.matching:
         if tick.is_set() or time.monotonic() > deadline:
             return False
         tick.wait(0.01)
+        status = publisher.matching_status
     return True
 
 
