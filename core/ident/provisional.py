@@ -30,13 +30,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
+from propid.core.ident.commit import CommitQueue
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import ContactTest, Hypothesis
 from propid.core.ident.inputs import Pose
 from propid.core.ident.records import Event
+from propid.core.ident.store import EstimateStore
+from propid.core.ident.transition import NextSubtask
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import MODELS
 from propid.core.model.task import SubtaskSpec, TaskDecomposition
@@ -61,16 +64,30 @@ class FastPath:
     ----------
     task, config
         The segmenter's.
-    history
-        The segmenter's held samples (short windows are replayed from it).
+    history, queue, following, store
+        The segmenter's held samples (short windows are replayed from it), commit queue,
+        next-subtask test and estimators, read only.
+    adds
+        Per subtask: the next one only adds contacts to it.
     """
 
     def __init__(
-        self, task: TaskDecomposition, config: SegmenterConfig, history: SampleHistory
+        self,
+        task: TaskDecomposition,
+        config: SegmenterConfig,
+        history: SampleHistory,
+        queue: CommitQueue,
+        following: NextSubtask,
+        store: EstimateStore,
+        adds: Sequence[bool],
     ) -> None:
         self.task = task
         self.config = config
         self.history = history
+        self._queue = queue
+        self._following = following
+        self._store = store
+        self._adds = adds
         n = config.fast_window
         scale = math.sqrt(n / config.window)
         self._short_config = dataclasses.replace(
@@ -99,6 +116,33 @@ class FastPath:
     def subtask(self) -> int | None:
         """The provisional subtask (1-based), or None."""
         return None if self.pending is None else self.pending.subtask + 1
+
+    def step(
+        self,
+        index: int,
+        current: Hypothesis | None,
+        fy: float,
+        earlier: int,
+        events: list[Event],
+        attempt: int,
+    ) -> list[Event]:
+        """One sample after the segmenter's full tests (see :meth:`update`); ``earlier``:
+        samples earlier attempts committed to the current subtask."""
+        ready = self._following.ready(earlier)
+        release = ready and self.task.release_after(index) is not None
+        q = self._queue
+        known: Callable[[], dict[str, float]] | None = None
+        if ready and q.accumulators:
+            known = self._store.last_known
+        if self._adds[index] and current is not None:
+            # the current contacts go on: their window fits stand in until estimates are ready
+            def known() -> dict[str, float]:
+                values = dict(self._store.last_known())
+                if not ready:
+                    values.update(current.window_estimates())
+                return values
+
+        return self.update(index, current, known, q.committed, fy, release, events, attempt)
 
     def update(
         self,

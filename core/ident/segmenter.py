@@ -95,7 +95,10 @@ class Segmenter:
         self._start_k = 0  # index of the current subtask's first sample
         self._est: Estimates | None = None
         self._timeline = Timeline(self._subs)
-        self._fast = FastPath(self.task, cfg, self._history) if cfg.fast_path else None
+        self._fast = None
+        if cfg.fast_path:
+            parts = (self._history, self._queue, self._next, self._store)
+            self._fast = FastPath(self.task, cfg, *parts, adds=self._adds)
         self._seq = 0
 
     # -- public --------------------------------------------------------------------------
@@ -158,29 +161,11 @@ class Segmenter:
         if changed:
             self._est = None
         if self._fast is not None:
-            self._timeline.events.extend(self._fast_events(fy))
+            ev = self._timeline.events
+            ev.extend(
+                self._fast.step(self._index, self._current, fy, self._earlier_n, ev, self._attempt)
+            )
         return changed
-
-    def _fast_events(self, fy: float) -> list[Event]:
-        """The fast path's provisional, confirmed and retracted events for this sample."""
-        assert self._fast is not None
-        ready = self._next.ready(self._earlier_n)
-        release = ready and self.task.release_after(self._index) is not None
-        q, events = self._queue, self._timeline.events
-        known = self._store.last_known if ready and q.accumulators else None
-        if self._adds[self._index] and self._current is not None:
-            known = self._fast_known  # the current contacts go on: their window fits hold
-        return self._fast.update(
-            self._index, self._current, known, q.committed, fy, release, events, self._attempt
-        )  # fmt: skip
-
-    def _fast_known(self) -> dict[str, float]:
-        """Values for the fast path's tests: the current window's fits until the current
-        subtask's committed estimate is ready."""
-        values = dict(self._store.last_known())
-        if self._current is not None and not self._next.ready(self._earlier_n):
-            values.update(self._current.window_estimates())
-        return values
 
     def _contact_step(self, pose: Pose) -> bool:
         """Feed the current hypothesis, commit what is due, then test the next one."""
@@ -337,32 +322,17 @@ class Segmenter:
     # -- reporting -----------------------------------------------------------------------
 
     def _state(self, stamp: int, changed: bool, skipped: str | None = None) -> SegmenterState:
-        spec = self._subs[self._index]
+        spec, hc, hn, inp = self._subs[self._index], self._current, self._next.hyp, self._input
         tests: list[TestRecord] = []
-        hc, hn = self._current, self._next.hyp
-        if self.details:
-            if hc is not None:
-                tests.extend(hc.records("current"))
-            if hn is not None and not self._next.stale:
-                tests.extend(hn.records("next"))
+        if self.details and hc is not None:
+            tests += hc.records("current")
+        if self.details and hn is not None and not self._next.stale:
+            tests += hn.records("next")
         self._seq += 1
-        inp = self._input
+        accepted = hc.accepted if hc is not None else False
+        provisional = self._fast.subtask if self._fast is not None else None
         return SegmenterState(
-            stamp,
-            spec.index,
-            spec.name,
-            self._attempt,
-            self._gate.on_run > 0,
-            self._gate.force,
-            hc.accepted if hc is not None else False,
-            tuple(tests),
-            self._timeline.events,
-            changed,
-            inp.counts,
-            inp.total,
-            inp.last_reason,
-            skipped is not None,
-            skipped,
-            self._seq,
-            self._fast.subtask if self._fast is not None else None,
-        )
+            stamp, spec.index, spec.name, self._attempt, self._gate.on_run > 0, self._gate.force,
+            accepted, tuple(tests), self._timeline.events, changed, inp.counts, inp.total,
+            inp.last_reason, skipped is not None, skipped, self._seq, provisional,
+        )  # fmt: skip
