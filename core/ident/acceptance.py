@@ -1,4 +1,5 @@
-"""Window acceptance tests and the segmenter's configuration (paper §III-A, §IV-C).
+"""Window acceptance tests (paper §III-A, §IV-C); the thresholds are SegmenterConfig's
+(core/ident/config.py).
 
 - Force gate: windows are tested only while the low-pass-filtered vertical force estimate is
   below ``force_threshold`` (−0.2 N, paper §IV-C) for a whole window.
@@ -11,22 +12,11 @@
   sensor noise level; it does not reward large motion as R² does.
 - Excitation: the column-scaled condition number of the window's Φ ≤ ``max_cond``; and of
   a whole attempt's accepted rows ≤ ``attempt_max_cond`` before that attempt may decide an
-  estimate (estimator.pool). A retry's straight slide passes the windows' consistency test
-  (its rows lie on the table) but does not determine w, L: on simulated trials (seeds 0–39,
-  default decimator) rocked slides measured 670–1600, straight retry slides 9·10⁴–4·10⁶.
-- Arm-compliance compensation (off by default): with the arm's calibrated stiffness
-  ``arm_stiffness_n_per_m`` k (and ``arm_stiffness_nm_per_rad`` k_θ) the segmenter takes the
-  tip at X − fx/k, Y − fy/k, θ − τ/k_θ: the encoders sit on the motor side and the contact
-  load ≈ −(controller output) deflects the arm (MODEL.md 'Sensing'; core/sim/world.py).
+  estimate (estimator.pool): a retry's straight slide passes the windows' consistency test
+  (its rows lie on the table) but does not determine w, L (docs/tuning.md has the values
+  measured).
 - Residual test for a fully known contact: RMS residual ≤ ``residual_tol`` (both modes: the
   residual carries the known properties' estimation error as well as sensor noise).
-- Boundary location (beyond the paper; core/boundary.py): ``locate_sigma`` (robust std per
-  sample, 0 = off), ``locate_floor`` (m, the smallest scale: the encoders' 0.03 mm step
-  has std 0.009 mm), ``locate_force`` (share of ``force_threshold``, 0 = off) and
-  ``locate_history`` (samples held, None = 4 windows). On 150 simulated trials (seeds
-  0–149, live path) floors of 1, 2, 3, 5·10⁻⁵ m put the contact boundaries' medians within
-  8, 11, 29, 128 ms of the truth, their worst p95 |error| at 244, 142, 172, 233 ms:
-  2·10⁻⁵ is the default.
 """
 
 from __future__ import annotations

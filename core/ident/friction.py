@@ -1,6 +1,6 @@
 """The table's Coulomb friction coefficient from the slide (issue 9).
 
-While c_left slides on the table (corner_on_table, MODEL.md), the controller's force F
+While c_left slides on the table (corner_on_table, docs/model.md), the controller's force F
 balances the table's reaction N n − μ N sgn(v_c) t and the arm's own viscous drag b v_tip
 (quasi-static; n, t the table's normal and tangent, v_c the corner's and v_tip the tip's
 velocity along t). With N = −F·n and T = F·t:

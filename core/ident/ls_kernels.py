@@ -1,4 +1,4 @@
-"""The window least-squares step written out for the contact models' shapes (MODEL.md,
+"""The window least-squares step written out for the contact models' shapes (docs/model.md,
 "Primary contacts" and "Segmentation tests").
 
 Three shapes cover every fitted model in core/model/regressors.py:

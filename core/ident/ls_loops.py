@@ -1,4 +1,4 @@
-"""Window least-squares numerics for any number of regressors, as loops (MODEL.md,
+"""Window least-squares numerics for any number of regressors, as loops (docs/model.md,
 "Segmentation tests"; core/ident/window_ls.py describes the method).
 
 The state between refactorisations (:class:`Whitened`), what a refactorisation fixes
@@ -239,7 +239,7 @@ def slide(s: Whitened, new: Row, old: Row, lay: Layout) -> None:
 
 
 def solve_centred(s: Whitened, lay: Layout) -> Solved:
-    """(θ̂, SS_res) with intercept column k, None if deficient (MODEL.md).
+    """(θ̂, SS_res) with intercept column k, None if deficient (docs/model.md).
 
     C_JJ = L Lᵀ; y = L⁻¹ c_Jτ; SS_res = c_ττ − ‖y‖² (the Schur complement); Lᵀ x = y;
     θ_J = T x and θ_k = (τ̄ − r̄ T x) / φ_k. When a pivot of L leaves [1/2, 2] the state is
@@ -303,7 +303,7 @@ def _times_lower_t(u: Sequence[float], g: Matrix) -> list[float]:
 
 
 def solve_raw(s: Whitened, lay: Layout) -> Solved:
-    """(θ̂, SS_res) without an intercept, None if deficient (MODEL.md).
+    """(θ̂, SS_res) without an intercept, None if deficient (docs/model.md).
 
     With r̄' = r̄ T: (C + n r̄' r̄'ᵀ) x = c_Jτ + n τ̄ r̄' by Cholesky, θ = T x, and
     SS_res = ‖ẽ − Z̃x‖² + n (τ̄ − r̄'ᵀx)², both parts from centred sums. T is kept until the

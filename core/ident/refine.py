@@ -1,9 +1,9 @@
 """Joint refinement of all properties over all accepted samples of all subtasks (issue 5, 3).
 
 The chained estimate (paper §III-A step 6) fits each subtask alone and substitutes its result
-into the later ones; but w and L enter the corner and wall constraints too (MODEL.md table),
+into the later ones; but w and L enter the corner and wall constraints too (docs/model.md table),
 so those samples also inform them. Here every accepted sample of every contact subtask gives
-one residual per active contact (MODEL.md constraints), and
+one residual per active contact (docs/model.md constraints), and
 ``scipy.optimize.least_squares`` fits p = (M, B, w, L, α, β, ρ, D) to all of them at once:
 
 - corner_on_table: perpendicular distance of c_left to y = Mx + B,
@@ -20,8 +20,7 @@ Each contact's residuals are weighted by 1/(σ_c √f_c): σ_c their RMS at the 
 f_c = 1 + 2 Σ_k ρ_k their integrated autocorrelation time (50 Hz residuals are serially
 correlated, so f_c samples carry about one sample's information). Residuals beyond
 ``trim_sigma`` times their RMS are dropped (samples a segmentation error gave to the wrong
-contact) and the fit repeated (a median/MAD trim was tried: on a contaminated contact it
-locked onto the wrong mode and dragged the table parameters). Covariance = (JᵀJ)⁻¹ of the
+contact) and the fit repeated (docs/tuning.md). Covariance = (JᵀJ)⁻¹ of the
 weighted problem, plus ``std_floor`` in quadrature. Hole width
 W_h = (ρ − α − Mβ)/√(1+M²) with first-order propagation.
 
@@ -326,7 +325,7 @@ def lowest_corner_depth(
     w: float, length: float, m: float, b0: float,
 ) -> np.ndarray:  # fmt: skip
     """D_j (m): depth below the table y = Mx + B of the deeper of the two peg corners
-    c_left/right = (X ∓ w/2 cos θ + L sin θ, Y ∓ w/2 sin θ − L cos θ) (MODEL.md, bottom
+    c_left/right = (X ∓ w/2 cos θ + L sin θ, Y ∓ w/2 sin θ − L cos θ) (docs/model.md, bottom
     contact), elementwise over samples."""
     k = math.sqrt(1.0 + m * m)
     hw = 0.5 * w
@@ -381,7 +380,7 @@ _SIGMA_MIN = 1e-10
 
 
 def _deflect(d: np.ndarray, cx: float, ct: float) -> np.ndarray:
-    """Rows with the arm deflection removed: X − c·fx, Y − c·fy, θ − c_θ·τ (MODEL.md,
+    """Rows with the arm deflection removed: X − c·fx, Y − c·fy, θ − c_θ·τ (docs/model.md,
     sensing)."""
     out = d.copy()
     out[:, 0] -= cx * d[:, 5]

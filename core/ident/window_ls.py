@@ -6,7 +6,7 @@ per-call overhead; here the newest row is added to, and the oldest dropped from,
 of a *centred, whitened* copy of the rows in O(p²), then a p×p Cholesky factor (p³/6 flops,
 tiny for p ≤ 6) gives θ̂, R² and σ.
 
-Numerics (MODEL.md, "Segmentation tests"):
+Numerics (docs/model.md, "Segmentation tests"):
 
 - Intercept. A column exactly constant and non-zero over the window (the ``1`` of the slide
   regression [X, 1, −sin θ, −cos θ], or φ = [1] of the single-unknown σ test) is handled

@@ -1,4 +1,4 @@
-"""Penalty contacts between the held peg and the table with its hole (MODEL.md 'Geometry').
+"""Penalty contacts between the held peg and the table with its hole (docs/model.md 'Geometry').
 
 Everything is computed in the *table frame*: origin at the hole's top-left corner H_l = (α, β),
 u along the table tangent t = (1, M)/√(1+M²), v along its upward normal. There the table

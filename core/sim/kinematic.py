@@ -1,9 +1,9 @@
-"""Synthetic kinematic peg-in-hole trials at 50 Hz (test and bench data; MODEL.md).
+"""Synthetic kinematic peg-in-hole trials at 50 Hz (test and bench data; docs/model.md).
 
 Each subtask's samples satisfy its contacts' constraints exactly (before noise): the motion is
 built in the table frame (u along the table, v along its normal, origin at the hole's
 top-left corner H_l, so the table is v = 0, the hole u ∈ [0, W_h], its bottom v = −D) and
-mapped to the world frame by the table's slope. Subtasks (MODEL.md table):
+mapped to the world frame by the table's slope. Subtasks (docs/model.md table):
 
 1. carry: straight-line free motion at a fixed tilt with a pause, then lowering onto the table;
 2. slide: the left bottom corner c_left on the table, sliding right to H_l while rocking θ;

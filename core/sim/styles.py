@@ -1,7 +1,7 @@
 """Named, seeded operator styles of the simulator (issue 9): each a TrialConfig.
 
 ``slide_seat`` (the lowest corner slides along the bottom while the peg straightens,
-MODEL.md's seat), ``pivot_seat`` (turning about the bottom corner), ``slow_seat``,
+docs/model.md's seat), ``pivot_seat`` (turning about the bottom corner), ``slow_seat``,
 ``paused_seat``, ``varying_push`` (20–50 % at 0.2–0.8 Hz), ``weak_rocking`` (1–2° on the
 slide), ``retry`` (a slip and a second slide), ``coulomb_slide`` (μ 0.35 on the slide).
 """

@@ -1,4 +1,4 @@
-"""Ground-truth subtask labels from the true contact state (MODEL.md task decomposition).
+"""Ground-truth subtask labels from the true contact state (docs/model.md task decomposition).
 
 The label is the subtask being performed. It advances when the contact state of a later
 subtask appears and otherwise holds (so a momentary bounce or an unnamed contact does not

@@ -1,6 +1,6 @@
 """Per-publisher ``seq`` bookkeeping that a forged or stray value cannot inflate.
 
-Every message carries ``seq`` (DESIGN.md 'Conventions'): the publisher's counter, +1 per
+Every message carries ``seq`` (docs/design.md 'Conventions'): the publisher's counter, +1 per
 message. :class:`SeqTracker` is stepped with each received ``seq``:
 
 * ``seq == last + 1``: in order.

@@ -72,7 +72,7 @@ def _both(rows: Rows, p: int, every: int | None = None) -> list:
 
 
 def _slide(steps: int, seed: int, rock: float = 0.08, noise: float = 5e-4) -> Rows:
-    """[X, 1, −sin θ, −cos θ], τ = Y (corner_on_table, MODEL.md) with noise."""
+    """[X, 1, −sin θ, −cos θ], τ = Y (corner_on_table, docs/model.md) with noise."""
     rng = np.random.default_rng(seed)
     t = np.arange(steps) / 50.0
     th = 0.6 + rock * np.sin(2 * np.pi * t / 2.0) + rng.normal(0.0, 1e-3, steps)
