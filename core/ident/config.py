@@ -107,6 +107,11 @@ class SegmenterConfig:
     locate_force: float = 0.5
     #: Samples held for boundary location (None: 4 windows).
     locate_history: int | None = None
+    #: Refuse a transition whose window estimates contradict what is known
+    #: (core/ident/plausibility.py).
+    plausibility: bool = True
+    #: How far off the table line the hole's top corner may be (m).
+    plausible_table_tol: float = 0.003
     #: Publish provisional transitions before the full test (core/ident/provisional.py);
     #: False gives the paper's decisions only.
     fast_path: bool = True
@@ -192,6 +197,8 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         _optional(_count(1)),
         "None (= 4 × window) or an integer ≥ window (samples)",
     ),
+    "plausibility": (lambda v: isinstance(v, bool), "true or false"),
+    "plausible_table_tol": _POSITIVE,
     "fast_path": (lambda v: isinstance(v, bool), "true or false"),
     "fast_window": (_count(3), "an integer in [3, window] (samples)"),
     "fast_beta_sigma": _POSITIVE,

@@ -7,7 +7,7 @@ in ``schemas/`` (segmenter_state, event).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from propid.core.ident.window_ls import WindowFit
@@ -150,6 +150,8 @@ class SegmenterState:
     seq: int = 0
     #: The fast path's provisional subtask (1-based) while one awaits confirmation.
     provisional: int | None = None
+    #: Transitions refused as physically implausible so far, by reason (shared, read only).
+    refusals: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -172,4 +174,5 @@ class SegmenterState:
             "skipped": self.skipped,
             "skip_reason": self.skip_reason,
             "provisional_subtask": self.provisional,
+            "refused_transitions": dict(self.refusals),
         }

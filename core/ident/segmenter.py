@@ -25,6 +25,7 @@ from propid.core.ident.gate import ContactGate
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.inputs import InputCheck, Pose
+from propid.core.ident.plausibility import refused
 from propid.core.ident.provisional import FastPath
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
 from propid.core.ident.store import EstimateStore
@@ -95,6 +96,8 @@ class Segmenter:
         self._start_k = 0  # index of the current subtask's first sample
         self._est: Estimates | None = None
         self._timeline = Timeline(self._subs)
+        #: Transitions refused as physically implausible, by reason.
+        self.refusals: dict[str, int] = {}
         self._fast = None
         if cfg.fast_path:
             parts = (self._history, self._queue, self._next, self._store)
@@ -198,19 +201,17 @@ class Segmenter:
         if not (self._adds[self._index] or k - w + 1 > self._queue.last_accepted):
             nxt.stale = True
             return False
-        following = self._index + 1
-        spec = self._subs[following] if following < len(self._subs) else None
-        if nxt.test(
-            spec if spec is not None and spec.has_contact else None,
-            self._known,
-            pose,
-            self._gate.on_run,
-        ):
-            assert nxt.hyp is not None
-            start = max(k - w + 1, self._queue.entry_k + 1)
-            self._enter(nxt.hyp.spec.index - 1, start, pose[5], "accepted")
-            return True
-        return False
+        i = self._index + 1
+        spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
+        if not nxt.test(spec, self._known, pose, self._gate.on_run):
+            return False
+        if refused(nxt.hyp, self._store.last_known(), self.config, self.refusals):
+            return False
+        assert nxt.hyp is not None
+        self._enter(
+            nxt.hyp.spec.index - 1, max(k - w + 1, self._queue.entry_k + 1), pose[5], "accepted"
+        )
+        return True
 
     def _invalidate(self) -> None:
         self._est = None
@@ -334,5 +335,5 @@ class Segmenter:
         return SegmenterState(
             stamp, spec.index, spec.name, self._attempt, self._gate.on_run > 0, self._gate.force,
             accepted, tuple(tests), self._timeline.events, changed, inp.counts, inp.total,
-            inp.last_reason, skipped is not None, skipped, self._seq, provisional,
+            inp.last_reason, skipped is not None, skipped, self._seq, provisional, self.refusals,
         )  # fmt: skip
