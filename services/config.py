@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
 from propid.core.errors import ConfigError
+from propid.core.ident.refine import MAX_ANGULAR_COMPLIANCE, MAX_COMPLIANCE
 
 T = TypeVar("T")
 
@@ -79,8 +80,11 @@ class CommonConfig:
 
     ``arm_compliance`` (m/N) and ``arm_angular_compliance`` (rad/(N·m)) are the rig's
     calibrated remote-arm compliance (1/stiffness): the encoders lag the tip by the contact
-    force over the stiffness, and the joint refinement compensates it (core/refine.py). None =
-    not calibrated (no compensation). They live here, beside the rig name, because they
+    force over the stiffness, and the joint refinement compensates it (core/ident/refine.py).
+    ``arm_compliance_std`` / ``arm_angular_compliance_std`` (same units): how well the
+    calibration is known; none or 0 holds it fixed, > 0 makes it the prior of an estimated
+    compliance. None = not calibrated: the compliance is estimated from the data with a wide
+    PHANToM-class prior. They live here, beside the rig name, because they
     describe the rig: the recorder stores them in every archive's metadata, so ``propid
     identify`` of an archive compensates exactly as the live segmenter did.
 
@@ -102,6 +106,8 @@ class CommonConfig:
     zenoh_log_level: str = "WARNING"
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
+    arm_compliance_std: float | None = None
+    arm_angular_compliance_std: float | None = None
     user: str = ""
     password: str = field(default="", repr=False)
     tls_ca: str = ""
@@ -126,7 +132,12 @@ class CommonConfig:
             raise ConfigError(
                 "common.zenoh_log_level", f"one of {_LOG_LEVELS}", self.zenoh_log_level
             )
-        for name in ("arm_compliance", "arm_angular_compliance"):
+        for name in (
+            "arm_compliance",
+            "arm_angular_compliance",
+            "arm_compliance_std",
+            "arm_angular_compliance_std",
+        ):
             v = getattr(self, name)
             if v is not None and not (
                 isinstance(v, int | float)
@@ -136,6 +147,17 @@ class CommonConfig:
             ):
                 raise ConfigError(
                     f"common.{name}", "none or a finite number >= 0 (m/N, rad/(N·m))", v
+                )
+        for name, limit, unit in (
+            ("arm_compliance", MAX_COMPLIANCE, "m/N"),
+            ("arm_compliance_std", MAX_COMPLIANCE, "m/N"),
+            ("arm_angular_compliance", MAX_ANGULAR_COMPLIANCE, "rad/(N·m)"),
+            ("arm_angular_compliance_std", MAX_ANGULAR_COMPLIANCE, "rad/(N·m)"),
+        ):
+            v = getattr(self, name)
+            if v is not None and v > limit:
+                raise ConfigError(
+                    f"common.{name}", f"at most {limit:g} {unit} (is the value in mm/N?)", v
                 )
         if self.zenoh_config and not Path(self.zenoh_config).is_file():
             raise ConfigError(

@@ -195,3 +195,13 @@ def test_nested_core_config_errors_name_the_full_key() -> None:
     with pytest.raises(ConfigError) as e:
         load(SegConfig, "segmenter", env={}, sets=["segmenter.core.window=2"])
     assert e.value.key == "segmenter.core.window"
+
+
+def test_rig_compliance_in_the_wrong_units_is_a_config_error_naming_the_key() -> None:
+    from propid.core.errors import ConfigError
+
+    for key, value in (("arm_compliance", 0.2), ("arm_compliance_std", 0.05)):
+        with pytest.raises(ConfigError, match=f"common.{key}.*mm/N"):
+            CommonConfig(**{key: value})
+    ok = CommonConfig(arm_compliance=2e-4, arm_compliance_std=5e-5)
+    assert (ok.arm_compliance, ok.arm_compliance_std) == (2e-4, 5e-5)
