@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import queue
 import re
@@ -574,6 +575,10 @@ class Supervisor:
                     if rc is None:
                         continue
                     c.last_rc = rc
+                    if self._finished(c, rc):  # done on purpose: not restarted
+                        c.proc = None
+                        c.next_start = math.inf
+                        continue
                     up = now - self._started_at[c.name]
                     streak = 1 if up >= self.stable_s else c.starts
                     delay = min(self.max_backoff_s, self.backoff_s * 2 ** (streak - 1))
@@ -588,6 +593,11 @@ class Supervisor:
         finally:
             self._stop_all()
         return {c.name: c.last_rc for c in self.children}
+
+    def _finished(self, c: Any, rc: int) -> bool:
+        """A child that exited with ``rc`` is done and must not be restarted (none is,
+        here; a finite run overrides this)."""
+        return False
 
     def _stop_all(self) -> None:
         import signal as _signal

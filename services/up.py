@@ -171,19 +171,16 @@ class _RunSupervisor(Supervisor):
         self.finite = finite
         self.finished = threading.Event()
         self.stop_event: threading.Event | None = None
-        self._launched: set[str] = set()
 
-    def _start(self, c: Any) -> None:
-        # (the supervisor resets ``c.starts`` after a stable run: keep count here)
-        if self.finite and c.name == "controller" and c.name in self._launched and c.last_rc == 0:
-            if not self.finished.is_set():
-                self.log.info("the controller finished its trials: stopping")
-                self.finished.set()
-                if self.stop_event is not None:
-                    self.stop_event.set()
-            return
-        self._launched.add(c.name)
-        super()._start(c)
+    def _finished(self, c: Any, rc: int) -> bool:
+        if not (self.finite and c.name == "controller" and rc == 0):
+            return False
+        if not self.finished.is_set():
+            self.log.info("the controller finished its trials: stopping")
+            self.finished.set()
+            if self.stop_event is not None:
+                self.stop_event.set()
+        return True
 
     def _stop_all(self) -> None:
         if self.finished.is_set():

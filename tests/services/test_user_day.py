@@ -67,7 +67,7 @@ def test_up_trials_ends_with_out_set_record_and_the_sim_compliance(
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert "ImportError" not in r.stderr and "the controller finished its trials" in r.stderr
-    assert "restarting" not in r.stderr.split("finished its trials")[1]
+    assert "restarting" not in r.stderr  # a finished controller is not a crash
     ident = _run("identify", str(arch), "--json")
     assert ident.returncode == 0, ident.stderr
     d = json.loads(ident.stdout)
