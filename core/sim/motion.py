@@ -5,7 +5,7 @@ frame of :mod:`propid.core.sim.plan`.
 (tilt, rocking, sliding speed, phase durations, …); :class:`MotionPlan` turns it, the phase,
 the time into the phase and the current press offset into a tip target (u, v, ψ): the peg
 lowered on c_left, slid and rocked toward the hole, tipped in on H_l, straightened on the
-wall, seated, pushed flush and lifted away (subtasks 1–7 of MODEL.md).
+wall, seated, pushed flush and lifted away (subtasks 1–7 of docs/model.md).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ presses with. It reacts to each perceived change of the subtask (``update(..., l
 motor reaction time late, and presses the segmentation switch at each change late by a
 separately drawn reaction time (0.15–0.4 s, press held ``switch_hold_s``).
 
-Plan (subtask numbers of MODEL.md): approach and lower the tilted peg (1) → slide on c_left
+Plan (subtask numbers of docs/model.md): approach and lower the tilted peg (1) → slide on c_left
 toward the hole while rocking ψ (2) → c_left drops past H_l, tip further in sliding the left
 side over H_l (3) → c_right meets the right wall; straighten while wedged (4) → below the
 seat angle c_left reaches the bottom and the peg seats (5) → rotate flush with the wall and
@@ -37,7 +37,7 @@ from propid.core.sim.plan import seat_angle
 
 _DEG = math.pi / 180.0
 #: How the operator straightens the seated peg: ``slide`` (the lowest corner slides along the
-#: bottom, the right side on the wall: MODEL.md's seat), ``pivot`` (turning about the bottom
+#: bottom, the right side on the wall: docs/model.md's seat), ``pivot`` (turning about the bottom
 #: corner), ``slow`` (``seat_slowdown`` × longer), ``pauses`` (holding still twice).
 SEAT_STYLES = ("slide", "pivot", "slow", "pauses")
 _TREMOR_RATE = 1000.0  # Hz: the tremor is drawn at 1 kHz
