@@ -471,31 +471,50 @@ def _coerce(key: str, tp: Any, value: Any) -> Any:
     origin = get_origin(tp)
     bad = ConfigError(key, _type_name(tp), value)
     if origin in (typing.Union, types.UnionType):
-        args = get_args(tp)
-        if type(None) in args and (value is None or value in ("", "none", "None")):
-            return None
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(key, a, value)
-            except ConfigError:
-                pass
-        raise bad
+        return _coerce_union(key, tp, value, bad)
     if origin is Literal:
         if value in get_args(tp):
             return value
         raise bad
     if origin in (list, tuple):
-        (inner, *_) = get_args(tp) or (Any,)
-        if isinstance(value, str):
-            value = [v.strip() for v in value.split(",") if v.strip()]
-        if not isinstance(value, (list, tuple)):
-            raise bad
-        items = [_coerce(key, inner, v) for v in value]
-        return tuple(items) if origin is tuple else items
+        return _coerce_sequence(key, tp, origin, value, bad)
     if tp is Any:
         return value
+    if tp is bool or tp is int or tp is float or tp is str:
+        return _coerce_scalar(key, tp, value, bad)
+    return _coerce_class(key, tp, value, bad)
+
+
+def _coerce_union(key: str, tp: Any, value: Any, bad: ConfigError) -> Any:
+    """``X | Y | None``: None for None or an empty/"none" text when allowed, else the first
+    member type ``value`` fits."""
+    args = get_args(tp)
+    if type(None) in args and (value is None or value in ("", "none", "None")):
+        return None
+    for a in args:
+        if a is type(None):
+            continue
+        try:
+            return _coerce(key, a, value)
+        except ConfigError:
+            pass
+    raise bad
+
+
+def _coerce_sequence(key: str, tp: Any, origin: Any, value: Any, bad: ConfigError) -> Any:
+    """``list[X]`` / ``tuple[X, ...]``: a list or a comma-separated text, each item an X."""
+    (inner, *_) = get_args(tp) or (Any,)
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, (list, tuple)):
+        raise bad
+    items = [_coerce(key, inner, v) for v in value]
+    return tuple(items) if origin is tuple else items
+
+
+def _coerce_scalar(key: str, tp: type, value: Any, bad: ConfigError) -> Any:
+    """``bool`` (also from true/yes/on/1, false/no/off/0), ``int`` (not bool), ``float``
+    (finite; ints accepted), ``str``."""
     if tp is bool:
         if isinstance(value, bool):
             return value
@@ -514,10 +533,14 @@ def _coerce(key: str, tp: Any, value: Any) -> Any:
                 raise ConfigError(key, "a finite number", value)
             return float(value)
         raise bad
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        raise bad
+    if isinstance(value, str):
+        return value
+    raise bad
+
+
+def _coerce_class(key: str, tp: Any, value: Any, bad: ConfigError) -> Any:
+    """An enum (a member, its value or its name), a dataclass (an instance or a table of its
+    keys, built recursively) or any other class (an instance)."""
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         if isinstance(value, tp):
             return value

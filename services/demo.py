@@ -179,23 +179,14 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-P", "-m", "propid.services.cli", *args]
 
 
-def run_demo(config: Config) -> dict[str, Any]:
-    """Run the demo; the output object (module docstring). Raises DemoError."""
-    from .query import ask
-    from .session import loopback_endpoint, open_session
-
-    port = config.common.port if config.common.port != DEFAULT_PORT else free_port()
-    common = replace(config.common, port=port)
-    rig = common.rig
-    out = Path(config.out) if config.out else Path(tempfile.mkdtemp(prefix="propid-demo-"))
-    out.mkdir(parents=True, exist_ok=True)
-    logdir = out / "logs"
-    logdir.mkdir(exist_ok=True)
+def _child_env(common: CommonConfig) -> tuple[dict[str, str], float, float]:
+    """The children's environment (ours without ``PROPID_*`` but ``PROPID_CONFIG``, plus the
+    rig, port, log level, fast health and the arm compliance) and that compliance: the
+    simulator's, known exactly, standing for a calibrated rig's (unless ``common`` gives the
+    rig's own); (env, m/N, rad/(N·m))."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PROPID_")}
     if os.environ.get("PROPID_CONFIG"):
         env["PROPID_CONFIG"] = os.environ["PROPID_CONFIG"]
-    # the demo's rig is the simulator, whose arm compliance is known exactly: it stands for
-    # a calibrated rig's (unless the config gives the rig's own)
     from propid.core.sim.world import sim_arm_compliance
 
     c_lin, c_ang = sim_arm_compliance()
@@ -207,19 +198,142 @@ def run_demo(config: Config) -> dict[str, Any]:
         {
             "PROPID_COMMON_ARM_COMPLIANCE": repr(c_lin),
             "PROPID_COMMON_ARM_ANGULAR_COMPLIANCE": repr(c_ang),
-            "PROPID_COMMON_RIG": rig,
-            "PROPID_COMMON_PORT": str(port),
+            "PROPID_COMMON_RIG": common.rig,
+            "PROPID_COMMON_PORT": str(common.port),
             "PROPID_COMMON_LOG_LEVEL": common.log_level,
             "PROPID_DECIMATOR_HEALTH_PERIOD_S": "0.2",
             "PROPID_SEGMENTER_HEALTH_PERIOD_S": "0.2",
             "PROPID_RECORDER_HEALTH_PERIOD_S": "0.2",
         }
     )
+    return env, c_lin, c_ang
+
+
+def _run_controller(
+    config: Config, env: dict[str, str], logdir: Path, procs: dict[str, _Proc]
+) -> dict[str, Any]:
+    """Start the controller (waiting for the services' liveliness) into ``procs``, await its
+    exit while the services live; its JSON summary. Raises DemoError."""
+    services = list(procs.values())
+    ctl_argv = _cli(
+        "controller",
+        "--trials",
+        "1",
+        "--seed",
+        str(config.seed),
+        "--speed",
+        str(config.speed),
+        *("--wait-for", "recorder", "--wait-for", "decimator"),
+        *("--wait-for", "segmenter"),
+    )
+    procs["controller"] = ctl = _Proc("controller", ctl_argv, env, logdir)
+    deadline = time.monotonic() + config.timeout_s + 600
+    while ctl.p.poll() is None:
+        for p in services:
+            if p.p.poll() is not None:
+                raise DemoError(f"{p.name} exited ({p.p.returncode}):\n{p.tail()}")
+        if time.monotonic() > deadline:
+            raise DemoError(f"the controller did not finish:\n{ctl.tail()}")
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            ctl.p.wait(0.5)
+    ctl_rc = ctl.stop()
+    ctl_sum = ctl.summary()
+    if ctl_rc != 0 or not ctl_sum.get("trials"):
+        raise DemoError(f"the controller failed ({ctl_rc}):\n{ctl.tail()}")
+    return ctl_sum
+
+
+@dataclass
+class _Run:
+    """What the demo heard once every process had handled everything: the controller's
+    block counts and truth, the last health counts of each service, the segmenter's final
+    estimates reply and state, and how many messages the segmenter published."""
+
+    blocks: int
+    truth_blocks: int
+    truth: dict[str, float]
+    dec: dict[str, int]
+    seg: dict[str, int]
+    rec: dict[str, int]
+    reply: dict[str, Any]
+    state: dict[str, Any]
+    seg_out: int
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.dec["published"])
+
+
+def _await_done(
+    session: Any,
+    watch: _HealthWatch,
+    rig: str,
+    ctl_sum: dict[str, Any],
+    services: list[_Proc],
+    timeout: float,
+) -> _Run:
+    """Wait (on health reports) until the decimator has every block, the segmenter every
+    sample and its refinement, ask the final state and estimates, then wait until the
+    recorder has written every message. Raises DemoError."""
+    from .query import ask
+
+    blocks = int(ctl_sum["blocks"])
+    truth_blocks = int(ctl_sum.get("truth_blocks", 0))
+    truth = {k: float(v) for k, v in ctl_sum["trials"][0]["geometry"].items()}
+    dec = watch.wait(
+        "decimator",
+        lambda c: c.get("received", 0) + c.get("dropped", 0) >= blocks and c.get("queued", 1) == 0,
+        timeout,
+        services,
+    )
+    n_samples = int(dec["published"])
+    seg = watch.wait(
+        "segmenter",
+        lambda c: (
+            c.get("samples", 0) + c.get("dropped", 0) >= n_samples and c.get("queued", 1) == 0
+        ),
+        timeout,
+        services,
+    )
+    # the joint refinement runs once the stream pauses: wait until it is done
+    seg = watch.wait(
+        "segmenter",
+        lambda c: c.get("samples", 0) >= seg.get("samples", 0) and c.get("refine_pending", 0) == 0,
+        timeout,
+        services,
+    )
+    state = ask(session, rig, "state", min(timeout, 10.0)) or {}
+    reply = ask(session, rig, "estimates", min(timeout, 10.0))
+    if reply is None:
+        raise DemoError("the segmenter did not answer the estimates query")
+    if reply.get("refining"):
+        raise DemoError(f"the segmenter's estimates are not final: {reply}")
+    seg_out = sum(seg.get(f"published_{k}", 0) for k in ("state", "estimates", "events"))
+    expected = blocks + truth_blocks + n_samples + seg_out
+    rec = watch.wait(
+        "recorder",
+        lambda c: c.get("written", 0) + c.get("drops", 0) >= expected,
+        timeout,
+        services,
+    )
+    return _Run(blocks, truth_blocks, truth, dec, seg, rec, reply, state, seg_out)
+
+
+def run_demo(config: Config) -> dict[str, Any]:
+    """Run the demo; the output object (module docstring). Raises DemoError."""
+    from .session import loopback_endpoint, open_session
+
+    port = config.common.port if config.common.port != DEFAULT_PORT else free_port()
+    common = replace(config.common, port=port)
+    rig = common.rig
+    out = Path(config.out) if config.out else Path(tempfile.mkdtemp(prefix="propid-demo-"))
+    out.mkdir(parents=True, exist_ok=True)
+    logdir = out / "logs"
+    logdir.mkdir(exist_ok=True)
+    env, c_lin, c_ang = _child_env(common)
     if common.mode != "peer" or common.connect or common.listen:
         raise DemoError("the demo runs on loopback only (no --mode/--connect/--listen)")
-    speed = str(config.speed)
     procs: dict[str, _Proc] = {}
-    timeout = config.timeout_s
     # the demo's own session: an ephemeral listener, connected to the well-known port that
     # one of the children binds (binding it here would make the peers dial themselves)
     own = replace(common, connect=[loopback_endpoint(port)], listen=["tcp/127.0.0.1:0"])
@@ -235,75 +349,8 @@ def run_demo(config: Config) -> dict[str, Any]:
             procs["decimator"] = _Proc("decimator", _cli("decimator"), env, logdir)
             procs["segmenter"] = _Proc("segmenter", _cli("segmenter"), env, logdir)
             services = list(procs.values())
-            ctl_argv = _cli(
-                "controller",
-                "--trials",
-                "1",
-                "--seed",
-                str(config.seed),
-                "--speed",
-                speed,
-                *("--wait-for", "recorder", "--wait-for", "decimator"),
-                *("--wait-for", "segmenter"),
-            )
-            procs["controller"] = ctl = _Proc("controller", ctl_argv, env, logdir)
-            deadline = time.monotonic() + timeout + 600
-            while ctl.p.poll() is None:
-                for p in services:
-                    if p.p.poll() is not None:
-                        raise DemoError(f"{p.name} exited ({p.p.returncode}):\n{p.tail()}")
-                if time.monotonic() > deadline:
-                    raise DemoError(f"the controller did not finish:\n{ctl.tail()}")
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    ctl.p.wait(0.5)
-            ctl_rc = ctl.stop()
-            ctl_sum = ctl.summary()
-            if ctl_rc != 0 or not ctl_sum.get("trials"):
-                raise DemoError(f"the controller failed ({ctl_rc}):\n{ctl.tail()}")
-            blocks = int(ctl_sum["blocks"])
-            truth_blocks = int(ctl_sum.get("truth_blocks", 0))
-            truth = {k: float(v) for k, v in ctl_sum["trials"][0]["geometry"].items()}
-            dec = watch.wait(
-                "decimator",
-                lambda c: (
-                    c.get("received", 0) + c.get("dropped", 0) >= blocks and c.get("queued", 1) == 0
-                ),
-                timeout,
-                services,
-            )
-            n_samples = int(dec["published"])
-            seg = watch.wait(
-                "segmenter",
-                lambda c: (
-                    c.get("samples", 0) + c.get("dropped", 0) >= n_samples
-                    and c.get("queued", 1) == 0
-                ),
-                timeout,
-                services,
-            )
-            # the joint refinement runs once the stream pauses: wait until it is done
-            seg = watch.wait(
-                "segmenter",
-                lambda c: (
-                    c.get("samples", 0) >= seg.get("samples", 0) and c.get("refine_pending", 0) == 0
-                ),
-                timeout,
-                services,
-            )
-            state = ask(session, rig, "state", min(timeout, 10.0)) or {}
-            reply = ask(session, rig, "estimates", min(timeout, 10.0))
-            if reply is None:
-                raise DemoError("the segmenter did not answer the estimates query")
-            if reply.get("refining"):
-                raise DemoError(f"the segmenter's estimates are not final: {reply}")
-            seg_out = sum(seg.get(f"published_{k}", 0) for k in ("state", "estimates", "events"))
-            expected = blocks + truth_blocks + n_samples + seg_out
-            rec = watch.wait(
-                "recorder",
-                lambda c: c.get("written", 0) + c.get("drops", 0) >= expected,
-                timeout,
-                services,
-            )
+            ctl_sum = _run_controller(config, env, logdir, procs)
+            run = _await_done(session, watch, rig, ctl_sum, services, config.timeout_s)
         except BaseException:
             for p in procs.values():
                 p.stop(5)
@@ -311,38 +358,55 @@ def run_demo(config: Config) -> dict[str, Any]:
         finally:
             watch.close()
         rcs = {name: p.stop() for name, p in procs.items() if name != "controller"}
-    rec_sum = procs["recorder"].summary()
-    estimates = reply.get("estimates", {})
-    errors = {k: estimates[k]["value"] - truth[k] for k in PROPERTY_KEYS if k in estimates}
-    within = {k: abs(errors.get(k, math.inf)) <= TOLERANCE[k] for k in PROPERTY_KEYS}
+    compliance = {"m_per_n": c_lin, "rad_per_nm": c_ang}
+    result = _result(config, common, run, procs["recorder"].summary(), out, compliance)
     failed = [n for n, rc in rcs.items() if rc != 0]
     if failed:
         raise DemoError(f"{failed} stopped with errors:\n" + procs[failed[0]].tail())
     if not config.keep_logs:
         shutil.rmtree(logdir, ignore_errors=True)
+    return result
+
+
+def _result(
+    config: Config,
+    common: CommonConfig,
+    run: _Run,
+    rec_sum: dict[str, Any],
+    out: Path,
+    compliance: dict[str, float],
+) -> dict[str, Any]:
+    """The output object (module docstring) of a completed run: ``common`` the children's
+    (its port and rig), ``rec_sum`` the recorder's exit summary, ``out`` the archive folder
+    (logs in ``out/logs``), ``compliance`` the arm compliance the children used."""
+    logdir = out / "logs"
+    estimates = run.reply.get("estimates", {})
+    errors = {k: estimates[k]["value"] - run.truth[k] for k in PROPERTY_KEYS if k in estimates}
+    within = {k: abs(errors.get(k, math.inf)) <= TOLERANCE[k] for k in PROPERTY_KEYS}
+    seg, seg_out = run.seg, run.seg_out
     return {
         "estimates": estimates,
-        "truth": truth,
+        "truth": run.truth,
         "archive": str(out),
-        "chained": reply.get("chained", {}),
-        "compliance": {"m_per_n": c_lin, "rad_per_nm": c_ang},
+        "chained": run.reply.get("chained", {}),
+        "compliance": compliance,
         "files": rec_sum.get("files", []),
         "errors": errors,
         "within": within,
         "ok": all(within.values()),
         "seed": config.seed,
         "speed": config.speed,
-        "port": port,
-        "rig": rig,
-        "trial": reply.get("trial"),
-        "samples": n_samples,
-        "subtask": state.get("subtask"),
+        "port": common.port,
+        "rig": common.rig,
+        "trial": run.reply.get("trial"),
+        "samples": run.n_samples,
+        "subtask": run.state.get("subtask"),
         "processes": {
-            "controller": {"blocks": blocks, "truth_blocks": truth_blocks},
-            "decimator": {"published": n_samples, "dropped": dec.get("dropped", 0)},
+            "controller": {"blocks": run.blocks, "truth_blocks": run.truth_blocks},
+            "decimator": {"published": run.n_samples, "dropped": run.dec.get("dropped", 0)},
             "segmenter": {k: seg.get(k, 0) for k in ("samples", "dropped", "rejected")}
             | {"published": seg_out},
-            "recorder": {k: rec_sum.get(k, rec.get(k)) for k in ("written", "drops")},
+            "recorder": {k: rec_sum.get(k, run.rec.get(k)) for k in ("written", "drops")},
         },
         "logs": str(logdir) if config.keep_logs else "",
     }

@@ -66,38 +66,13 @@ def recover_file(
     if src.resolve() == dst.resolve():
         raise FileExistsError(f"{dst}: output would overwrite the input")
     salvage = Salvage(src)
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
     tmp = dst.with_name(dst.name + ".part")
     with open(tmp, "wb") as f:
         writer = Writer(
             f, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL
         )
         writer.start(profile="", library=f"propid-recover/{__version__}")
-        for rec in salvage.records():
-            if isinstance(rec, Schema):
-                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                channel_ids[rec.id] = writer.register_channel(
-                    rec.topic,
-                    rec.message_encoding,
-                    schema_ids.get(rec.schema_id, 0),
-                    dict(rec.metadata),
-                )
-            elif isinstance(rec, Message):
-                writer.add_message(
-                    channel_ids[rec.channel_id],
-                    log_time=rec.log_time,
-                    data=rec.data,
-                    publish_time=rec.publish_time,
-                    sequence=rec.sequence,
-                )
-            elif isinstance(rec, Metadata):
-                writer.add_metadata(rec.name, dict(rec.metadata))
-            elif isinstance(rec, Attachment):
-                writer.add_attachment(
-                    rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
-                )
+        _copy_records(salvage, writer)
         rep = salvage.report
         writer.add_metadata(
             "propid.recover",
@@ -113,6 +88,35 @@ def recover_file(
         raise FileExistsError(dst)
     tmp.rename(dst)
     return rep
+
+
+def _copy_records(salvage: Salvage, writer: Writer) -> None:
+    """Write every intact record ``salvage`` yields to ``writer``, its schema and channel ids
+    renumbered as the writer registers them."""
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    for rec in salvage.records():
+        if isinstance(rec, Schema):
+            schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+        elif isinstance(rec, Channel):
+            channel_ids[rec.id] = writer.register_channel(
+                rec.topic,
+                rec.message_encoding,
+                schema_ids.get(rec.schema_id, 0),
+                dict(rec.metadata),
+            )
+        elif isinstance(rec, Message):
+            writer.add_message(
+                channel_ids[rec.channel_id],
+                log_time=rec.log_time,
+                data=rec.data,
+                publish_time=rec.publish_time,
+                sequence=rec.sequence,
+            )
+        elif isinstance(rec, Metadata):
+            writer.add_metadata(rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
 
 
 def main(config: Config) -> int:
