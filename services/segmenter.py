@@ -35,23 +35,17 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from propid.core.errors import ConfigError, MessageError
 from propid.core.ident.config import SegmenterConfig
-from propid.core.ident.refine import RefineConfig, RefineResult, final_estimates
+from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import Refiner
-from propid.core.ident.segmenter import Segmenter
+from propid.core.ident.segmenter import Segmenter, SegmenterState
 from propid.core.model.task import TaskDecomposition, load_task
-from propid.core.stream.messages import (
-    decode_sample_with_seq,
-    parse_json,
-    sample_from_dict_with_seq,
-    to_json,
-)
+from propid.core.stream.messages import decode_sample_with_seq, to_json
 from propid.core.stream.sample import Sample
 from propid.core.stream.seq import SeqTracker
 from propid.core.stream.trials import TrialSplitter
@@ -60,18 +54,10 @@ from .config import CommonConfig, register_section
 from .health import Health, Snapshot
 from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
-from .session import (
-    ESTIMATES,
-    EVENTS,
-    RECENT,
-    SAMPLE,
-    STATE,
-    TASK,
-    Answerer,
-    declare_stream_publisher,
-    key,
-    query,
-)
+from .segmenter_checkpoint import Checkpoint, fetch_recent
+from .segmenter_publish import IdentPublishers, estimates_message, trial_event
+from .segmenter_refine import RefineSchedule
+from .session import ESTIMATES, SAMPLE, STATE, TASK, Answerer, key
 from .trial_record import TrialRecord
 
 PROCESS = "segmenter"
@@ -156,44 +142,12 @@ class Config:
 register_section("segmenter", Config)
 
 
-def estimates_message(
-    estimates: dict[str, Any],
-    stamp_ns: int,
-    seq: int,
-    trial: int,
-    subtask: int,
-    *,
-    chained: dict[str, Any] | None = None,
-    refined: RefineResult | None = None,
-    samples: int = 0,
-    refined_samples: int = -1,
-    refining: bool = False,
-    record: TrialRecord | None = None,
-) -> dict[str, Any]:
-    """The ``ident/estimates`` wire form (schemas/estimates_message.schema.json); ``record``
-    gives ``complete`` (seen from the start, nothing missing), ``gaps``, ``missing_samples``
-    and ``resumed``."""
-    rec = record or TrialRecord()
-    return {
-        "complete": rec.complete,
-        "gaps": rec.gaps,
-        "missing_samples": rec.missing,
-        "resumed": rec.resumed,
-        "stamp_ns": stamp_ns,
-        "seq": seq,
-        "trial": trial,
-        "subtask": subtask,
-        "estimates": estimates,
-        "chained": estimates if chained is None else chained,
-        "refined": refined.to_dict() if refined is not None else None,
-        "samples": samples,
-        "refined_samples": refined_samples,
-        "refining": refining,
-    }
-
-
 class SegmenterService(InboxService):
-    """The wiring, separate from ``main`` so tests can drive it in-process (``handle``)."""
+    """The wiring, separate from ``main`` so tests can drive it in-process (``handle``): the
+    trial splitting and stepping of the core Segmenter here; what it publishes in
+    :class:`IdentPublishers` (services/segmenter_publish.py), when it refines in
+    :class:`RefineSchedule` (services/segmenter_refine.py), the trial's checkpoint and the
+    catch-up after a restart in :class:`Checkpoint` (services/segmenter_checkpoint.py)."""
 
     def __init__(self, config: Config, session: zenoh.Session) -> None:
         self.config = config
@@ -201,47 +155,33 @@ class SegmenterService(InboxService):
         self.task = config.task()
         self.segmenter = Segmenter(self.task, config.core_config(), details=config.details)
         seg_cfg = self.segmenter.config
-        self.refiner = (
+        refiner = (
             Refiner(self.task, config.refine_config(), seg_cfg.window, seg_cfg.boundary_guard)
             if config.refine_enabled
             else None
         )
-        self.refinements = 0
+        self.refine = RefineSchedule(refiner, config.refine_period_s)
         self._chained: dict[str, Any] = {}
-        self._refined: RefineResult | None = None
-        self._refined_at = -1  # self.samples when the refinement was last computed
-        self._refine_stale = False
-        self._publishing = False
-        self._refine_due = 0.0  # monotonic time before which no periodic refinement runs
         self._last_stamp = 0
         self._last_subtask = 1
         self.splitter = TrialSplitter(config.gap_ns, config.trial_confirm)
         self.record = TrialRecord()
         self.stray = 0  # held samples discarded by the splitter (forged, misrouted)
-        self._resume: TrialRecord | None = None
         self._skip_until = -1  # live samples up to this stamp were fed by the catch-up
         self.caught_up = 0
         self.caught_up_duplicates = 0
-        self._saved_at = 0.0
-        self._saved_len = -1
         self.inbox = Inbox(config.queue_size)
         self.bad = BadInput(_log)
-        self._resume = self._load_checkpoint()
+        self.checkpoint = Checkpoint(config.checkpoint, config.checkpoint_period_s, self.bad)
+        self._resume = self.checkpoint.load()
         self.loop = LoopStats()
         self.samples = 0  # payloads handled (bad ones included)
         self.rejected = 0  # decoded samples the core skipped (bad input)
         self.rejected_by_reason: dict[str, int] = {}
         self.seq = SeqTracker()
-        self.publish_errors = 0
-        self.published = {"state": 0, "estimates": 0, "events": 0}
         self.trial = -1
-        self._seq = {"state": 0, "estimates": 0, "events": 0}
         rig = config.common.rig
-        self._pubs = {
-            "state": declare_stream_publisher(session, rig, STATE),
-            "estimates": declare_stream_publisher(session, rig, ESTIMATES),
-            "events": declare_stream_publisher(session, rig, EVENTS),
-        }
+        self.out = IdentPublishers(session, rig, self.bad)
         self._state_bytes: bytes | None = None
         self._est_bytes: bytes = to_json(estimates_message({}, 0, 0, -1, 1))
         self._task_bytes = to_json(self.task.to_dict())
@@ -254,7 +194,20 @@ class SegmenterService(InboxService):
             key(rig, SAMPLE), self.inbox
         )
         # subscribed first, then asked: the catch-up and the live stream overlap, never gap
-        self._recent = self._fetch_recent() if self._resume is not None else []
+        self._recent = fetch_recent(session, rig, self.bad) if self._resume is not None else []
+
+    @property
+    def published(self) -> dict[str, int]:
+        """Messages published per stream ("state", "estimates", "events")."""
+        return self.out.published
+
+    @property
+    def publish_errors(self) -> int:
+        return self.out.errors
+
+    @property
+    def refinements(self) -> int:
+        return self.refine.count
 
     # -- per message ----------------------------------------------------------------------
 
@@ -268,7 +221,7 @@ class SegmenterService(InboxService):
         except MessageError as e:
             self.bad.report("bad_sample", str(e))
             return
-        self._count_seq(seq)
+        self.seq.update(seq)
         if self._resume is not None:
             self._try_resume(sample)
         if sample.stamp_ns <= self._skip_until:
@@ -295,44 +248,38 @@ class SegmenterService(InboxService):
         self.record.last_stamp = -1 if stamp is None else stamp
         self.record.last_seq = -1 if last_seq is None else last_seq
 
-    def _step(self, sample: Sample) -> None:
+    def _feed(self, sample: Sample) -> SegmenterState:
+        """Record ``sample``, step the segmenter and the refiner on it; the state."""
         self.record.add(sample)
         state = self.segmenter.update(sample)
-        if self.refiner is not None:
-            self.refiner.update(sample, state)
+        self.refine.update(sample, state)
+        if not state.skipped:
+            self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
+        return state
+
+    def _step(self, sample: Sample) -> None:
+        state = self._feed(sample)
         if state.skipped:
             self.rejected += 1
             reason = state.skip_reason or "?"
             self.rejected_by_reason[reason] = self.rejected_by_reason.get(reason, 0) + 1
             self.bad.report("rejected_sample", reason)
-        state.seq = self._seq["state"]
+        state.seq = self.out.seq["state"]
         d = state.to_dict()
         d["trial"] = self.trial
         d["samples"] = self.samples + self.inbox.oversized  # payloads handled, bad included
         data = to_json(d)
         self._state_bytes = data
-        self._put("state", data)
+        self.out.put("state", data)
         for ev in state.events:
-            self._event(ev.to_dict())
-        if not state.skipped:
-            self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
+            self.out.event(ev.to_dict(), self.trial)
         if state.events or state.estimates_changed:
-            self._refine_stale = self.refiner is not None
+            self.refine.mark_stale()
         if state.estimates_changed:
             self._chained = self.segmenter.estimates().to_dict()
             self._publish_estimates()
 
     # -- checkpoint and resume ------------------------------------------------------------
-
-    def _load_checkpoint(self) -> TrialRecord | None:
-        path = self.config.checkpoint
-        if not path or not Path(path).exists():
-            return None
-        try:
-            return TrialRecord.load(path)
-        except MessageError as e:
-            self.bad.report("checkpoint", f"{e}; starting afresh")
-            return None
 
     def _try_resume(self, sample: Sample) -> None:
         """Resume the checkpointed trial if ``sample`` continues it: re-feed its samples to
@@ -345,12 +292,7 @@ class SegmenterService(InboxService):
             return
         self.trial, self.record = rec.trial, TrialRecord(rec.trial, rec.from_start)
         for s in rec.samples():
-            self.record.add(s)
-            state = self.segmenter.update(s)
-            if self.refiner is not None:
-                self.refiner.update(s, state)
-            if not state.skipped:
-                self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
+            self._feed(s)
         self.record.gaps, self.record.missing = rec.gaps, rec.missing
         self.record.resumed = True
         self.splitter.resume(rec.trial, rec.last_stamp, rec.last_seq if rec.last_seq >= 0 else None)
@@ -361,7 +303,7 @@ class SegmenterService(InboxService):
         self.caught_up = len(recent)
         self._skip_until = recent[-1][0].stamp_ns if recent else -1
         self._chained = self.segmenter.estimates().to_dict()
-        self._refine_stale = self.refiner is not None
+        self.refine.mark_stale()
         _log.info(
             "resumed trial %d from its checkpoint (%d samples) and caught up %d",
             rec.trial,
@@ -369,42 +311,16 @@ class SegmenterService(InboxService):
             len(recent),
         )
 
-    def _fetch_recent(self) -> list[tuple[Sample, int]]:
-        """The decimator's recent samples (``teleop/recent``), decoded and bounded like any
-        input; [] when nobody answers."""
-        try:
-            replies = query(self.session, key(self.config.common.rig, RECENT), timeout_s=3.0)
-        except Exception as e:  # noqa: BLE001 - no catch-up: the gap is flagged instead
-            self.bad.report("catch_up", f"no recent samples: {e}")
-            return []
-        out: list[tuple[Sample, int]] = []
-        for _, payload in replies[:1]:
-            try:
-                items = parse_json(payload).get("samples")
-                for d in items if isinstance(items, list) else []:
-                    out.append(sample_from_dict_with_seq(d))
-            except MessageError as e:
-                self.bad.report("catch_up", f"bad recent sample: {e}")
-        return sorted(out, key=lambda x: x[0].stamp_ns)
-
     def save_checkpoint(self, force: bool = False) -> None:
         """Write the trial record to ``checkpoint`` (at most every ``checkpoint_period_s``)."""
-        if not self.config.checkpoint or self.trial < 0:
-            return
-        now = time.monotonic()
-        if not force and (now - self._saved_at < self.config.checkpoint_period_s):
-            return
-        if len(self.record) == self._saved_len and not force:
-            return
-        try:
-            self.record.save(self.config.checkpoint)
-        except OSError as e:
-            self.bad.report("checkpoint", f"cannot write {self.config.checkpoint}: {e}")
-        self._saved_at, self._saved_len = now, len(self.record)
+        if self.trial >= 0:
+            self.checkpoint.save(self.record, force)
+
+    # -- estimates, refinement, trials ----------------------------------------------------
 
     def _estimates_bytes(self, seq: int) -> bytes:
         chained = self._chained
-        refined = self._refined
+        refined = self.refine.result
         final = final_estimates(chained, refined) if refined is not None else chained
         msg = estimates_message(
             final,
@@ -415,74 +331,49 @@ class SegmenterService(InboxService):
             chained=chained,
             refined=refined,
             samples=self.samples,
-            refined_samples=self._refined_at,
-            refining=self._refine_stale,
+            refined_samples=self.refine.at,
+            refining=self.refine.stale,
             record=self.record,
         )
         return to_json(msg)
 
     def _publish_estimates(self) -> None:
-        self._put("estimates", self._estimates_bytes(self._seq["estimates"]))
+        self.out.put("estimates", self._estimates_bytes(self.out.seq["estimates"]))
 
     def estimates_reply(self) -> bytes:
         """The answer to an ``ident/estimates`` query: the estimates message built now (from
         the Answerer's thread: it only reads attributes the worker replaces whole)."""
         if self.trial < 0:
             return self._est_bytes
-        return self._estimates_bytes(max(self._seq["estimates"] - 1, 0))
+        return self._estimates_bytes(max(self.out.seq["estimates"] - 1, 0))
 
     def refresh_refined(self) -> None:
         """Run the joint refinement over the trial so far and publish the estimates (the
         worker calls this; tests may too)."""
-        if self.refiner is None or not self._refine_stale:
-            return
         t = time.perf_counter()
-        try:
-            self._refined = self.refiner.result(self.segmenter.intervals())
-        except Exception as e:  # noqa: BLE001 - a numerical failure must not stop the service
-            self.bad.report("refine", f"joint refinement failed: {e}")
-            self._refined = None
-        self.refinements += 1
-        self._refined_at = self.samples
-        self._refine_due = time.monotonic() + self.config.refine_period_s
-        self._publishing = True  # health reports pending until the message is out
-        self._refine_stale = False
+        if not self.refine.run(self.segmenter.intervals, self.samples, self.bad):
+            return
         self._publish_estimates()
-        self._publishing = False
+        self.refine.publishing = False
         self.loop.add(time.perf_counter() - t)
-
-    def _count_seq(self, seq: int) -> None:
-        self.seq.update(seq)
 
     def _new_trial(self, stamp_ns: int, reason: str = "", from_start: bool = True) -> None:
         if self.trial >= 0:
             self.refresh_refined()  # the previous trial's last estimates are its final ones
             self.segmenter.reset()
-            if self.refiner is not None:
-                self.refiner.reset()
+            self.refine.reset_refiner()
         self.trial += 1
         self.record = TrialRecord(self.trial, from_start)
         self.save_checkpoint(force=True)
-        self._chained, self._refined, self._refined_at = {}, None, -1
-        self._refine_stale = False
+        self._chained = {}
+        self.refine.clear()
         self._last_stamp, self._last_subtask = stamp_ns, 1
-        first = self.task.subtasks[0]
         self._est_bytes = to_json(
             estimates_message(
                 {}, stamp_ns, 0, self.trial, 1, samples=self.samples, record=self.record
             )
         )
-        self._event(
-            {
-                "kind": "trial",
-                "subtask": first.index,
-                "name": first.name,
-                "stamp_ns": stamp_ns,
-                "detected_ns": stamp_ns,
-                "attempt": 1,
-                "reason": f"trial {self.trial} begins" + (f" ({reason})" if reason else ""),
-            }
-        )
+        self.out.event(trial_event(self.task.subtasks[0], stamp_ns, self.trial, reason), self.trial)
         _log.info(
             "trial %d begins at %.3f s%s%s",
             self.trial,
@@ -491,25 +382,11 @@ class SegmenterService(InboxService):
             "" if from_start else "; started mid-trial: its estimates are flagged incomplete",
         )
 
-    def _event(self, d: dict[str, Any]) -> None:
-        d["seq"] = self._seq["events"]
-        d["trial"] = self.trial
-        self._put("events", to_json(d))
-
-    def _put(self, what: str, data: bytes) -> None:
-        self._seq[what] += 1
-        try:
-            self._pubs[what].put(data)
-            self.published[what] += 1
-        except zenoh.ZError as e:
-            self.publish_errors += 1
-            self.bad.report("publish", str(e))
-
     # -- loop, health, shutdown -----------------------------------------------------------
 
     def after(self, item: Any) -> None:
         """Refine when the stream paused (``item`` None) or the refine period passed."""
-        if self._refine_stale and (item is None or time.monotonic() >= self._refine_due):
+        if self.refine.due(item is None):
             self.refresh_refined()
         self.save_checkpoint()
 
@@ -521,8 +398,8 @@ class SegmenterService(InboxService):
         counts = {
             "samples": self.samples + self.inbox.oversized,
             "trials": self.trial + 1,
-            "refinements": self.refinements,
-            "refine_pending": int(self._refine_stale or self._publishing),
+            "refinements": self.refine.count,
+            "refine_pending": int(self.refine.pending),
             "rejected": self.rejected,
             "trial_gaps": self.record.gaps,
             "trial_missing_samples": self.record.missing,
@@ -535,8 +412,8 @@ class SegmenterService(InboxService):
             "seq_backwards": self.seq.backwards,
             "seq_resets": self.seq.resets,
             "seq_outliers": self.seq.outliers,
-            "publish_errors": self.publish_errors,
-            **{f"published_{k}": v for k, v in self.published.items()},
+            "publish_errors": self.out.errors,
+            **{f"published_{k}": v for k, v in self.out.published.items()},
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
         }
         counts["query_dropped"] = sum(a.dropped for a in self._answerers)
@@ -551,8 +428,7 @@ class SegmenterService(InboxService):
         self._unsubscribe()
         for a in self._answerers:
             a.stop()
-        for p in self._pubs.values():
-            p.undeclare()
+        self.out.close()
 
 
 def main(config: Config, session: zenoh.Session, stop: threading.Event | None = None) -> int:
