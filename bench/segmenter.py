@@ -44,7 +44,16 @@ def _stream(seconds: float, gap_ns: int = PERIOD_NS) -> list:
     return out
 
 
+#: What ``propid identify`` runs: the fast path's provisional transitions are off offline
+#: (``--provisional`` turns them on; estimates and confirmed events are the same either way).
+OFFLINE = SegmenterConfig(fast_path=False)
+
+
 def _identify_trial(samples: list) -> dict:
+    return identify(samples, config=OFFLINE).to_dict()
+
+
+def _identify_trial_fast(samples: list) -> dict:
     return identify(samples).to_dict()
 
 
@@ -73,11 +82,16 @@ def _parallel(minutes: float, jobs: int, repeat: int) -> None:
     )
     if serial != answer:
         raise SystemExit(f"--jobs {jobs} gave answers different from the serial run")
+    fast, _, _ = _best_rate(
+        len(samples), lambda: map_trials(_identify_trial_fast, trials, jobs), repeat
+    )
     print(f"offline_samples_per_s: {par:.0f}")
     print(
-        f"  (--jobs {jobs} parallel: {len(trials)} trials in {jobs} processes, "
-        f"services/parallel.py, best of {repeat}: {', '.join(f'{x:.0f}' for x in par_all)}; "
-        f"single-process, the same trials one after another: {ser:.0f}; same answers)"
+        f"  (propid identify --jobs {jobs}, fast path off as offline: {len(trials)} trials in "
+        f"{jobs} processes, services/parallel.py, best of {repeat}: "
+        f"{', '.join(f'{x:.0f}' for x in par_all)}; single-process, the same trials one after "
+        f"another: {ser:.0f}; same answers; --jobs {jobs} with the live fast path on "
+        f"(--provisional): {fast:.0f})"
     )
 
 
@@ -116,7 +130,7 @@ def main() -> None:
     for _ in range(args.repeat):
         t0 = time.perf_counter()
         c0 = time.process_time()
-        r = identify(samples)
+        r = identify(samples, config=OFFLINE)
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
         if res is not None and r.to_dict() != res.to_dict():

@@ -281,6 +281,16 @@ register(
                 },
             ),
             Flag(("--jobs",), "identify.jobs", {"type": int, "help": "trials in N processes"}),
+            Flag(
+                ("--provisional",),
+                "identify.provisional",
+                {
+                    "action": "store_true",
+                    "default": None,
+                    "help": "also run the live fast path (provisional/confirmed/retracted "
+                    "events); the estimates are the same either way",
+                },
+            ),
         ),
         zenoh=False,
         positional=_files_positional,

@@ -35,7 +35,7 @@ import json
 import math
 import sys
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, Literal, TextIO
@@ -64,7 +64,11 @@ class Config:
     ``refine`` the joint refinement's config and ``refine_enabled`` whether to run it;
     ``arm_compliance`` (m/N) / ``arm_angular_compliance`` (rad/(N·m)): None = the rig's, from
     the archive's metadata (no compensation when the archive has none); ``jobs`` worker
-    processes identifying the trials in parallel (services/parallel.py; same answers)."""
+    processes identifying the trials in parallel (services/parallel.py; same answers);
+    ``provisional``: also run the live fast path's provisional transitions (events
+    provisional/confirmed/retracted). Off by default: offline there is nothing to decide
+    early, and the estimates, intervals and confirmed events are the same either way
+    (core/ident/provisional.py changes no decision of the full tests)."""
 
     files: list[str] = field(default_factory=list)
     json: bool = False
@@ -79,6 +83,7 @@ class Config:
     arm_compliance: float | None = None
     arm_angular_compliance: float | None = None
     jobs: int = 1
+    provisional: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.jobs, int) or isinstance(self.jobs, bool) or self.jobs < 1:
@@ -139,9 +144,10 @@ def run_identify(
     arm_compliance: float | None = None,
     arm_angular_compliance: float | None = None,
     jobs: int = 1,
+    provisional: bool = False,
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
-    cannot be read."""
+    cannot be read. ``provisional``: keep the live fast path on (Config)."""
     from .replay import samples_from_archive, truth_at, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
@@ -154,6 +160,8 @@ def run_identify(
     core = rig_segmenter_config(
         core or SegmenterConfig(), rig_common, arm_compliance, arm_angular_compliance
     )
+    if not provisional:
+        core = replace(core, fast_path=False)
     errors: list[str] = []
     samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)
     one = partial(_identify_trial, task=task, core=core, rcfg=rcfg, refine=refine_enabled)
@@ -296,6 +304,7 @@ def main(config: Config) -> int:
             trial_gap_s=config.trial_gap_s,
             task_file=config.task_file,
             core=config.core,
+            provisional=config.provisional,
             progress=bar,
             refine=config.refine,
             refine_enabled=config.refine_enabled,

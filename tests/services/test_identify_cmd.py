@@ -141,3 +141,24 @@ def test_table_and_errors(
     assert rc == 2 and "at least one" in err
     rc, _, err = _run(capsys, str(tmp_path / "nothing.mcap"))
     assert rc == 2 and "error" in err
+
+
+def test_provisional_transitions_only_when_asked_and_the_same_estimates(
+    one_trial_archive: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Offline the fast path is off by default; ``--provisional`` adds its events and
+    changes nothing else."""
+    fast_kinds = {"provisional", "confirmed", "retracted"}
+    runs = {}
+    for flag in ((), ("--provisional",)):
+        rc, out, _ = _run(capsys, str(one_trial_archive), "--json", "--progress", "off", *flag)
+        assert rc == 0
+        runs[bool(flag)] = json.loads(out)
+    off, on = runs[False], runs[True]
+    kinds_off = {e["kind"] for e in off["trials"][0]["events"]}
+    kinds_on = {e["kind"] for e in on["trials"][0]["events"]}
+    assert not kinds_off & fast_kinds and "provisional" in kinds_on
+    assert on["estimates"] == off["estimates"] and on["chained"] == off["chained"]
+    assert on["trials"][0]["intervals"] == off["trials"][0]["intervals"]
+    confirmed = [e for e in on["trials"][0]["events"] if e["kind"] not in fast_kinds]
+    assert confirmed == off["trials"][0]["events"]
