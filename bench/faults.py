@@ -154,6 +154,9 @@ class Monitor:
     health report of every process."""
 
     def __init__(self, session: zenoh.Session, rig: str) -> None:
+        #: The monitor's session: open before the processes start, so every process's
+        #: subscriptions have reached it by the time its health has (publish through it).
+        self.session = session
         self.rig = rig
         self.lock = threading.Lock()
         self.times: dict[str, list[float]] = {}

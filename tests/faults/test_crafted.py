@@ -55,26 +55,23 @@ def test_crafted_inputs_never_kill_a_process(frig: Any, monitor: Any) -> None:
         "segmenter": frig.start("segmenter"),
     }
     assert monitor.wait(lambda: all(p in monitor.health for p in procs), 30)
-    s = frig.session()
-    try:
-        pubs = _pubs(s, frig.rig)
-        crafted = faults.crafted_payloads()
-        for _ in range(2):
-            for topic, payload in crafted:
-                pubs[topic].put(payload)
-        n_sample = 2 * sum(t == "teleop/sample" for t, _ in crafted)
-        n_raw = 2 * sum(t == "teleop/raw" for t, _ in crafted)
+    s = monitor.session  # open before the processes started: it knows their subscriptions
+    pubs = _pubs(s, frig.rig)
+    crafted = faults.crafted_payloads()
+    for _ in range(2):
+        for topic, payload in crafted:
+            pubs[topic].put(payload)
+    n_sample = 2 * sum(t == "teleop/sample" for t, _ in crafted)
+    n_raw = 2 * sum(t == "teleop/raw" for t, _ in crafted)
 
-        def handled() -> bool:
-            seg, dec = monitor.counts("segmenter"), monitor.counts("decimator")
-            return (
-                seg.get("samples", 0) + seg.get("dropped", 0) >= n_sample
-                and dec.get("received", 0) >= n_raw
-            )
+    def handled() -> bool:
+        seg, dec = monitor.counts("segmenter"), monitor.counts("decimator")
+        return (
+            seg.get("samples", 0) + seg.get("dropped", 0) >= n_sample
+            and dec.get("received", 0) >= n_raw
+        )
 
-        assert monitor.wait(handled, 60), (monitor.counts("segmenter"), monitor.counts("decimator"))
-    finally:
-        s.close()
+    assert monitor.wait(handled, 60), (monitor.counts("segmenter"), monitor.counts("decimator"))
     assert {n: p.alive() for n, p in procs.items()} == dict.fromkeys(procs, True)
     seg, dec = monitor.counts("segmenter"), monitor.counts("decimator")
     # every number out of range was refused at decode with a reason: none reached arithmetic
@@ -92,9 +89,10 @@ def test_forged_seq_costs_one_outlier_not_a_gap(frig: Any, monitor: Any) -> None
     rec = frig.start("record", "--out", str(frig.workdir / "a"), name="recorder")
     dec = frig.start("decimator")
     assert monitor.wait(lambda: {"recorder", "decimator"} <= set(monitor.health), 30)
-    s = frig.session()
+    # through the monitor's session: both subscriptions reached it with their health (a
+    # session opened now could publish before it knows them, and lose the first blocks)
+    pub = _pub(monitor.session, f"propid/{frig.rig}/teleop/raw")
     try:
-        pub = _pub(s, f"propid/{frig.rig}/teleop/raw")
         for i in range(60):
             pub.put(_raw_payload(i, i * 10_000_000))
             if i == 30:  # a forged block: seq 2^62 (and 2^64 - 3334, refused at decode)
@@ -104,7 +102,7 @@ def test_forged_seq_costs_one_outlier_not_a_gap(frig: Any, monitor: Any) -> None
         assert ok, monitor.counts("decimator")
         assert monitor.wait(lambda: monitor.counts("recorder").get("received", 0) >= 62, 30)
     finally:
-        s.close()
+        pub.undeclare()
     d, r = monitor.counts("decimator"), monitor.counts("recorder")
     assert (d["raw_missing_blocks"], d["raw_seq_outliers"], d["bad_raw_block"]) == (0, 1, 1)
     assert d["raw_seq_gaps"] == 0 and d["seq_skipped"] == 0
@@ -115,21 +113,18 @@ def test_forged_seq_costs_one_outlier_not_a_gap(frig: Any, monitor: Any) -> None
 def test_oversized_payloads_are_refused_and_memory_returns(frig: Any, monitor: Any) -> None:
     seg = frig.start("segmenter")
     assert monitor.wait(lambda: "segmenter" in monitor.health, 30)
-    s = frig.session()
-    try:
-        pub = _pub(s, f"propid/{frig.rig}/teleop/sample")
-        pub.put(b'{"warm": 1}')
-        assert monitor.wait(lambda: monitor.counts("segmenter").get("bad_sample", 0) >= 1, 30)
-        before = _rss_kib(seg.pid)
-        for _ in range(3):
-            pub.put(b'"' + b"x" * (50 * 2**20) + b'"')
-        ok = monitor.wait(lambda: monitor.counts("segmenter").get("oversized", 0) >= 3, 60)
-        assert ok, monitor.counts("segmenter")
-        # memory returns: RSS back within 10 % of before (waited on, bounded)
-        back = monitor.wait(lambda: _rss_kib(seg.pid) <= 1.10 * before, 30)
-        after = _rss_kib(seg.pid)
-    finally:
-        s.close()
+    s = monitor.session  # open before the processes started: it knows their subscriptions
+    pub = _pub(s, f"propid/{frig.rig}/teleop/sample")
+    pub.put(b'{"warm": 1}')
+    assert monitor.wait(lambda: monitor.counts("segmenter").get("bad_sample", 0) >= 1, 30)
+    before = _rss_kib(seg.pid)
+    for _ in range(3):
+        pub.put(b'"' + b"x" * (50 * 2**20) + b'"')
+    ok = monitor.wait(lambda: monitor.counts("segmenter").get("oversized", 0) >= 3, 60)
+    assert ok, monitor.counts("segmenter")
+    # memory returns: RSS back within 10 % of before (waited on, bounded)
+    back = monitor.wait(lambda: _rss_kib(seg.pid) <= 1.10 * before, 30)
+    after = _rss_kib(seg.pid)
     assert back, f"RSS {before} KiB before, {after} KiB after 3 x 50 MB refused"
     assert seg.alive()
     assert "exceeds the" in json.dumps(monitor.health["segmenter"])  # the reason, in health
@@ -138,7 +133,7 @@ def test_oversized_payloads_are_refused_and_memory_returns(frig: Any, monitor: A
 def test_query_flood_answers_or_counts_every_query(frig: Any, monitor: Any) -> None:
     frig.start("segmenter")
     assert monitor.wait(lambda: "segmenter" in monitor.health, 30)
-    s = frig.session()
+    s = monitor.session  # open before the processes started: it knows their subscriptions
     ok = 0
     lock = threading.Lock()
     done = threading.Semaphore(0)
@@ -150,20 +145,17 @@ def test_query_flood_answers_or_counts_every_query(frig: Any, monitor: Any) -> N
             with lock:
                 ok += 1
 
-    try:
-        for _ in range(n):
-            s.get(
-                f"propid/{frig.rig}/ident/estimates",
-                zenoh.handlers.Callback(on_reply, lambda: done.release()),
-                timeout=30.0,
-            )
-        for _ in range(n):
-            assert done.acquire(timeout=60)
-        assert monitor.wait(
-            lambda: monitor.counts("segmenter").get("query_dropped", 0) + ok >= n, 10
-        ), (ok, monitor.counts("segmenter"))
-    finally:
-        s.close()
+    for _ in range(n):
+        s.get(
+            f"propid/{frig.rig}/ident/estimates",
+            zenoh.handlers.Callback(on_reply, lambda: done.release()),
+            timeout=30.0,
+        )
+    for _ in range(n):
+        assert done.acquire(timeout=60)
+    assert monitor.wait(
+        lambda: monitor.counts("segmenter").get("query_dropped", 0) + ok >= n, 10
+    ), (ok, monitor.counts("segmenter"))
     dropped = monitor.counts("segmenter")["query_dropped"]
     assert ok + dropped == n  # every query answered, or counted as dropped in health
     if dropped:

@@ -55,15 +55,12 @@ def test_disk_full_is_counted_logged_once_and_ends_with_a_summary(frig: Any, mon
         name="recorder", preexec=_fsize_limit,
     )  # fmt: skip
     assert monitor.wait(lambda: "recorder" in monitor.health, 30)
-    s = frig.session()
-    try:
-        _publish_raw(s, frig.rig, 600)
-        ok = monitor.wait(lambda: monitor.counts("recorder").get("received", 0) >= 600, 60)
-        assert ok, monitor.counts("recorder")
-        assert monitor.wait(lambda: monitor.counts("recorder").get("queued", 1) == 0, 30)
-        assert monitor.wait(lambda: "degraded" in monitor.statuses.get("recorder", set()), 20)
-    finally:
-        s.close()
+    s = monitor.session  # open before the processes started: it knows their subscriptions
+    _publish_raw(s, frig.rig, 600)
+    ok = monitor.wait(lambda: monitor.counts("recorder").get("received", 0) >= 600, 60)
+    assert ok, monitor.counts("recorder")
+    assert monitor.wait(lambda: monitor.counts("recorder").get("queued", 1) == 0, 30)
+    assert monitor.wait(lambda: "degraded" in monitor.statuses.get("recorder", set()), 20)
     h = monitor.health["recorder"]
     assert h["counts"]["write_errors"] >= 1 and h["counts"]["lost_on_write"] >= 1
     assert "lost_on_write" in h["last_error"] or "write_errors" in h["last_error"]
@@ -85,27 +82,24 @@ def test_unusable_folder_at_rotation_is_reported_and_recovers(frig: Any, monitor
         "--set", "recorder.max_file_mb=0.2", name="recorder",
     )  # fmt: skip
     assert monitor.wait(lambda: "recorder" in monitor.health, 30)
-    s = frig.session()
-    try:
-        _publish_raw(s, frig.rig, 100)
-        assert monitor.wait(lambda: monitor.counts("recorder").get("written", 0) >= 100, 30)
-        moved = out.with_name("archive.moved")
-        out.rename(moved)
-        out.write_text("not a folder")
-        _publish_raw(s, frig.rig, 200, seq0=100)
-        ok = monitor.wait(lambda: monitor.counts("recorder").get("write_errors", 0) >= 1, 30)
-        assert ok, monitor.counts("recorder")
-        assert monitor.wait(lambda: monitor.counts("recorder").get("queued", 1) == 0, 30)
-        out.unlink()
-        moved.rename(out)
-        errors = monitor.counts("recorder")["write_errors"]
-        written = monitor.counts("recorder")["written"]
-        _publish_raw(s, frig.rig, 100, seq0=300)
-        assert monitor.wait(
-            lambda: monitor.counts("recorder").get("written", 0) >= written + 100, 30
-        ), monitor.counts("recorder")
-    finally:
-        s.close()
+    s = monitor.session  # open before the processes started: it knows their subscriptions
+    _publish_raw(s, frig.rig, 100)
+    assert monitor.wait(lambda: monitor.counts("recorder").get("written", 0) >= 100, 30)
+    moved = out.with_name("archive.moved")
+    out.rename(moved)
+    out.write_text("not a folder")
+    _publish_raw(s, frig.rig, 200, seq0=100)
+    ok = monitor.wait(lambda: monitor.counts("recorder").get("write_errors", 0) >= 1, 30)
+    assert ok, monitor.counts("recorder")
+    assert monitor.wait(lambda: monitor.counts("recorder").get("queued", 1) == 0, 30)
+    out.unlink()
+    moved.rename(out)
+    errors = monitor.counts("recorder")["write_errors"]
+    written = monitor.counts("recorder")["written"]
+    _publish_raw(s, frig.rig, 100, seq0=300)
+    assert monitor.wait(
+        lambda: monitor.counts("recorder").get("written", 0) >= written + 100, 30
+    ), monitor.counts("recorder")
     assert monitor.counts("recorder")["write_errors"] == errors  # recovered by itself
     assert "degraded" in monitor.statuses["recorder"]
     rc = rec.stop()

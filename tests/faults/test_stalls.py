@@ -103,16 +103,16 @@ def test_restarted_decimator_and_forged_samples_do_not_split_the_trial(
     procs["decimator"].p.wait(5)
     frig.start("decimator", name="decimator-restarted")
     _running(monitor, n_states=len(monitor.times["ident/state"]) + 100)
-    s = frig.session()
+    # through the monitor's session, which the segmenter's subscription reached long ago
+    pub = monitor.session.declare_publisher(f"propid/{frig.rig}/teleop/sample")
     try:  # 20 forged samples, 11.6 days ahead, continuing one another
-        pub = s.declare_publisher(f"propid/{frig.rig}/teleop/sample")
         good = dict.fromkeys(("x", "y", "theta", "vx", "vy", "omega", "fx", "fy", "torque"), 0.0)
         for i in range(20):
             d = {"stamp_ns": 10**15 + i * 20_000_000, "seq": 7 + i, **good, "switch": False}
             pub.put(json.dumps(d).encode())
         assert procs["controller"].p.wait(120) == 0
     finally:
-        s.close()
+        pub.undeclare()
     assert monitor.wait(lambda: monitor.counts("segmenter").get("held_samples", 1) == 0, 20)
     seg = monitor.counts("segmenter")
     assert seg["trials"] == 1 and seg["stray_samples"] == 20
