@@ -43,6 +43,8 @@ from typing import Any
 
 import zenoh
 
+from propid.core.stream.raw import RAW_FIELDS
+
 SERVICES = [sys.executable, "-m", "propid.services.cli"]
 
 
@@ -244,23 +246,7 @@ def crafted_payloads() -> list[tuple[str, bytes]]:
         "seq": 5,
         "period_ns": 100_000,
         "n": 2,
-        "columns": {
-            k: [0.0, 0.0]
-            for k in (
-                "master_x",
-                "master_y",
-                "master_theta",
-                "remote_x",
-                "remote_y",
-                "remote_theta",
-                "remote_vx",
-                "remote_vy",
-                "remote_omega",
-                "fx",
-                "fy",
-                "torque",
-            )
-        },
+        "columns": {k: [0.0, 0.0] for k in RAW_FIELDS},
         "switch": [False, False],
     }
     big = "1" * 400
