@@ -148,7 +148,7 @@ def run_identify(
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read. ``provisional``: keep the live fast path on (Config)."""
-    from .replay import samples_from_archive, truth_at, truths_from_archive
+    from .replay import priors_from_archive, samples_from_archive, truth_at, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
     paths = [str(f) for f in files]
@@ -164,9 +164,12 @@ def run_identify(
         core = replace(core, fast_path=False)
     errors: list[str] = []
     samples = samples_from_archive(paths, source, rig=rig or None, errors=errors, progress=progress)
-    one = partial(_identify_trial, task=task, core=core, rcfg=rcfg, refine=refine_enabled)
-    chunks = split_trials(samples, int(round(trial_gap_s * 1e9)))
-    trials = [{"trial": k, **t} for k, t in enumerate(map_trials(one, chunks, jobs))]
+    chunks = list(split_trials(samples, int(round(trial_gap_s * 1e9))))
+    calibrated = rcfg.compliance is not None
+    priors = [] if calibrated else priors_from_archive(paths, rig=rig or None)
+    jobs_in = [(c, *_trial_configs(c, core, rcfg, priors)) for c in chunks]
+    one = partial(_identify_trial, task=task, refine=refine_enabled)
+    trials = [{"trial": k, **t} for k, t in enumerate(map_trials(one, jobs_in, jobs))]
     last = trials[-1] if trials else {}
     out: dict[str, Any] = {
         "estimates": last.get("estimates", {}),
@@ -207,14 +210,30 @@ def trial_timeline(res: Any) -> dict[str, Any]:
     }
 
 
-def _identify_trial(
+def _trial_configs(
     chunk: list[Any],
-    task: TaskDecomposition,
     core: SegmenterConfig,
     rcfg: RefineConfig,
+    priors: list[tuple[int, dict[str, float]]],
+) -> tuple[SegmenterConfig, RefineConfig]:
+    """The configs for one trial: with the compliance the live segmenter started that trial
+    from (its archived estimates' ``rig_prior``), as it ran it; else the archive's."""
+    from .rig import rig_refine_config, rig_segmenter_config
+
+    start, end = chunk[0].stamp_ns, chunk[-1].stamp_ns
+    prior = next((p for t, p in priors if start <= t <= end), None)
+    if not prior:
+        return core, rcfg
+    return rig_segmenter_config(core, prior), rig_refine_config(rcfg, prior)
+
+
+def _identify_trial(
+    item: tuple[list[Any], SegmenterConfig, RefineConfig],
+    task: TaskDecomposition,
     refine: bool,
 ) -> dict[str, Any]:
-    """One trial's entry of the output (without its index)."""
+    """One trial's entry of the output (without its index): samples and configs."""
+    chunk, core, rcfg = item
     res, refined = identify_refined(chunk, task, core, rcfg)
     return {
         "start_ns": chunk[0].stamp_ns,

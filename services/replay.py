@@ -10,6 +10,7 @@ BLOCK, so nothing is dropped).  ``samples_from_archive`` is the offline path of
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -371,6 +372,27 @@ def truths_from_archive(
             continue
         if not out or block.geometry != out[-1][1]:
             out.append((block.stamp_ns, block.geometry))
+    return out
+
+
+def priors_from_archive(
+    paths: Iterable[Path | str], *, rig: str | None = None
+) -> list[tuple[int, dict[str, float]]]:
+    """``(stamp_ns, rig_prior)`` of every archived ``ident/estimates`` message that names the
+    compliance its trial started from (services/rig.py LearnedCompliance), in log order; []
+    when the live segmenter learned none."""
+    out: list[tuple[int, dict[str, float]]] = []
+    for m in iter_messages(paths):
+        if not _topic_matches(m.topic, _session.ESTIMATES, rig):
+            continue
+        try:
+            d = json.loads(m.data)
+            prior, stamp = d.get("rig_prior"), d.get("stamp_ns")
+        except (ValueError, AttributeError):
+            continue
+        if isinstance(prior, dict) and prior and isinstance(stamp, int):
+            values = {k: float(v) for k, v in prior.items() if isinstance(v, int | float)}
+            out.append((stamp, values))
     return out
 
 

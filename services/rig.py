@@ -12,6 +12,7 @@ the one place that turns the rig's values into theirs, for the live service and 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from propid.core.ident.config import SegmenterConfig
@@ -72,3 +73,44 @@ def rig_segmenter_config(
     if core.arm_stiffness_nm_per_rad is None and a is not None:
         changes["arm_stiffness_nm_per_rad"] = 1.0 / a if a > 0 else None
     return dataclasses.replace(core, **changes) if changes else core
+
+
+#: (value key, std key) of the rig's compliance, as [common] and the estimates name them.
+COMPLIANCE_KEYS: tuple[tuple[str, str], ...] = (
+    ("arm_compliance", "arm_compliance_std"),
+    ("arm_angular_compliance", "arm_angular_compliance_std"),
+)
+
+
+class LearnedCompliance:
+    """The arm's compliance as the joint refinement identified it on the last trial, carried
+    to the next trial as its prior (it is the arm's, not the trial's): ``common()`` gives
+    ``arm_compliance``/``_std`` and ``arm_angular_compliance``/``_std`` in [common]'s form, for
+    :func:`rig_segmenter_config` (the live tests and chained estimates use it) and
+    :func:`rig_refine_config` (the next refinement's prior)."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, float] = {}
+        self.trials = 0  # trials it was learned from
+
+    def learn(self, estimates: dict[str, Any]) -> bool:
+        """Take the refinement's compliance estimates where identified with a finite,
+        positive std (a fixed calibration has none); whether anything was learned."""
+        got: dict[str, float] = {}
+        for key, std_key in COMPLIANCE_KEYS:
+            e = estimates.get(key)
+            if not isinstance(e, dict):
+                continue
+            v, s = e.get("value"), e.get("std")
+            if not (isinstance(v, float | int) and isinstance(s, float | int)):
+                continue
+            if math.isfinite(v) and v >= 0.0 and math.isfinite(s) and s > 0.0:
+                got[key], got[std_key] = float(v), float(s)
+        if got:
+            self.values.update(got)
+            self.trials += 1
+        return bool(got)
+
+    def common(self) -> dict[str, float]:
+        """The learned prior in [common]'s keys (empty before a trial identified it)."""
+        return dict(self.values)

@@ -162,3 +162,20 @@ def test_provisional_transitions_only_when_asked_and_the_same_estimates(
     assert on["trials"][0]["intervals"] == off["trials"][0]["intervals"]
     confirmed = [e for e in on["trials"][0]["events"] if e["kind"] not in fast_kinds]
     assert confirmed == off["trials"][0]["events"]
+
+
+def test_a_trial_runs_with_the_compliance_the_live_segmenter_started_it_from() -> None:
+    """The live segmenter carries the learned compliance to the next trial and names it in
+    its estimates (``rig_prior``); offline, that trial gets the same configs."""
+    from propid.core.ident.config import SegmenterConfig
+    from propid.core.ident.refine import RefineConfig
+    from propid.core.stream.sample import Sample
+    from propid.services.identify_cmd import _trial_configs
+
+    chunk = [Sample(t, 0.0, 0.0, 0.0) for t in (1_000, 2_000, 3_000)]
+    prior = {"arm_compliance": 2e-4, "arm_compliance_std": 2e-5}
+    core, rcfg = SegmenterConfig(), RefineConfig()
+    assert _trial_configs(chunk, core, rcfg, [(5_000, prior)]) == (core, rcfg)  # another trial
+    c2, r2 = _trial_configs(chunk, core, rcfg, [(500, {}), (2_500, prior)])
+    assert c2.arm_stiffness_n_per_m == pytest.approx(1 / 2e-4)
+    assert (r2.compliance, r2.compliance_std) == (2e-4, 2e-5)

@@ -26,6 +26,7 @@ from propid.core.stream.decimate import Decimator
 from propid.core.stream.messages import encode_sample, sample_to_dict
 from propid.schemas import load_schema
 from propid.services import config as cfgmod
+from propid.services.rig import rig_segmenter_config
 from propid.services.runtime import Worker
 from propid.services.segmenter import Config, SegmenterService
 from propid.services.session import key, query
@@ -131,9 +132,22 @@ def test_each_trial_resets_and_memory_stays_bounded(
             _feed(svc, _payloads(trial, seq))
             seq += len(trial)
             assert svc.trial == k
-            assert_same_estimates(svc.segmenter.estimates().to_dict(), identify(trial).estimates)
+            # from the second trial on, with the arm's compliance the refinement learned
+            # (an uncalibrated rig), as the segmenter config of identify shows
+            core = rig_segmenter_config(SegmenterConfig(), svc.prior)
+            assert (core.arm_stiffness_n_per_m is None) == (k == 0)
+            offline = identify(trial, config=core).estimates
+            assert_same_estimates(svc.segmenter.estimates().to_dict(), offline)
             assert len(svc.segmenter.intervals()) == len(one.intervals)
         assert svc.snapshot().counts["trials"] == 3
+        assert svc.snapshot().counts["compliance_learned_trials"] == 2
+        assert set(svc.prior) == {
+            "arm_compliance", "arm_compliance_std", "arm_angular_compliance",
+            "arm_angular_compliance_std",
+        }  # fmt: skip
+        msg = json.loads(svc.estimates_reply())
+        assert msg["rig_prior"] == svc.prior
+        _validator("estimates_message").validate(msg)
         assert svc.snapshot().counts["seq_gaps"] == 0
     finally:
         svc.close()
