@@ -116,10 +116,12 @@ class SegmenterConfig:
     #: False gives the paper's decisions only.
     fast_path: bool = True
     #: The fast path's short window for the next subtask's test (samples).
-    fast_window: int = 6
+    fast_window: int = 5
     #: σ threshold of a single unknown over the short window (m): a slow motion keeps the
     #: unknown within β_σ over a few samples, so the short test needs about the noise level.
-    fast_beta_sigma: float = 1.5e-4
+    fast_beta_sigma: float = 6.0e-5
+    #: RMS residual tolerance of a fully known contact over the short window (m).
+    fast_residual_tol: float = 1.5e-4
     #: Raw force samples on the contact side that make a provisional contact.
     fast_force_samples: int = 3
     #: Raw force samples off the contact side that make a provisional release.
@@ -202,6 +204,7 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "fast_path": (lambda v: isinstance(v, bool), "true or false"),
     "fast_window": (_count(3), "an integer in [3, window] (samples)"),
     "fast_beta_sigma": _POSITIVE,
+    "fast_residual_tol": _POSITIVE,
     "fast_force_samples": (_count(1), "an integer ≥ 1 (samples)"),
     "fast_release_samples": (_count(1), "an integer ≥ 1 (samples)"),
     "fast_cusum_drift": _POSITIVE,

@@ -94,6 +94,7 @@ class FastPath:
             config,
             window=n,
             beta_sigma=config.fast_beta_sigma,
+            residual_tol=config.fast_residual_tol,
             min_spread=config.min_spread * scale,
             locate_history=None,
         )
@@ -134,7 +135,8 @@ class FastPath:
         known: Callable[[], dict[str, float]] | None = None
         if ready and q.accumulators:
             known = self._store.last_known
-        if self._adds[index] and current is not None:
+        own = self.history.latest - q.entry_k >= self.config.window  # fits of its own samples
+        if current is not None and (self._adds[index] or own):
             # the current contacts go on: their window fits stand in until estimates are ready
             def known() -> dict[str, float]:
                 values = dict(self._store.last_known())
