@@ -11,11 +11,12 @@ path"):
   is seen within a few samples, while an isolated outlier (one clipped z) is not enough.
   With the force still on, the task order is the prior: the next subtask is provisional;
 - entering: the next subtask's hypothesis, with every property already estimated substituted
-  (where the next subtask only adds contacts, the current subtask's own from its window fit
-  until its committed estimate is ready), tested over a short window of ``fast_window``
-  samples (the full tests' thresholds but σ ≤ ``fast_beta_sigma`` for a single unknown,
-  the spread scaled to the shorter window), when each of its contacts is tested by a
-  residual or a single unknown (a short window fits several unknowns too easily);
+  (the current subtask's own from its window fits until they are committed: at once where
+  the next subtask only adds contacts, otherwise once the subtask has a window of its own
+  samples), tested over a short window of ``fast_window`` samples (σ ≤ ``fast_beta_sigma``
+  for a single unknown, RMS ≤ ``fast_residual_tol`` for a residual, the spread scaled to the
+  shorter window), when each of its contacts is tested by a residual or a single unknown (a
+  short window fits several unknowns too easily);
 - force: the raw vertical force on the contact side of the threshold for
   ``fast_force_samples`` (contact begins), or off it for ``fast_release_samples`` where a
   lift-off would be a release.
@@ -137,7 +138,7 @@ class FastPath:
             known = self._store.last_known
         own = self.history.latest - q.entry_k >= self.config.window  # fits of its own samples
         if current is not None and (self._adds[index] or own):
-            # the current contacts go on: their window fits stand in until estimates are ready
+            # the current window's fits stand in for its estimates until they are committed
             def known() -> dict[str, float]:
                 values = dict(self._store.last_known())
                 if not ready:
