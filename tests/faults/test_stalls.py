@@ -94,6 +94,29 @@ def test_stopped_decimator_is_loss_not_a_new_trial(frig: Any, monitor: Any) -> N
     assert {m["trial"] for m in monitor.estimates} == {0}
 
 
+def test_stopped_segmenter_is_not_a_new_trial_and_its_loss_is_flagged(
+    frig: Any, monitor: Any
+) -> None:
+    """The segmenter SIGSTOPped 5 s mid-trial: what reaches it late is handled in order,
+    what it lost is counted and flags the trial; never a second trial."""
+    procs = _pipeline(frig, trials=1, trial_s=30)
+    _running(monitor)
+    procs["segmenter"].signal(signal.SIGSTOP)
+    _pause(5.0)
+    procs["segmenter"].signal(signal.SIGCONT)
+    _running(monitor, n_states=len(monitor.times["ident/state"]) + 100)  # it goes on
+    assert procs["controller"].p.wait(120) == 0
+    assert monitor.wait(lambda: monitor.counts("segmenter").get("held_samples", 1) == 0, 20)
+    seg = monitor.counts("segmenter")
+    assert seg["trials"] == 1 and {m["trial"] for m in monitor.estimates} == {0}
+    last = [m for m in monitor.estimates if m["trial"] == 0][-1]
+    if seg["trial_missing_samples"] or seg["seq_gaps"]:
+        assert last["complete"] is False and "degraded" in monitor.statuses["segmenter"]
+    else:  # nothing lost: the trial is whole
+        assert last["complete"] is True and last["gaps"] == 0
+    assert procs["segmenter"].alive()
+
+
 def test_restarted_decimator_and_forged_samples_do_not_split_the_trial(
     frig: Any, monitor: Any
 ) -> None:
