@@ -235,6 +235,7 @@ def _raw_payload(seq: int) -> bytes:
     return json.dumps({"stamp_ns": seq * 10**7, "seq": seq, "columns": cols}).encode()
 
 
+@pytest.mark.slow  # a load test: seconds of traffic at 10x the nominal rates
 def test_zero_loss_at_ten_times_nominal_rates(
     tmp_path: Path, common_config: CommonConfig, zenoh_session_factory, wait_until
 ) -> None:

@@ -21,6 +21,9 @@ from propid.services.recorder import ArchiveWriter
 from propid.services.replay import samples_from_archive
 from propid.services.report import Config, analyse, build, main, summary_rows, table1_rows
 
+#: Rendering the report's figures takes seconds per test: not in the quick dev loop.
+pytestmark = pytest.mark.slow
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 RIG = "t"
 
