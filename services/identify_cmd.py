@@ -148,7 +148,7 @@ def run_identify(
 ) -> dict[str, Any]:
     """The output object (module docstring) for an archive; raises ArchiveError when it
     cannot be read. ``provisional``: keep the live fast path on (Config)."""
-    from .replay import priors_from_archive, samples_from_archive, truth_at, truths_from_archive
+    from .replay import priors_from_archive, samples_from_archive, truths_from_archive
     from .rig import rig_refine_config, rig_segmenter_config
 
     paths = [str(f) for f in files]
@@ -177,11 +177,7 @@ def run_identify(
         "refined": last.get("refined"),
         "compliance": {"m_per_n": rcfg.compliance, "rad_per_nm": rcfg.angular_compliance},
     }
-    truths = truths_from_archive(paths, rig=rig or None)
-    for t in trials:
-        geometry = truth_at(truths, t["start_ns"])
-        if geometry is not None:
-            t["truth"] = geometry.as_properties()
+    _attach_truths(trials, truths_from_archive(paths, rig=rig or None))
     if trials and "truth" in trials[-1]:
         out["truth"] = trials[-1]["truth"]
     out["files"] = paths
@@ -208,6 +204,16 @@ def trial_timeline(res: Any) -> dict[str, Any]:
         "intervals": intervals,
         "events": [e.to_dict() for e in res.events],
     }
+
+
+def _attach_truths(trials: list[dict[str, Any]], truths: list[tuple[int, Any]]) -> None:
+    """Each trial's simulated truth (geometry at its start), where the archive has one."""
+    from .replay import truth_at
+
+    for t in trials:
+        geometry = truth_at(truths, t["start_ns"])
+        if geometry is not None:
+            t["truth"] = geometry.as_properties()
 
 
 def _trial_configs(

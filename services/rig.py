@@ -114,3 +114,10 @@ class LearnedCompliance:
     def common(self) -> dict[str, float]:
         """The learned prior in [common]'s keys (empty before a trial identified it)."""
         return dict(self.values)
+
+    def configs(
+        self, core: SegmenterConfig, refine: RefineConfig
+    ) -> tuple[SegmenterConfig, RefineConfig]:
+        """``core`` and ``refine`` with the learned compliance (as a calibration with std)."""
+        prior = self.common()
+        return rig_segmenter_config(core, prior), rig_refine_config(refine, prior)

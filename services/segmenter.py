@@ -52,7 +52,7 @@ from propid.core.stream.trials import TrialSplitter
 
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot
-from .rig import LearnedCompliance, rig_refine_config, rig_segmenter_config
+from .rig import rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
 from .segmenter_checkpoint import Checkpoint, fetch_recent
 from .segmenter_publish import IdentPublishers, estimates_message, trial_event
@@ -154,15 +154,11 @@ class SegmenterService(InboxService):
         self.session = session
         self.task = config.task()
         self.segmenter = Segmenter(self.task, config.core_config(), details=config.details)
-        seg_cfg = self.segmenter.config
-        refiner = (
-            Refiner(self.task, config.refine_config(), seg_cfg.window, seg_cfg.boundary_guard)
-            if config.refine_enabled
-            else None
+        cfg = self.segmenter.config
+        refiner = Refiner(self.task, config.refine_config(), cfg.window, cfg.boundary_guard)
+        self.refine = RefineSchedule(
+            refiner if config.refine_enabled else None, config.refine_period_s
         )
-        self.refine = RefineSchedule(refiner, config.refine_period_s)
-        self.learned = LearnedCompliance()  # the arm's, carried from trial to trial
-        self.prior: dict[str, float] = {}  # the learned compliance this trial starts from
         self._chained: dict[str, Any] = {}
         self._last_stamp = 0
         self._last_subtask = 1
@@ -337,7 +333,7 @@ class SegmenterService(InboxService):
             refining=self.refine.stale,
             record=self.record,
         )
-        msg["rig_prior"] = self.prior
+        msg["rig_prior"] = self.refine.prior
         return to_json(msg)
 
     def _publish_estimates(self) -> None:
@@ -389,19 +385,13 @@ class SegmenterService(InboxService):
     def _learn_compliance(self) -> None:
         """An uncalibrated rig: the compliance the last trial identified becomes the next
         trial's — the segmenter's correction and the refinement's prior (services/rig.py)."""
-        res = self.refine.result
-        if self.config.common.arm_compliance is not None or res is None or not res.ok:
-            return
-        if not self.learned.learn(res.estimates):
-            return
-        prior = self.prior = self.learned.common()
-        core = rig_segmenter_config(self.config.core, prior)
-        self.segmenter = Segmenter(self.task, core, details=self.config.details)
-        if self.refine.refiner is not None:
-            cfg = self.segmenter.config
-            rcfg = rig_refine_config(self.config.refine, prior)
-            self.refine.refiner = Refiner(self.task, rcfg, cfg.window, cfg.boundary_guard)
-        _log.info("the arm's compliance from trial %d: %s", self.trial, prior)
+        learned = self.refine.learn(calibrated=self.config.common.arm_compliance is not None)
+        if learned is not None:
+            core, rcfg = learned.configs(self.config.core, self.config.refine)
+            self.segmenter = Segmenter(self.task, core, details=self.config.details)
+            if self.refine.refiner is not None:
+                self.refine.refiner = Refiner(self.task, rcfg, core.window, core.boundary_guard)
+            _log.info("the arm's compliance from trial %d: %s", self.trial, learned.common())
 
     # -- loop, health, shutdown -----------------------------------------------------------
 
@@ -434,7 +424,7 @@ class SegmenterService(InboxService):
             "seq_resets": self.seq.resets,
             "seq_outliers": self.seq.outliers,
             "publish_errors": self.out.errors,
-            "compliance_learned_trials": self.learned.trials,
+            "compliance_learned_trials": self.refine.learned.trials,
             **{f"published_{k}": v for k, v in self.out.published.items()},
             **{f"rejected:{k}": v for k, v in self.rejected_by_reason.items()},
         }

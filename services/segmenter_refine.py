@@ -14,6 +14,7 @@ from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Interval, SegmenterState
 from propid.core.stream.sample import Sample
 
+from .rig import LearnedCompliance
 from .runtime import BadInput
 
 
@@ -32,6 +33,9 @@ class RefineSchedule:
         self.stale = False
         self.publishing = False
         self._due = 0.0  # monotonic time before which no periodic refinement runs
+        self.learned = LearnedCompliance()  # the arm's, carried from trial to trial
+        #: The learned compliance the current trial started from ([common]'s keys; {} none).
+        self.prior: dict[str, float] = {}
 
     def update(self, sample: Sample, state: SegmenterState) -> None:
         """Feed the refiner one sample and the segmenter's state after it."""
@@ -68,6 +72,15 @@ class RefineSchedule:
         self.publishing = True  # health reports pending until the message is out
         self.stale = False
         return True
+
+    def learn(self, calibrated: bool) -> LearnedCompliance | None:
+        """After a trial: learn the arm's compliance from its last result, unless the rig is
+        ``calibrated``; the learned state when it changed (the next trial's prior)."""
+        res = self.result
+        if calibrated or res is None or not res.ok or not self.learned.learn(res.estimates):
+            return None
+        self.prior = self.learned.common()
+        return self.learned
 
     def reset_refiner(self) -> None:
         """A new trial: the refiner forgets the previous one."""

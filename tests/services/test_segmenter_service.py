@@ -134,19 +134,19 @@ def test_each_trial_resets_and_memory_stays_bounded(
             assert svc.trial == k
             # from the second trial on, with the arm's compliance the refinement learned
             # (an uncalibrated rig), as the segmenter config of identify shows
-            core = rig_segmenter_config(SegmenterConfig(), svc.prior)
+            core = rig_segmenter_config(SegmenterConfig(), svc.refine.prior)
             assert (core.arm_stiffness_n_per_m is None) == (k == 0)
             offline = identify(trial, config=core).estimates
             assert_same_estimates(svc.segmenter.estimates().to_dict(), offline)
             assert len(svc.segmenter.intervals()) == len(one.intervals)
         assert svc.snapshot().counts["trials"] == 3
         assert svc.snapshot().counts["compliance_learned_trials"] == 2
-        assert set(svc.prior) == {
+        assert set(svc.refine.prior) == {
             "arm_compliance", "arm_compliance_std", "arm_angular_compliance",
             "arm_angular_compliance_std",
         }  # fmt: skip
         msg = json.loads(svc.estimates_reply())
-        assert msg["rig_prior"] == svc.prior
+        assert msg["rig_prior"] == svc.refine.prior
         _validator("estimates_message").validate(msg)
         assert svc.snapshot().counts["seq_gaps"] == 0
     finally:
