@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -273,6 +274,10 @@ class ControllerService:
             self._truth.undeclare()
 
 
+#: The controller process's GIL switch interval (s): the publish thread waits at most this.
+_GIL_SWITCH_S = 0.0005
+
+
 def main(
     config: ControllerConfig, session: zenoh.Session, stop: threading.Event | None = None
 ) -> int:
@@ -280,6 +285,10 @@ def main(
     Returns 0 (1 on publish errors)."""
     stop = stop or threading.Event()
     restore = install_stop_signals(stop)
+    # The control loop spins between steps holding the GIL; the publishing thread must get
+    # it within a fraction of a block period, not CPython's default 5 ms switch interval.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(_GIL_SWITCH_S)
     svc = ControllerService(config, session)
     health = Health(session, config.common.rig, PROCESS, svc.snapshot, config.health_period_s)
     try:
@@ -297,5 +306,6 @@ def main(
         health.stop()
         svc.close()
         restore()
+        sys.setswitchinterval(switch)
     print(json.dumps({PROCESS: svc.summary()}), flush=True)
     return 1 if svc.c.publish_errors or svc.pq.dropped else 0
