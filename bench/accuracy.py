@@ -131,14 +131,14 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
             # corrects each sample by the arm's compliance, and the refinement compensates it
             rig = {"arm_compliance": comp[0], "arm_angular_compliance": comp[1]}
             lcfg = rig_segmenter_config(cfg, rig)
-            sg = Segmenter(None, lcfg, details=False)
-            rec = Refiner(sg.task, rig_refine_config(rc, rig))
+            sg = Segmenter(None, lcfg, details=False, refine=rig_refine_config(rc, rig))
+            assert sg.refiner is not None  # the segmenter records for its refinement
+            rec = sg.refiner
             events = []
             for smp in samples:
                 st = sg.update(smp)
                 if st.events:
                     events.extend(st.events)
-                rec.update(smp, st)
             intervals = sg.intervals()
             chained = sg.estimates().to_dict()
             live = rec.result(intervals)
@@ -210,12 +210,12 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
     assert geometry is not None
     cfg = replace(SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"]), **opt["seg"])
     rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
-    sg = Segmenter(None, cfg, details=False)
-    rec = Refiner(sg.task, rc)
+    sg = Segmenter(None, cfg, details=False, refine=rc)
+    assert sg.refiner is not None  # the segmenter records for its refinement
+    rec = sg.refiner
     names = []
     for smp in samples:
         st = sg.update(smp)
-        rec.update(smp, st)
         if st.events:
             names.extend(e.subtask for e in st.events if e.kind == "enter")
     res = rec.result(sg.intervals())

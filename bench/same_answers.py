@@ -39,7 +39,7 @@ from propid.core.stream.decimate import Decimator  # noqa: E402
 from propid.services.rig import rig_refine_config, rig_segmenter_config  # noqa: E402
 
 TOLERANCE = 1e-12
-#: Segmenter settings of every run (``--paper`` turns the fast path off).
+#: Segmenter settings of every run (``--paper``: the fast path and the anchoring off).
 SEGMENTER: dict[str, Any] = {}
 
 
@@ -130,11 +130,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=50, help="accuracy-bench trials (seeds 0..N-1)")
     p.add_argument("--minutes", type=float, default=10.0, help="minutes of synthetic stream")
     p.add_argument(
-        "--paper", action="store_true", help="fast path off (segmenter.fast_path = false)"
+        "--paper",
+        action="store_true",
+        help="the paper's decisions: fast path and anchoring off (fast_path = false, "
+        "anchor_after = 0)",
     )
     a = p.parse_args(argv)
     if a.paper:
         SEGMENTER["fast_path"] = False
+        SEGMENTER["anchor_after"] = 0
     now = json.loads(json.dumps(dump(a.trials, a.minutes)))
     if a.save:
         a.save.write_text(json.dumps(now))

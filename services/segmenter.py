@@ -42,7 +42,6 @@ import zenoh
 from propid.core.errors import ConfigError, MessageError
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig, final_estimates
-from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter, SegmenterState
 from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.messages import decode_sample_with_seq, to_json
@@ -153,11 +152,12 @@ class SegmenterService(InboxService):
         self.config = config
         self.session = session
         self.task = config.task()
-        self.segmenter = Segmenter(self.task, config.core_config(), details=config.details)
-        cfg = self.segmenter.config
-        refiner = Refiner(self.task, config.refine_config(), cfg.window, cfg.boundary_guard)
+        # the segmenter records the samples its anchoring and the refinement run from
+        self.segmenter = Segmenter(
+            self.task, config.core_config(), details=config.details, refine=config.refine_config()
+        )
         self.refine = RefineSchedule(
-            refiner if config.refine_enabled else None, config.refine_period_s
+            self.segmenter.refiner if config.refine_enabled else None, config.refine_period_s
         )
         self._chained: dict[str, Any] = {}
         self._last_stamp = 0
@@ -250,7 +250,6 @@ class SegmenterService(InboxService):
         """Record ``sample``, step the segmenter and the refiner on it; the state."""
         self.record.add(sample)
         state = self.segmenter.update(sample)
-        self.refine.update(sample, state)
         if not state.skipped:
             self._last_stamp, self._last_subtask = state.stamp_ns, state.subtask
         return state
@@ -388,9 +387,9 @@ class SegmenterService(InboxService):
         learned = self.refine.learn(calibrated=self.config.common.arm_compliance is not None)
         if learned is not None:
             core, rcfg = learned.configs(self.config.core, self.config.refine)
-            self.segmenter = Segmenter(self.task, core, details=self.config.details)
+            self.segmenter = Segmenter(self.task, core, details=self.config.details, refine=rcfg)
             if self.refine.refiner is not None:
-                self.refine.refiner = Refiner(self.task, rcfg, core.window, core.boundary_guard)
+                self.refine.refiner = self.segmenter.refiner
             _log.info("the arm's compliance from trial %d: %s", self.trial, learned.common())
 
     # -- loop, health, shutdown -----------------------------------------------------------

@@ -11,8 +11,7 @@ from collections.abc import Callable, Sequence
 
 from propid.core.ident.refine import RefineResult
 from propid.core.ident.refiner import Refiner
-from propid.core.ident.segmenter import Interval, SegmenterState
-from propid.core.stream.sample import Sample
+from propid.core.ident.segmenter import Interval
 
 from .rig import LearnedCompliance
 from .runtime import BadInput
@@ -36,11 +35,6 @@ class RefineSchedule:
         self.learned = LearnedCompliance()  # the arm's, carried from trial to trial
         #: The learned compliance the current trial started from ([common]'s keys; {} none).
         self.prior: dict[str, float] = {}
-
-    def update(self, sample: Sample, state: SegmenterState) -> None:
-        """Feed the refiner one sample and the segmenter's state after it."""
-        if self.refiner is not None:
-            self.refiner.update(sample, state)
 
     def mark_stale(self) -> None:
         """The trial moved on (an event, changed estimates, a resume): refine again."""

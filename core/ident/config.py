@@ -112,6 +112,10 @@ class SegmenterConfig:
     plausibility: bool = True
     #: How far off the table line the hole's top corner may be (m).
     plausible_table_tol: float = 0.003
+    #: Substitute the joint refinement's values (core/ident/anchor.py) for the chained ones
+    #: on entering a contact subtask after this many subtasks with estimates (0: never,
+    #: the paper's chained substitution only).
+    anchor_after: int = 3
     #: Publish provisional transitions before the full test (core/ident/provisional.py);
     #: False gives the paper's decisions only.
     fast_path: bool = True
@@ -201,6 +205,7 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
     "plausibility": (lambda v: isinstance(v, bool), "true or false"),
     "plausible_table_tol": _POSITIVE,
+    "anchor_after": (_count(0), "an integer ≥ 0 (subtasks; 0 = off)"),
     "fast_path": (lambda v: isinstance(v, bool), "true or false"),
     "fast_window": (_count(3), "an integer in [3, window] (samples)"),
     "fast_beta_sigma": _POSITIVE,

@@ -365,6 +365,7 @@ def combined_values(
     memo: dict[tuple[int, Contact], tuple[Any, tuple[float, ...] | None]] | None = None,
     max_cond: float = math.inf,
     upto: int | None = None,
+    anchored: Mapping[str, float] | None = None,
 ) -> dict[str, float]:
     """Property values only (no uncertainty), fast: each (subtask, contact) uses its latest
     attempt that can be solved and is excited (``cond() ≤ max_cond``; never a blind merge of
@@ -373,7 +374,8 @@ def combined_values(
     ``memo`` (a dict kept by the caller, of properties by accumulator state and q) skips
     re-solving unchanged accumulators; ``upto``
     (a 1-based subtask index) stops after that subtask (later values depend on earlier ones
-    only, so the values returned are the same)."""
+    only, so the values returned are the same). ``anchored`` values (core/ident/anchor.py)
+    replace a subtask's own as soon as it is solved, so later subtasks use them."""
     val: dict[str, float] = {}
     for spec in task.subtasks:
         if upto is not None and spec.index > upto:
@@ -411,6 +413,8 @@ def combined_values(
                 inputs, fn = DERIVED[key]
                 if all(k in val for k in inputs):
                     val[key] = float(fn(*(val[k] for k in inputs)))
+        if anchored:
+            val.update((k, anchored[k]) for k in spec.estimates if k in anchored)
     return val
 
 

@@ -15,7 +15,6 @@ from typing import Any
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.estimator import Estimates
 from propid.core.ident.refine import RefineConfig, RefineResult
-from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Event, Interval, Segmenter, SegmenterState
 from propid.core.model.task import TaskDecomposition
 from propid.core.stream.sample import Sample
@@ -64,15 +63,13 @@ def identify(
     samples : the 50 Hz samples, in order.
     task, config : the segmenter's (None: the packaged task, defaults).
     keep_states : keep every sample's ``SegmenterState`` (with the hypothesis records).
-    refine : run the joint refinement over the accepted samples (``refined``); the
-        recorder takes the segmenter's window and boundary guard.
+    refine : run the joint refinement over the accepted samples (``refined``) from the
+        segmenter's recorder (``Segmenter.refiner``), which also anchors with it.
     """
-    seg = Segmenter(task, config, details=keep_states)
-    rec = None
-    if refine is not None:
-        rec = Refiner(seg.task, refine, seg.config.window, seg.config.boundary_guard)
+    seg = Segmenter(task, config, details=keep_states, refine=refine)
+    rec = seg.refiner if refine is not None else None  # the segmenter records every sample
     states: list[SegmenterState] | None = [] if keep_states else None
-    per_state = keep_states or rec is not None
+    per_state = keep_states
     events: list[Event] = []
     n = 0
     for sample in samples:
@@ -82,8 +79,6 @@ def identify(
             new = st.events
             if states is not None:
                 states.append(st)
-            if rec is not None:
-                rec.update(sample, st)
         else:
             new = seg.step(sample)  # the same decisions as update(), no state built
         if new:

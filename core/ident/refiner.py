@@ -102,6 +102,19 @@ class Refiner:
         except (AttributeError, TypeError, ValueError, OverflowError):
             self.bad += 1
             return
+        self._append(row, meta, stamp)
+
+    def record(
+        self, sample: Sample, subtask: int, attempt: int, accepted: bool, stamp: int
+    ) -> None:
+        """Record one admitted sample (its fields already checked) with the segmenter's
+        subtask (1-based), attempt and accepted flag: :meth:`update` without a state (the
+        segmenter's own recorder, core/ident/anchor.py)."""
+        row = (float(sample.x), float(sample.y), float(sample.theta),
+               float(sample.fx), float(sample.fy), float(sample.torque))  # fmt: skip
+        self._append(row, (subtask, attempt, 1 if accepted else 0), stamp)
+
+    def _append(self, row: tuple[float, ...], meta: tuple[int, int, int], stamp: int) -> None:
         if len(self._st) >= self.max_samples:
             k = min(self._drop, len(self._st))
             del self._f[: _NF * k]

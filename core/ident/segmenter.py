@@ -17,6 +17,7 @@ retries, cycles) and why each rule is there.
 
 from __future__ import annotations
 
+from propid.core.ident.anchor import Anchor, default_refine
 from propid.core.ident.boundary import BoundaryLocator
 from propid.core.ident.commit import CommitQueue
 from propid.core.ident.config import SegmenterConfig
@@ -28,6 +29,8 @@ from propid.core.ident.inputs import InputCheck, Pose
 from propid.core.ident.plausibility import refused
 from propid.core.ident.provisional import FastPath
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
+from propid.core.ident.refine import RefineConfig
+from propid.core.ident.refiner import Refiner
 from propid.core.ident.store import EstimateStore
 from propid.core.ident.timeline import Timeline
 from propid.core.ident.transition import NextSubtask
@@ -55,6 +58,10 @@ class Segmenter:
     details
         Report every hypothesis' tests in the states (the live default); ``False`` leaves
         them out — the same decisions, less work.
+    refine
+        The joint refinement's settings for :attr:`refiner` (None: the defaults, the
+        compliance unknown); the segmenter records every admitted sample there when it
+        anchors (``config.anchor_after``) or when ``refine`` is given.
     """
 
     def __init__(
@@ -62,6 +69,7 @@ class Segmenter:
         task: TaskDecomposition | None = None,
         config: SegmenterConfig | None = None,
         details: bool = True,
+        refine: RefineConfig | None = None,
     ) -> None:
         self.details = details
         self.task = task if task is not None else load_task(None)
@@ -69,6 +77,15 @@ class Segmenter:
         self._subs = self.task.subtasks
         # the next subtask's data also fit this one's: a transition need not wait for a fail
         self._adds = [self.task.only_adds_contacts(i) for i in range(len(self._subs))]
+        cfg = self.config
+        #: The recorder the joint refinement runs from (None: nothing recorded).
+        self.refiner: Refiner | None = None
+        if refine is not None or cfg.anchor_after > 0:
+            rc = refine if refine is not None else default_refine(cfg.window, cfg.boundary_guard)
+            self.refiner = Refiner(self.task, rc, cfg.window, cfg.boundary_guard)
+        self._anchor = None
+        if self.refiner is not None and cfg.anchor_after > 0:
+            self._anchor = Anchor(self.task, self.refiner, cfg.anchor_after)
         self.reset()
 
     def reset(self) -> None:
@@ -103,6 +120,10 @@ class Segmenter:
             parts = (self._history, self._queue, self._next, self._store)
             self._fast = FastPath(self.task, cfg, *parts, adds=self._adds)
         self._seq = 0
+        if self.refiner is not None:
+            self.refiner.reset()
+        if self._anchor is not None:
+            self._anchor.reset()
 
     # -- public --------------------------------------------------------------------------
 
@@ -168,6 +189,10 @@ class Segmenter:
             ev.extend(
                 self._fast.step(self._index, self._current, fy, self._earlier_n, ev, self._attempt)
             )
+        if self.refiner is not None:
+            hc = self._current
+            accepted = hc.accepted if hc is not None else False
+            self.refiner.record(sample, self._index + 1, self._attempt, accepted, pose[5])
         return changed
 
     def _contact_step(self, pose: Pose) -> bool:
@@ -203,7 +228,7 @@ class Segmenter:
             return False
         i = self._index + 1
         spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
-        if not nxt.test(spec, self._known, pose, self._gate.on_run):
+        if not nxt.test(spec, self._next_known, pose, self._gate.on_run):
             return False
         if refused(nxt.hyp, self._store.last_known(), self.config, self.refusals):
             return False
@@ -224,6 +249,15 @@ class Segmenter:
         the current and next hypotheses use)."""
         upto = self._subs[self._index].index + 1
         return self._store.known((self._index, self._attempt), upto)
+
+    def _next_known(self) -> dict[str, float]:
+        """``_known`` for building the next hypothesis: anchored first where due, with the
+        values of the subtasks before the current one (its own is re-solved from them)."""
+        a = self._anchor
+        if a is not None and a.due(self._index + 1):
+            a.refine(self._index, self._timeline.intervals)
+            self._store.anchor(a.values)
+        return self._known()
 
     # -- transitions ---------------------------------------------------------------------
 
@@ -275,6 +309,9 @@ class Segmenter:
             self._queue.begin([], entry_k)
             self._current = None
             return
+        if self._anchor is not None and self._anchor.due(new):
+            self._anchor.refine(new, self._timeline.intervals)
+            self._store.anchor(self._anchor.values)
         known = self._known()
         hyp = self._build.entered(spec, known, self._retrying, self._gate.on_run)
         self._queue.begin(self._store.open_attempt(spec, known), entry_k)
@@ -294,6 +331,9 @@ class Segmenter:
             nxt = self.task.first_contact_subtask()
             self._emit("cycle", self._index, stamp, stamp, "contact after release")
             self._retrying = False
+            if self._anchor is not None:  # a new cycle's geometry may differ
+                self._anchor.reset()
+                self._store.anchor({})
         self._enter(nxt, start, stamp, "force_gate")
 
     def _lift_off(self, pose: Pose) -> bool:

@@ -39,6 +39,8 @@ class EstimateStore:
         self._last_known: dict[str, float] = {}
         #: Attempts dropped by pooling as inconsistent.
         self.dropped = 0
+        #: Values substituted in place of the chained ones (core/ident/anchor.py).
+        self.anchored: dict[str, float] = {}
 
     def open_attempt(self, spec: SubtaskSpec, known: dict[str, float]) -> Accumulators:
         """New accumulators for an attempt at ``spec``, at the substituted values ``known``."""
@@ -57,6 +59,11 @@ class EstimateStore:
             default=0,
         )
 
+    def anchor(self, values: dict[str, float]) -> None:
+        """Substitute ``values`` (SI) for the chained ones from now on ({} : none)."""
+        self.anchored = dict(values)
+        self.invalidate()
+
     def invalidate(self) -> None:
         """Samples were committed: the values for substitution must be recomputed."""
         self._known = None
@@ -67,7 +74,12 @@ class EstimateStore:
         if self._known is None or self._known[0] != key:
             cfg = self.config
             values = combined_values(
-                self.task, self.accumulators, self._memo, cfg.attempt_max_cond, upto=upto
+                self.task,
+                self.accumulators,
+                self._memo,
+                cfg.attempt_max_cond,
+                upto=upto,
+                anchored=self.anchored,
             )
             self._known = (key, values)
             self._last_known = values

@@ -55,7 +55,7 @@ def test_result_equals_batch_refine(which: str, compliance: bool, request) -> No
     samples = request.getfixturevalue(which)
     c = sim_arm_compliance(SIM) if compliance else (0.0, 0.0)
     cfg = RefineConfig(compliance=c[0], angular_compliance=c[1])
-    ident = identify(samples, keep_states=True)
+    ident = identify(samples, keep_states=True, refine=cfg)  # anchored with the same config
     batch = refine(samples, ident, config=cfg)
     rec = _fed(samples, ident.states, cfg)
     got = rec.result(ident.intervals)

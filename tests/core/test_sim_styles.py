@@ -19,9 +19,12 @@ ALL = [1, 2, 3, 4, 5, 6, 7]
 EXPECTED = {name: ALL for name in STYLE_NAMES} | {"retry": [1, 2, 3, 2, 3, 4, 5, 6, 7]}
 #: What today's segmenter does where it misses (the lead works on the segmenter).
 TODAY = {
-    "slow_seat": [1, 2, 3, 4, 5, 7],  # complete missed: seat → release
-    "weak_rocking": [1, 2, 3],  # stuck in insert_one
-    "retry": [1, 2, 1, 2, 3, 4, 5, 7],  # the retry as a new approach; complete missed
+    # 1–2° of rocking leaves w and L undetermined by the slide alone (−b cos θ is nearly the
+    # intercept): the slide's estimate is never excited enough to substitute, so it stays.
+    "weak_rocking": [1, 2],
+    # the peg lifted 5 mm for 1.4 s after 0.36 s tipped into the hole (shorter than a
+    # window): the segmenter sees carry, then a second approach; the generator's label holds 3
+    "retry": [1, 2, 1, 2, 3, 4, 5, 6, 7],
 }
 
 

@@ -20,13 +20,14 @@ import pytest
 from propid.core.errors import ConfigError
 from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.identify import identify
+from propid.core.ident.refine import RefineConfig
 from propid.core.model.task import load_task
 from propid.core.sim.trial import TrialConfig, run_trial
 from propid.core.stream.decimate import Decimator
 from propid.core.stream.messages import encode_sample, sample_to_dict
 from propid.schemas import load_schema
 from propid.services import config as cfgmod
-from propid.services.rig import rig_segmenter_config
+from propid.services.rig import rig_refine_config, rig_segmenter_config
 from propid.services.runtime import Worker
 from propid.services.segmenter import Config, SegmenterService
 from propid.services.session import key, query
@@ -136,7 +137,8 @@ def test_each_trial_resets_and_memory_stays_bounded(
             # (an uncalibrated rig), as the segmenter config of identify shows
             core = rig_segmenter_config(SegmenterConfig(), svc.refine.prior)
             assert (core.arm_stiffness_n_per_m is None) == (k == 0)
-            offline = identify(trial, config=core).estimates
+            rcfg = rig_refine_config(RefineConfig(), svc.refine.prior)  # anchors with it
+            offline = identify(trial, config=core, refine=rcfg).estimates
             assert_same_estimates(svc.segmenter.estimates().to_dict(), offline)
             assert len(svc.segmenter.intervals()) == len(one.intervals)
         assert svc.snapshot().counts["trials"] == 3
