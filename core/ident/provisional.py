@@ -105,8 +105,10 @@ class FastPath:
         self.pending: _Pending | None = None
         self._cusum = 0.0
         self._onset = -1
-        #: Running in-contact r² variance of each residual test of the watched hypothesis.
-        self._variance: dict[ContactTest, float] = {}
+        #: Running in-contact r² variance of each residual test (by contact) of the watched
+        #: subtask, and the samples each has taken.
+        self._variance: dict[str, float] = {}
+        self._updates: dict[str, int] = {}
         self._hyp_of: Hypothesis | None = None  # the current hypothesis the CUSUM watches
         self._short: Hypothesis | None = None  # the next subtask over the short window
         self._short_n = 0  # committed samples when it was built
@@ -188,6 +190,7 @@ class FastPath:
         if entered:
             self._settle(entered[-1], stamp, attempt, out)
             self._cusum, self._onset = 0.0, -1
+            self._variance, self._updates = {}, {}
             self._short = None
             self._blocked = False
         cue = self._evidence(index, current, known, committed, fy, release)
@@ -238,7 +241,7 @@ class FastPath:
         if self._leaving(current):
             return following, self._onset, "leaving"
         short = self._short_test(spec, known, committed)
-        if short is not None and short.accepted:
+        if short is not None and short.accepted and not _drifting(short, cfg.fast_beta_sigma):
             return following, max(k - cfg.fast_window + 1, 0), "entering"
         return None
 
@@ -246,10 +249,18 @@ class FastPath:
         """The CUSUM of the current subtask's residual tests alarms."""
         if current is None:
             return False
-        if current is not self._hyp_of:
-            self._hyp_of, self._cusum, self._onset = current, 0.0, -1
-            self._variance = {}
-        tests = [t for t in current.gates if t.res is not None and t.n >= t.window]
+        if self._hyp_of is None or current.spec is not self._hyp_of.spec:
+            self._cusum, self._onset = 0.0, -1
+            self._variance, self._updates = {}, {}
+        # a rebuilt hypothesis of the same subtask (its estimate refreshed) keeps the
+        # CUSUM and each contact's variance: its window may already hold the change
+        self._hyp_of = current
+        # a test is watched from its first passing window (its variance is learnt in contact)
+        tests = [
+            t
+            for t in current.gates
+            if t.res is not None and t.n >= t.window and (t.ok or t.contact in self._variance)
+        ]
         if not tests:
             return False
         cfg = self.config
@@ -267,13 +278,15 @@ class FastPath:
         """This sample's r² over the test's running in-contact variance (updated by the
         samples that look in contact)."""
         floor = self.config.locate_floor**2
-        v = self._variance.get(t)
+        v = self._variance.get(t.contact)
+        n = self._updates.get(t.contact, 0)
         if v is None:
             v = max(t.ss / t.window, floor)
         z = t.last_r2 / v
-        if z < self.config.fast_cusum_drift:
-            v = max(v + _VARIANCE_WEIGHT * (t.last_r2 - v), floor)
-        self._variance[t] = v
+        if z < self.config.fast_cusum_drift:  # a running mean at first, then exponential
+            v = max(v + max(1.0 / (n + 2), _VARIANCE_WEIGHT) * (t.last_r2 - v), floor)
+            self._updates[t.contact] = n + 1
+        self._variance[t.contact] = v
         return z
 
     def _short_test(
@@ -348,3 +361,23 @@ def _needs(spec: SubtaskSpec, contact: Contact) -> tuple[str, ...]:
 def _short_testable(spec: SubtaskSpec) -> bool:
     """Every contact of ``spec`` is tested by a residual or a single unknown."""
     return all(c not in spec.fitted or MODELS[c].n_params == 1 for c in spec.contacts)
+
+
+def _drifting(hyp: Hypothesis, tol: float) -> bool:
+    """A single unknown of ``hyp`` trends over its short window by more than ``tol`` (m,
+    the least-squares line's rise from the first sample to the last): a contact still
+    sliding in (the lowest corner descending along the wall in 2-contact insertion) keeps
+    its σ within a few samples' noise, a contact that holds does not trend."""
+    for t in hyp.tests:
+        if t.kind != "single" or t.wls is None:
+            continue
+        v = t.wls.taus()
+        n = len(v)
+        if n < 3:
+            continue
+        mid = 0.5 * (n - 1)
+        sxx = sum((i - mid) ** 2 for i in range(n))
+        slope = sum((i - mid) * x for i, x in enumerate(v)) / sxx
+        if abs(slope) * (n - 1) > tol:
+            return True
+    return False

@@ -156,6 +156,11 @@ class WindowedLS:
     def n_params(self) -> int:
         return self._p
 
+    def taus(self) -> list[float]:
+        """The window's τ values, oldest first."""
+        rows, h = self._rows, self._head
+        return [r[-1] for r in rows[h:] + rows[:h]]
+
     @property
     def window(self) -> int:
         return self._n

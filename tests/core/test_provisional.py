@@ -109,3 +109,60 @@ def test_fast_path_off_gives_the_full_tests_decisions(retry: bool) -> None:
     assert not any(e.kind in _FAST for e in off_events)
     assert [e for e in on_events if e.kind not in _FAST] == off_events
     assert runs[True][1] == runs[False][1] and runs[True][2] == runs[False][2]
+
+
+def test_a_single_unknown_that_trends_is_not_entered() -> None:
+    """The lowest corner still descending along the wall (2-contact insertion) keeps the
+    depth's σ within a few samples' noise; its trend is what tells it from the bottom."""
+    from types import SimpleNamespace
+
+    from propid.core.ident.provisional import _drifting
+    from propid.core.ident.window_ls import WindowedLS
+
+    def hyp(values: list[float]) -> SimpleNamespace:
+        wls = WindowedLS(1, len(values))
+        for v in values:
+            wls.update((1.0,), v)
+        assert wls.taus() == values
+        return SimpleNamespace(tests=[SimpleNamespace(kind="single", wls=wls)])
+
+    depth = 0.02
+    descending = [depth + 3.0e-5 * i for i in range(5)]  # 1.5 mm/s at 50 Hz: σ 47 µm
+    still = [depth + d for d in (2e-5, -1e-5, 3e-5, -2e-5, 0.0)]
+    assert _drifting(hyp(descending), 6.0e-5)
+    assert not _drifting(hyp(still), 6.0e-5)
+    wrapped = WindowedLS(1, 3)  # the ring buffer read oldest first once it wraps
+    for v in (1.0, 2.0, 3.0, 4.0):
+        wrapped.update((1.0,), v)
+    assert wrapped.taus() == [2.0, 3.0, 4.0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [7, 22])
+def test_simulated_trials_decide_every_boundary(seed: int) -> None:
+    """Seed 7 once showed seat 2 s early (a slow descent in 2-contact insertion passed the
+    short test), seed 22 missed insert_one before a retry (the CUSUM restarted when the
+    slide's estimate was refreshed): every true boundary is now shown, insert_one and seat
+    not before they happened; complete up to 6 samples early (simulated time: the side's
+    residual d·sin(θ − atan M) falls within the short test's 0.15 mm while the peg is still
+    0.4° from flush at 20 mm depth; 54 ms early is the 50-trial median, bench/accuracy.py)."""
+    import numpy as np
+
+    from propid.core.eval import scoring
+    from propid.core.sim.trial import TrialConfig, run_trial
+    from propid.core.stream.decimate import Decimator
+
+    dec, samples, stamps, labels = Decimator(), [], [], []
+    for raw, truth in run_trial(TrialConfig(seed=seed, randomise=True)):
+        samples.extend(dec.update(raw))
+        stamps.append(raw.stamps_ns())
+        labels.append(truth.subtask)
+    runs = scoring.label_runs(np.concatenate(stamps), np.concatenate(labels))
+    seg = Segmenter(details=False)
+    events = [e for s in samples for e in seg.step(s)]
+    delays = scoring.decided_delays(runs, scoring.live_changes(events))
+    assert delays and all(d is not None for _a, _b, d in delays), delays
+    period = 20_000_000
+    early = {b: d for _a, b, d in delays}
+    assert early[3] > -period and early[5] > -period, delays
+    assert all(d > -6 * period for d in early.values()), delays
