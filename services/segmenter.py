@@ -51,7 +51,7 @@ from propid.core.stream.trials import TrialSplitter
 
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot
-from .rig import rig_refine_config, rig_segmenter_config
+from .rig import LearnedCompliance, rig_refine_config, rig_segmenter_config
 from .runtime import BadInput, Inbox, InboxService, LoopStats, Worker, install_stop_signals
 from .segmenter_checkpoint import Checkpoint, fetch_recent
 from .segmenter_publish import IdentPublishers, estimates_message, trial_event
@@ -288,6 +288,9 @@ class SegmenterService(InboxService):
             _log.info("checkpoint of trial %d not continued (%.3f s later)", rec.trial, d * 1e-9)
             return
         self.trial, self.record = rec.trial, TrialRecord(rec.trial, rec.from_start)
+        if rec.rig_prior:  # the compliance learned before the restart, as then
+            self._restore_learned(rec.rig_prior, rec.learned_trials)
+        self.record.rig_prior, self.record.learned_trials = rec.rig_prior, rec.learned_trials
         for s in rec.samples():
             self._feed(s)
         self.record.gaps, self.record.missing = rec.gaps, rec.missing
@@ -363,6 +366,8 @@ class SegmenterService(InboxService):
             self._learn_compliance()
         self.trial += 1
         self.record = TrialRecord(self.trial, from_start)
+        self.record.rig_prior = dict(self.refine.prior)
+        self.record.learned_trials = self.refine.learned.trials
         self.save_checkpoint(force=True)
         self._chained = {}
         self.refine.clear()
@@ -381,16 +386,27 @@ class SegmenterService(InboxService):
             "" if from_start else "; started mid-trial: its estimates are flagged incomplete",
         )
 
+    def _restore_learned(self, prior: dict[str, float], trials: int) -> None:
+        """A resumed trial: the learned compliance it started from (its checkpoint's)."""
+        learned = self.refine.learned
+        learned.values, learned.trials = dict(prior), trials
+        self.refine.prior = learned.common()
+        self._use_learned(learned)
+
     def _learn_compliance(self) -> None:
         """An uncalibrated rig: the compliance the last trial identified becomes the next
         trial's — the segmenter's correction and the refinement's prior (services/rig.py)."""
         learned = self.refine.learn(calibrated=self.config.common.arm_compliance is not None)
         if learned is not None:
-            core, rcfg = learned.configs(self.config.core, self.config.refine)
-            self.segmenter = Segmenter(self.task, core, details=self.config.details, refine=rcfg)
-            if self.refine.refiner is not None:
-                self.refine.refiner = self.segmenter.refiner
+            self._use_learned(learned)
             _log.info("the arm's compliance from trial %d: %s", self.trial, learned.common())
+
+    def _use_learned(self, learned: LearnedCompliance) -> None:
+        """The segmenter and refinement from now on: with the learned compliance."""
+        core, rcfg = learned.configs(self.config.core, self.config.refine)
+        self.segmenter = Segmenter(self.task, core, details=self.config.details, refine=rcfg)
+        if self.refine.refiner is not None:
+            self.refine.refiner = self.segmenter.refiner
 
     # -- loop, health, shutdown -----------------------------------------------------------
 

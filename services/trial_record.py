@@ -15,10 +15,12 @@ data, never code. A restarted segmenter re-feeds ``samples()`` to a fresh Segmen
 from __future__ import annotations
 
 import json
+import math
 import os
 from array import array
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,6 +41,10 @@ class TrialRecord:
         self.last_stamp = -1
         self.last_seq = -1
         self.resumed = False
+        #: The learned compliance the trial started from ([common]'s keys; {} none) and the
+        #: trials it was learned from: a resumed segmenter starts from it again.
+        self.rig_prior: dict[str, float] = {}
+        self.learned_trials = 0
         self._stamps = array("q")
         self._values = array("d")
         self._switch = array("b")
@@ -63,8 +69,10 @@ class TrialRecord:
         """Seen from its first sample with nothing missing."""
         return self.from_start and self.gaps == 0
 
-    def _meta(self) -> dict[str, int | bool]:
+    def _meta(self) -> dict[str, Any]:
         return {
+            "rig_prior": dict(self.rig_prior),
+            "learned_trials": self.learned_trials,
             "version": _VERSION,
             "trial": self.trial,
             "from_start": self.from_start,
@@ -113,6 +121,14 @@ class TrialRecord:
         rec = cls(int(meta["trial"]), bool(meta["from_start"]))
         rec.gaps, rec.missing = int(meta["gaps"]), int(meta["missing"])
         rec.last_stamp, rec.last_seq = int(meta["last_stamp"]), int(meta["last_seq"])
+        prior = meta.get("rig_prior", {})  # absent in records written before it was kept
+        if not (
+            isinstance(prior, dict)
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in prior.values())
+        ):
+            raise MessageError(f"checkpoint {path}: rig_prior {prior!r} is not numbers by key")
+        rec.rig_prior = {str(k): float(v) for k, v in prior.items()}
+        rec.learned_trials = int(meta.get("learned_trials", 0))
         rec._stamps = array("q", stamps.tolist())
         rec._values = array("d", values.tolist())
         rec._switch = array("b", switch.tolist())

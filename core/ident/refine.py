@@ -21,7 +21,8 @@ f_c = 1 + 2 Σ_k ρ_k their integrated autocorrelation time (50 Hz residuals are
 correlated, so f_c samples carry about one sample's information). Residuals beyond
 ``trim_sigma`` times their RMS are dropped (samples a segmentation error gave to the wrong
 contact) and the fit repeated (docs/tuning.md). Covariance = (JᵀJ)⁻¹ of the
-weighted problem, plus ``std_floor`` in quadrature. Hole width
+weighted problem, plus a floor in quadrature (``std_floor`` per point coordinate: twice it for the
+peg width, w = −2 c_x; propagated to the hole width). Hole width
 W_h = (ρ − α − Mβ)/√(1+M²) with first-order propagation.
 
 The accepted samples are chosen by core/ident/accepted.py (the one selector), over kept
@@ -547,12 +548,10 @@ def _estimates(
     """Entries {value, std, n} per parameter, and the hole width W_h = (ρ − α − Mβ)/√(1+M²)
     with first-order propagation."""
     est: dict[str, dict[str, Any]] = {}
+    floors = np.array([_floor(k, cfg.std_floor) for k in keys])
     for i, k in enumerate(keys):
-        if k in _COMPLIANCE_KEYS:
-            floor = 0.0
-        else:
-            floor = cfg.std_floor / (_SLOPE_LEVER if k == "table_slope" else 1.0)
-        est[k] = {"value": float(x[i]), "std": math.sqrt(max(cov[i, i], 0.0) + floor**2), "n": n}
+        est[k] = {"value": float(x[i]), "std": math.sqrt(max(cov[i, i], 0.0) + floors[i] ** 2),
+                  "n": n}  # fmt: skip
     if {"hole_right_wall", "hole_corner_x", "hole_corner_y"} <= set(keys):
         idx = [keys.index(k) for k in ("hole_right_wall", "hole_corner_x", "hole_corner_y",
                                        "table_slope")]  # fmt: skip
@@ -564,10 +563,25 @@ def _estimates(
             vp[j] += h
             vm[j] -= h
             g[i] = (hole_width(*vp) - hole_width(*vm)) / (2 * h)
-        est["hole_width"] = {"value": float(hole_width(*v)),
-                             "std": math.sqrt(max(float(g @ cov @ g), 0.0) + cfg.std_floor**2),
+        var = float(g @ cov @ g) + float(g**2 @ floors**2)  # each parameter's floor, propagated
+        est["hole_width"] = {"value": float(hole_width(*v)), "std": math.sqrt(max(var, 0.0)),
                              "n": n}  # fmt: skip
     return est
+
+
+#: The encoder-count floor of a parameter in units of ``std_floor`` (a point coordinate's):
+#: the peg width is twice its corner's x in the tool frame (w = −2 c_x, docs/model.md).
+_FLOOR_GAIN = {"peg_width": 2.0}
+
+
+def _floor(key: str, std_floor: float) -> float:
+    """The std floor (SI) of one refined parameter: ``std_floor`` per point coordinate (m),
+    over a slide's length for the slope, none for the compliances."""
+    if key in _COMPLIANCE_KEYS:
+        return 0.0
+    if key == "table_slope":
+        return std_floor / _SLOPE_LEVER
+    return std_floor * _FLOOR_GAIN.get(key, 1.0)
 
 
 def _num_jac(fun: Any, x: np.ndarray) -> np.ndarray:

@@ -106,7 +106,7 @@ def test_given_compliance_with_std_is_a_prior_and_without_is_fixed() -> None:
     assert priors["arm_compliance"] == (2e-4, 5e-5) and "arm_compliance" not in fixed
 
 
-def _slide(mu: float, drag: float, n: int = 400) -> np.ndarray:
+def _slide(mu: float, drag: float, n: int = 400, eps: float = 0.0) -> np.ndarray:
     """Exact slide rows on y = Mx + B: the corner moves back and forth along the table,
     T = μ N sgn(v) + b v_tip with a varying normal load."""
     m, w, length = 0.03, 0.012, 0.05
@@ -121,7 +121,8 @@ def _slide(mu: float, drag: float, n: int = 400) -> np.ndarray:
     # the velocity along the table as the estimator measures it: central differences
     v = np.gradient(u, t)
     normal = 0.6 * (1 + 0.3 * np.sin(2 * math.pi * 0.7 * t))
-    tang = mu * normal * np.sign(v) + drag * v
+    shape = np.sign(v) if eps == 0.0 else v / np.sqrt(v * v + eps * eps)
+    tang = mu * normal * shape + drag * v
     fx = tang / k - normal * (-m / k)
     fy = tang * m / k - normal * (1 / k)
     rows = np.column_stack((x, y, c, s, th, fx, fy, np.zeros(n), t))
@@ -130,6 +131,16 @@ def _slide(mu: float, drag: float, n: int = 400) -> np.ndarray:
 
 def test_table_friction_from_exact_slide_to_1e_9() -> None:
     rows, m, w, length = _slide(0.27, 0.4)
+    fit = table_friction(rows, m, w, length)
+    assert fit is not None
+    assert fit.mu == pytest.approx(0.27, abs=1e-9) and fit.drag == pytest.approx(0.4, abs=1e-9)
+    assert fit.std < 1e-9
+
+
+def test_regularised_friction_from_exact_slide_to_1e_9() -> None:
+    """Friction turning viscous below ε = 5 mm/s (as simulators regularise Coulomb's): the
+    profiled ε recovers μ exactly, where taking the sign would bias it low."""
+    rows, m, w, length = _slide(0.27, 0.4, eps=5.0e-3)
     fit = table_friction(rows, m, w, length)
     assert fit is not None
     assert fit.mu == pytest.approx(0.27, abs=1e-9) and fit.drag == pytest.approx(0.4, abs=1e-9)

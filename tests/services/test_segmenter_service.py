@@ -319,3 +319,41 @@ def test_started_mid_trial_flags_its_estimates(samples: list[Any], common_config
     finally:
         svc.close()
     assert (msg["complete"], msg["resumed"], msg["trial"]) == (False, False, 0)
+
+
+def test_a_resumed_trial_starts_from_the_compliance_learned_before_the_restart(
+    samples: list[Any], common_config, zenoh_session_factory, tmp_path
+) -> None:
+    """Trial 0 teaches the arm's compliance; killed in trial 1 and restarted, the segmenter
+    resumes trial 1 with that learned compliance (its correction and the refinement's
+    prior, from the checkpoint), as the uninterrupted one had it."""
+    from propid.services.session import RECENT, Answerer
+
+    ckpt = tmp_path / "segmenter.ckpt.npz"
+    span = samples[-1].stamp_ns - samples[0].stamp_ns
+    second_trial = [replace(s, stamp_ns=s.stamp_ns + span + 1_000_000_000) for s in samples]
+    payloads = _payloads(samples + second_trial)
+    cut = len(samples) + 400
+    cfg = Config(common=common_config, checkpoint=str(ckpt))
+    first = SegmenterService(cfg, zenoh_session_factory())
+    try:
+        _feed(first, payloads[:cut])
+        assert first.trial == 1 and first.refine.prior  # learned from trial 0
+        learned = (dict(first.refine.prior), first.segmenter.config)
+        first.save_checkpoint(force=True)
+    finally:
+        first.close()
+    recent = b'{"samples":[' + b",".join(payloads[cut - 20 : cut]) + b"]}"
+    decimator = zenoh_session_factory()
+    answer = Answerer(decimator, key(common_config.rig, RECENT), lambda: recent)
+    again = SegmenterService(cfg, zenoh_session_factory())
+    try:
+        _feed(again, payloads[cut:])
+        prior, core = dict(again.refine.prior), again.segmenter.config
+        assert again.record.resumed and again.trial == 1
+    finally:
+        again.close()
+        answer.stop()
+    assert prior == learned[0]
+    assert core.arm_stiffness_n_per_m == learned[1].arm_stiffness_n_per_m is not None
+    assert core.arm_stiffness_nm_per_rad == learned[1].arm_stiffness_nm_per_rad
