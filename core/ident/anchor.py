@@ -67,7 +67,7 @@ class Anchor:
         next is built: its own estimate is then re-solved at the anchored values); the
         values kept (SI), {} on failure."""
         self.runs += 1
-        res = self.refiner.result(intervals)
+        res = self.refiner.result(intervals, spread=False)  # the values only
         if not res.ok:
             self.failures += 1
             return {}

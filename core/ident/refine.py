@@ -49,6 +49,7 @@ from propid.core.ident.accepted import (
     state_arrays,
 )
 from propid.core.ident.friction import autocorr_inflation, table_friction
+from propid.core.ident.jackknife import block_jackknife, widened
 from propid.core.model.properties import PROPERTY_KEYS, Contact
 from propid.core.model.regressors import hole_width, rho_j
 from propid.core.model.task import TaskDecomposition, load_task
@@ -127,6 +128,9 @@ class RefineConfig:
     std_floor : added in quadrature to every length std (m; the slope's over a 50 mm lever):
         the encoder count is a bias slow motion does not average out.
     max_samples : the stepped recorder's bound (core/ident/refiner.py; oldest dropped).
+    jackknife_blocks : contiguous blocks per contact of the delete-a-block jackknife that
+        widens the covariance where the trial's own variability exceeds the model's
+        (core/ident/jackknife.py; < 2 off).
     force_smoothing : centred moving average (samples, odd; ≤ 1 off) of the force channel
         where an estimated compliance deflects the pose and in the friction fit, over runs
         of consecutive samples (rows with t): the deflection follows the contact force,
@@ -149,6 +153,7 @@ class RefineConfig:
     std_floor: float = 1.0e-5
     max_samples: int = 360_000  # 2 h at 50 Hz (≈ 68 B/sample)
     force_smoothing: int = 7
+    jackknife_blocks: int = 8
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_samples, int) and self.max_samples >= 1):
@@ -161,6 +166,9 @@ class RefineConfig:
         if not (isinstance(self.force_smoothing, int) and self.force_smoothing >= 0):
             raise ConfigError("refine.force_smoothing", "an integer ≥ 0 (samples)",
                               self.force_smoothing)  # fmt: skip
+        if not (isinstance(self.jackknife_blocks, int) and self.jackknife_blocks >= 0):
+            raise ConfigError("refine.jackknife_blocks", "an integer ≥ 0 (< 2: off)",
+                              self.jackknife_blocks)  # fmt: skip
         if not _nonneg(self.std_floor):
             raise ConfigError("refine.std_floor", "a finite number ≥ 0 (m)", self.std_floor)
         if not (self.trim_sigma > 1.0 and math.isfinite(self.trim_sigma)):
@@ -463,14 +471,7 @@ def _fit(
     scale = {c: 1.0 for c in data}
     keep = {c: np.ones(len(d), bool) for c, d in data.items()}
     infl = dict.fromkeys(data, 1.0)
-    prior_idx = [(keys.index(k), mu, sd) for k, (mu, sd) in priors.items()]
-
-    def fun(xv: np.ndarray) -> np.ndarray:
-        p = dict(zip(keys, xv, strict=True))
-        parts = [_residuals(c, p, _at(p, d[keep[c]])) / scale[c] for c, d in data.items()]
-        if prior_idx:
-            parts.append(np.array([(xv[i] - mu) / sd for i, mu, sd in prior_idx]))
-        return np.concatenate(parts)
+    fun = _weighted(data, keys, priors, keep, scale)
 
     sol = None
     for _ in range(cfg.passes):
@@ -500,15 +501,38 @@ def _fit(
     return sol, fun, keep, infl, sig_out
 
 
+def _weighted(
+    data: Mapping[Contact, np.ndarray],
+    keys: list[str],
+    priors: Mapping[str, tuple[float, float]],
+    keep: Mapping[Contact, np.ndarray],
+    scale: Mapping[Contact, float],
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The weighted residuals of the rows ``keep`` selects (read at each call), the priors
+    as residuals (value − mean)/std."""
+    prior_idx = [(keys.index(k), mu, sd) for k, (mu, sd) in priors.items()]
+
+    def fun(xv: np.ndarray) -> np.ndarray:
+        p = dict(zip(keys, xv, strict=True))
+        parts = [_residuals(c, p, _at(p, d[keep[c]])) / scale[c] for c, d in data.items()]
+        if prior_idx:
+            parts.append(np.array([(xv[i] - mu) / sd for i, mu, sd in prior_idx]))
+        return np.concatenate(parts)
+
+    return fun
+
+
 # ----------------------------------------------------------------------- the fit
 
 
 def refine_data(
-    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
+    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None, spread: bool = True
 ) -> RefineResult:
     """Joint fit over rows [x, y, cos θ, sin θ, θ(, fx, fy, τ(, t))] per contact (module
     docstring), the compliances RefineConfig leaves unknown among the unknowns, and the
-    table's friction over the slide (core/ident/friction.py; needs t, s)."""
+    table's friction over the slide (core/ident/friction.py; needs t, s). ``spread``: the
+    block jackknife widens the covariance (core/ident/jackknife.py); False gives the
+    values and the model's covariance only (the anchoring, core/ident/anchor.py)."""
     cfg = config or RefineConfig()
     data, priors, notes = _prepare(data, cfg)
     mean = {k: mu for k, (mu, _sd) in priors.items()}
@@ -525,6 +549,14 @@ def refine_data(
         cov = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         return RefineResult(message="singular normal matrix", notes=notes)
+    if spread and cfg.jackknife_blocks >= 2:
+        scale = {c: sig_out[c.value] * math.sqrt(infl[c]) for c in data}
+        jack = block_jackknife(
+            lambda kp: _weighted(data, keys, priors, kp, scale), keep, sol.x,
+            cfg.jackknife_blocks,
+        )  # fmt: skip
+        if jack is not None:
+            cov = widened(cov, jack)
     n = {c.value: int(keep[c].sum()) for c in data}
     est = _estimates(keys, sol.x, cov, sum(n.values()), cfg)
     p = dict(zip(keys, sol.x, strict=True))
