@@ -242,10 +242,13 @@ CLEARANCE_NEEDS = ("peg_width", "peg_length", "table_slope", "table_offset")
 
 def clearance(x: float, y: float, c: float, s: float, known: dict[str, float]) -> float | None:
     """Height (m) of the peg's lowest corner above the table line y = Mx + B (negative: in
-    the hole); None while the table and peg are not known."""
+    the hole); None while the table and peg are not known, or not a peg (a width or length
+    ≤ 0: a slide whose rocking did not determine them)."""
     try:
         w, length, m, b0 = (known[k] for k in CLEARANCE_NEEDS)
     except KeyError:
+        return None
+    if not (w > 0.0 and length > 0.0):
         return None
     return -_lowest_corner(x, y, c, s, w, length, m, b0)[0]
 

@@ -25,8 +25,9 @@ RESOLVABLE = {"retry": [1, 2, 1, 2, 3, 4, 5, 6, 7]}
 #: What today's segmenter does where it misses.
 TODAY = {
     # 1–2° of rocking leaves w and L undetermined by the slide alone (−b cos θ is nearly the
-    # intercept): the slide's estimate is never excited enough to substitute, so it stays.
-    "weak_rocking": [1, 2],
+    # intercept): the slide's estimate (w < 0) is never a peg to substitute, the segmenter
+    # stays in the slide until the peg is lifted away (a lift-off, back to carry).
+    "weak_rocking": [1, 2, 1],
 }
 
 
