@@ -1,4 +1,4 @@
-"""The joint refinement's values substituted into later subtasks' tests (issue 9 item 3).
+"""The chain's estimates solved jointly and substituted into later subtasks' tests (issue 9).
 
 The chained estimates (paper §III-A step 6) carry each subtask's own errors into the next:
 the slide alone separates the peg length L from the table offset B only through the peg's
@@ -6,48 +6,61 @@ rocking (``−b cos θ`` is nearly the intercept), so L and B come out with corr
 of up to millimetres on weak rocking, friction or an uncalibrated arm. They cancel in the
 subtasks estimated at the slide's angles but not at the seat's and complete's, where the peg
 is nearly upright: the complete test (the wall's top corner on the peg's side, every
-parameter known) then fails by L's error times sin θ of the insertion. The joint refinement
-(core/ident/refine.py) over the accepted samples so far fits every earlier contact at once
-(the insertion's angles pin L) with the arm's compliance; ``Anchor`` runs it when a subtask
-is entered after ``anchor_after`` estimating subtasks, and its values replace the chained
-ones where a test substitutes them (core/ident/store.py ``EstimateStore.anchor``).
+parameter known) then fails by L's error times sin θ of the insertion.
 
-The published chained estimates (``Segmenter.estimates()``) are not changed: they stay the
-paper's. The recorder is the one the live service and ``identify`` refine from
-(``Segmenter.refiner``), so nothing is recorded twice.
+The later subtasks' rows hold the information that pins L: 2-contact insertion's
+ρ_j = X + MY + (w/2)(cos θ + M sin θ) + L(sin θ − M cos θ) (MODEL.md eq. 17) at the
+insertion's angles. Each accumulator (core/ident/estimator.py) keeps, besides R and Qᵀ[τ |
+∂τ/∂q], the Gram matrix G of [τ | ∂τ/∂q] outside Φ's columns, so its sum of squares at any
+substituted properties q is exact: ‖R θ − z(q)‖² + [1; q − q0]ᵀ G [1; q − q0] (τ is linear in
+q). ``joint_values`` minimises Σ_s ‖…‖²/σ_s² over every fitted contact's θ at once (σ_s²
+each contact's residual variance at the chained solution), q of each subtask the properties
+of the θ before it: the exact joint least squares of all the rows so far, from
+(p + 1 + m)² numbers per contact — microseconds per evaluation, whatever the trial's length.
+
+``Anchor`` solves it whenever the next hypothesis is first built for, or the segmenter
+enters, a contact subtask after at least ``after`` subtasks with estimates, and its values
+replace the chained ones where a test substitutes them (``EstimateStore.anchor``). The
+published chained estimates (``Segmenter.estimates()``) are not changed: they stay the
+paper's; the joint refinement with the arm's compliance (core/ident/refine.py) gives the
+published final ones.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
-from propid.core.ident.records import Interval
-from propid.core.ident.refine import RefineConfig
-from propid.core.ident.refiner import Refiner
-from propid.core.model.task import TaskDecomposition
+import numpy as np
+
+from propid.core.ident.estimator import LSAccumulator
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import DERIVED, MODELS, ContactModel
+from propid.core.model.task import SubtaskSpec, TaskDecomposition
+
+Accumulators = Mapping[tuple[int, Contact], Sequence[LSAccumulator]]
 
 
 class Anchor:
-    """When to refine for substitution and which values to take.
+    """When to solve the chain jointly and which values to keep.
 
     Parameters
     ----------
     task
         The subtask decomposition.
-    refiner
-        The segmenter's recorder (fed every admitted sample).
     after
         Anchor on entering a contact subtask that follows at least this many subtasks
         with estimates in the cycle (0: never).
+    max_cond
+        The attempts an estimate may come from (``SegmenterConfig.attempt_max_cond``).
     """
 
-    def __init__(self, task: TaskDecomposition, refiner: Refiner, after: int) -> None:
+    def __init__(self, task: TaskDecomposition, after: int, max_cond: float = math.inf) -> None:
         self.task = task
-        self.refiner = refiner
         self.after = after
-        self.runs = 0  # refinements run
-        self.failures = 0  # refinements that gave nothing (too few samples, numerics)
+        self.max_cond = max_cond
+        self.runs = 0  # joint solves
+        self.failures = 0  # solves that gave nothing (a contact not determined, numerics)
         self.values: dict[str, float] = {}
 
     def reset(self) -> None:
@@ -55,36 +68,195 @@ class Anchor:
         self.values = {}
 
     def due(self, index: int) -> bool:
-        """Entering the 0-based subtask ``index``: whether to refine first."""
+        """Entering, or building the test of, the 0-based subtask ``index``: whether to
+        solve first."""
         subs = self.task.subtasks
         if self.after <= 0 or index >= len(subs) or not subs[index].has_contact:
             return False
         return sum(1 for s in subs[:index] if s.estimates) >= self.after
 
-    def refine(self, index: int, intervals: Sequence[Interval]) -> dict[str, float]:
-        """Refine over the samples so far and keep the values of the properties estimated
-        before subtask ``index`` (0-based; the subtask entered, or the current one while the
-        next is built: its own estimate is then re-solved at the anchored values); the
-        values kept (SI), {} on failure."""
+    def span(self, upto: int) -> int:
+        """The subtasks solved jointly when the ones before ``upto`` could be: up to the
+        ``after``-th with estimates (peg-in-hole: slide, the insertions — whose angles pin
+        L). Later contacts (the seat's, pressed on the bottom) carry the arm's deflection
+        under the largest forces, which the joint solve has no compliance for."""
+        seen = 0
+        for i, s in enumerate(self.task.subtasks[:upto]):
+            if s.estimates:
+                seen += 1
+                if seen >= self.after:
+                    return i + 1
+        return upto
+
+    def solve(self, upto: int, keep: int, accumulators: Accumulators) -> dict[str, float]:
+        """Solve the chain of the subtasks before ``upto`` (0-based) jointly and keep the
+        values of the properties of those before ``keep`` (SI; the current subtask's rows
+        inform the earlier ones, its own estimate is re-solved at them); {} when it cannot
+        be solved."""
         self.runs += 1
-        res = self.refiner.result(intervals, spread=False)  # the values only
-        if not res.ok:
+        subs = self.task.subtasks
+        got = joint_values(subs[: self.span(upto)], accumulators, self.max_cond)
+        if not got:
             self.failures += 1
             return {}
-        keys = [k for s in self.task.subtasks[:index] for k in s.estimates]
-        out: dict[str, float] = {}
-        for k in keys:
-            e = res.estimates.get(k)
-            if e is None:
-                continue
-            v, sd = float(e.get("value", math.nan)), float(e.get("std", math.nan))
-            if math.isfinite(v) and math.isfinite(sd):
-                out[k] = v
-        self.values.update(out)
-        return out
+        kept = {k: got[k] for s in subs[:keep] for k in s.estimates if k in got}
+        self.values.update(kept)
+        return kept
 
 
-def default_refine(window: int, guard: int | None) -> RefineConfig:
-    """The refinement the segmenter anchors with when none is given: the defaults (the
-    compliance unknown, with its prior) at the segmenter's window and guard."""
-    return RefineConfig(window=window, boundary_guard=guard)
+class Block:
+    """One fitted contact's accumulator as terms of the joint least squares: its rows'
+    sum of squares is ‖A θ + B (q − q0) + c‖² (weighted by 1/σ), A = [R; 0],
+    B = [−∂z/∂q; G½ columns of q], c = [−z0; G½ column of τ]."""
+
+    def __init__(self, spec: SubtaskSpec, model: ContactModel, acc: LSAccumulator) -> None:
+        self.spec, self.model, self.acc = spec, model, acc
+        r = np.array(acc.r)
+        z = np.array(acc.z)
+        lam, vec = np.linalg.eigh(acc.gram)
+        tail = (vec * np.sqrt(np.maximum(lam, 0.0))).T  # ‖tail·v‖² = vᵀ G v
+        p, m = acc.p, acc.m
+        self.a = np.vstack((r, np.zeros((m + 1, p))))
+        self.bq = np.vstack((-z[:, 1:], tail[:, 1:]))
+        self.c = np.concatenate((-z[:, 0], tail[:, 0]))
+        self.q0 = np.asarray(acc.q0, float)
+        dof = max(acc.n - acc.p, 1)
+        self.weight = 1.0 / math.sqrt(max(float(acc.gram[0, 0]) / dof, 1e-24))
+
+    def residuals(self, theta: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+        f = self.a @ theta + self.c
+        if q:
+            f = f + self.bq @ (np.asarray(q, float) - self.q0)
+        return self.weight * f
+
+
+def joint_values(
+    specs: Sequence[SubtaskSpec], accumulators: Accumulators, max_cond: float = math.inf
+) -> dict[str, float]:
+    """The properties of ``specs`` (SI) from the joint least squares of their contacts'
+    accumulators (module docstring), starting from the chained solution; {} when a contact
+    has no excited attempt or the chain cannot be solved."""
+    blocks: list[Block] = []
+    for spec in specs:
+        for c in spec.fitted:
+            acc = _latest_excited(accumulators.get((spec.index, c), ()), max_cond)
+            if acc is None:
+                return {}
+            blocks.append(Block(spec, MODELS[c], acc))
+    return solve_blocks(blocks)
+
+
+def solve_blocks(blocks: Sequence[Block]) -> dict[str, float]:
+    """The joint least squares of ``blocks`` (in chain order) from the chained solution:
+    the properties, {} when the chain cannot be solved."""
+    if not blocks:
+        return {}
+    x0 = _chained(blocks)
+    if x0 is None:
+        return {}
+    x = x0
+    for _ in range(_STEPS):
+        f, jac, _values = _linearised(blocks, x)
+        step, *_ = np.linalg.lstsq(jac, -f, rcond=None)
+        x = x + step
+    if not np.all(np.isfinite(x)):
+        return {}
+    return _linearised(blocks, x)[2]
+
+
+#: Gauss–Newton steps of the joint solve: the rows are linear in every θ and property but
+#: for w, L from the slide's (M, a, b) (c_x = (a − M b)/(1 + M²)), so from the chained start
+#: one step leaves an error of second order (δM·δb ≈ 10⁻⁷ m).
+_STEPS = 1
+
+
+def _linearised(
+    blocks: Sequence[Block], x: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """The weighted residuals at x, their Jacobian and the properties. Each block's rows
+    are linear in its θ and in the properties q it substitutes (A θ + B (q − q0) + c), so
+    the Jacobian is A for its own θ and B ∂q/∂x for the earlier ones; ∂q/∂x follows the
+    chain through each contact's θ → properties map (central differences of that map
+    only: a few scalar evaluations)."""
+    n = x.size
+    val: dict[str, float] = {}
+    grad: dict[str, np.ndarray] = {}
+    fs, rows = [], []
+    at = 0
+    for b in blocks:
+        p = b.acc.p
+        th = x[at : at + p]
+        needs = b.model.needs
+        q = tuple(val[k] for k in needs)
+        f = b.residuals(th, q)
+        j = np.zeros((f.size, n))
+        j[:, at : at + p] = b.weight * b.a
+        if needs:
+            dq = np.array([grad[k] for k in needs])  # m × n
+            j += b.weight * (b.bq @ dq)
+        fs.append(f)
+        rows.append(j)
+        props, dprops = _props_jacobian(b.model, th, q)
+        for i, key in enumerate(b.model.estimates):
+            val[key] = props[i]
+            g = np.zeros(n)
+            g[at : at + p] = dprops[i, :p]
+            if needs:
+                g += dprops[i, p:] @ np.array([grad[k] for k in needs])
+            grad[key] = g
+        for key in b.spec.estimates:
+            if key in DERIVED and key not in val:
+                inputs, fn = DERIVED[key]
+                if all(k in val for k in inputs):
+                    val[key] = float(fn(*(val[k] for k in inputs)))
+        at += p
+    return np.concatenate(fs), np.vstack(rows), val
+
+
+def _props_jacobian(
+    model: ContactModel, theta: np.ndarray, q: tuple[float, ...]
+) -> tuple[tuple[float, ...], np.ndarray]:
+    """The contact's properties at (θ, q) and their partial derivatives by [θ, q]."""
+    assert model.to_props is not None
+    base = [float(v) for v in theta] + list(q)
+    p = len(theta)
+
+    def props(v: list[float]) -> tuple[float, ...]:
+        assert model.to_props is not None
+        return tuple(float(u) for u in model.to_props(tuple(v[:p]), tuple(v[p:])))
+
+    out = props(base)
+    d = np.empty((len(out), len(base)))
+    for i, v in enumerate(base):
+        h = 1e-7 * max(abs(v), 1e-3)
+        up, dn = list(base), list(base)
+        up[i] += h
+        dn[i] -= h
+        d[:, i] = (np.array(props(up)) - np.array(props(dn))) / (2.0 * h)
+    return out, d
+
+
+def _latest_excited(accs: Sequence[LSAccumulator], max_cond: float) -> LSAccumulator | None:
+    """As ``combined_values``: the latest attempt that is solved and excited."""
+    for acc in reversed(accs):
+        if acc.theta(acc.q0) is not None and acc.excited(max_cond):
+            return acc
+    return None
+
+
+def _chained(blocks: Sequence[Block]) -> np.ndarray | None:
+    """The chained solution: each block solved at the properties before it."""
+    val: dict[str, float] = {}
+    out = []
+    for b in blocks:
+        try:
+            q = tuple(val[k] for k in b.model.needs)
+        except KeyError:
+            return None
+        th = b.acc.theta(q)
+        if th is None:
+            return None
+        out.append(np.array(th))
+        assert b.model.to_props is not None
+        val.update(zip(b.model.estimates, b.model.to_props(th, q), strict=True))
+    return np.concatenate(out)

@@ -49,6 +49,8 @@ class LSAccumulator:
         "block",
         "_cond_min",
         "_solved",
+        "_gram",
+        "_left",
     )
 
     def __init__(self, p: int, q0: Sequence[float] = (), block: int = 64) -> None:
@@ -64,6 +66,11 @@ class LSAccumulator:
         self.block = block
         self._cond_min = math.inf  # smallest cond() seen (excited() is monotone)
         self._solved: tuple[Any, ...] | None = None  # (n, R⁻¹, Cov, ∂θ̂/∂q) of solve()
+        #: Gram matrix of [τ | ∂τ/∂q]'s part orthogonal to Φ's columns, (1 + m)²: the
+        #: residual sum of squares at properties q is [1; q − q0]ᵀ G [1; q − q0] (rss_at);
+        #: the folds' left-over parts are summed into it only when it is read.
+        self._gram = np.zeros((1 + self.m, 1 + self.m))
+        self._left: list[Any] = []
 
     def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
         """Queue one row [φ | τ, ∂τ/∂q]; folded into the factor in blocks."""
@@ -105,6 +112,7 @@ class LSAccumulator:
         self._r = [[0.0] * i + top[i][i:p] for i in range(p)]
         self._z = [top[i][p:] for i in range(p)]
         self._rss += top[p][p] ** 2
+        self._left.append(r[p:, p:])  # the rows' part outside Φ's columns (Grams add)
         pend.clear()
 
     def _givens(self, full: tuple[float, ...]) -> None:
@@ -132,6 +140,7 @@ class LSAccumulator:
                 zi[k] = c * a + s * b
                 rhs[k] = c * b - s * a
         self._rss += rhs[0] * rhs[0]
+        self._left.append(rhs)
 
     @property
     def r(self) -> list[list[float]]:
@@ -150,6 +159,25 @@ class LSAccumulator:
         """SS_res of the least-squares fit over all rows."""
         self._fold()
         return self._rss
+
+    @property
+    def gram(self) -> np.ndarray:
+        """The (1 + m)² Gram matrix of [τ | ∂τ/∂q] outside Φ's columns (see rss_at)."""
+        self._fold()
+        if self._left:
+            rows = [v for v in self._left if isinstance(v, list)]  # single Givens rows
+            parts = [v for v in self._left if not isinstance(v, list)]  # QR tails
+            if rows:
+                parts.append(np.array(rows, float))
+            a = np.vstack(parts)
+            self._gram += a.T @ a
+            self._left = []
+        return self._gram
+
+    def rss_at(self, q: Sequence[float]) -> float:
+        """SS_res of the fit with the rows moved to properties q (τ linear in q: exact)."""
+        v = np.concatenate(([1.0], np.asarray(q, float) - np.asarray(self.q0, float)))
+        return float(v @ self.gram @ v)
 
     def _z_at(self, q: Sequence[float] | None) -> list[float]:
         """Qᵀτ moved to the properties q (τ linear in q: exact)."""
@@ -245,6 +273,10 @@ class LSAccumulator:
                 out.add(acc.r[i], z[i], acc.z[i][1:])
             out.n += acc.n - acc.p
             out._rss += acc.rss
+            # its orthogonal part, moved to q: [1; q' − q0] = T [1; q' − q]
+            t = np.eye(1 + acc.m)
+            t[1:, 0] = np.asarray(q, float) - np.asarray(acc.q0, float)
+            out._gram += t.T @ acc.gram @ t
         out.attempts = sum(a.attempts for a in (self, *others))
         return out
 

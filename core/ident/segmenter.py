@@ -17,7 +17,7 @@ retries, cycles) and why each rule is there.
 
 from __future__ import annotations
 
-from propid.core.ident.anchor import Anchor, default_refine
+from propid.core.ident.anchor import Anchor
 from propid.core.ident.boundary import BoundaryLocator
 from propid.core.ident.commit import CommitQueue
 from propid.core.ident.config import SegmenterConfig
@@ -59,9 +59,8 @@ class Segmenter:
         Report every hypothesis' tests in the states (the live default); ``False`` leaves
         them out — the same decisions, less work.
     refine
-        The joint refinement's settings for :attr:`refiner` (None: the defaults, the
-        compliance unknown); the segmenter records every admitted sample there when it
-        anchors (``config.anchor_after``) or when ``refine`` is given.
+        The joint refinement's settings: given, the segmenter records every admitted
+        sample in :attr:`refiner` (the one the service and ``identify`` refine from).
     """
 
     def __init__(
@@ -80,12 +79,11 @@ class Segmenter:
         cfg = self.config
         #: The recorder the joint refinement runs from (None: nothing recorded).
         self.refiner: Refiner | None = None
-        if refine is not None or cfg.anchor_after > 0:
-            rc = refine if refine is not None else default_refine(cfg.window, cfg.boundary_guard)
-            self.refiner = Refiner(self.task, rc, cfg.window, cfg.boundary_guard)
+        if refine is not None:
+            self.refiner = Refiner(self.task, refine, cfg.window, cfg.boundary_guard)
         self._anchor = None
-        if self.refiner is not None and cfg.anchor_after > 0:
-            self._anchor = Anchor(self.task, self.refiner, cfg.anchor_after)
+        if cfg.anchor_after > 0:
+            self._anchor = Anchor(self.task, cfg.anchor_after, cfg.attempt_max_cond)
         self.reset()
 
     def reset(self) -> None:
@@ -255,7 +253,7 @@ class Segmenter:
         values of the subtasks before the current one (its own is re-solved from them)."""
         a = self._anchor
         if a is not None and a.due(self._index + 1):
-            a.refine(self._index, self._timeline.intervals)
+            a.solve(self._index + 1, self._index, self._store.accumulators)
             self._store.anchor(a.values)
         return self._known()
 
@@ -309,9 +307,6 @@ class Segmenter:
             self._queue.begin([], entry_k)
             self._current = None
             return
-        if self._anchor is not None and self._anchor.due(new):
-            self._anchor.refine(new, self._timeline.intervals)
-            self._store.anchor(self._anchor.values)
         known = self._known()
         hyp = self._build.entered(spec, known, self._retrying, self._gate.on_run)
         self._queue.begin(self._store.open_attempt(spec, known), entry_k)

@@ -6,14 +6,16 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
-from propid.core.ident.anchor import Anchor
+from propid.core.ident.anchor import Anchor, Block, joint_values, solve_blocks
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.refine import RefineConfig
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.task import load_task
+from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
 from propid.core.sim.trial import TrialConfig, run_trial
 from propid.core.stream.decimate import Decimator
 
@@ -41,25 +43,74 @@ def _uncalibrated(seed: int, c: float) -> TrialConfig:
 
 def test_due_after_three_estimating_subtasks() -> None:
     task = load_task(None)
-    a = Anchor(task, Refiner(task), after=3)
+    a = Anchor(task, after=3)
     names = [s.name for s in task.subtasks]
     due = [names[i] for i in range(len(names) + 1) if a.due(i)]
     assert due == ["seat", "complete"]  # slide, insert_one, insert_two estimate first
-    assert not Anchor(task, Refiner(task), after=0).due(4)
+    assert not Anchor(task, after=0).due(4)
 
 
-def test_a_failed_refinement_is_counted_and_anchors_nothing() -> None:
+def test_nothing_to_solve_is_counted_and_anchors_nothing() -> None:
     task = load_task(None)
-    a = Anchor(task, Refiner(task), after=3)
-    assert a.refine(4, []) == {}
+    a = Anchor(task, after=3)
+    assert a.solve(5, 4, {}) == {}
     assert (a.runs, a.failures, a.values) == (1, 1, {})
 
 
-def test_no_recorder_without_anchoring_or_refinement() -> None:
-    assert Segmenter(config=SegmenterConfig(anchor_after=0)).refiner is None
-    assert (
-        Segmenter(config=SegmenterConfig(anchor_after=0), refine=RefineConfig()).refiner is not None
-    )
+def test_no_recorder_without_a_refinement() -> None:
+    assert Segmenter().refiner is None  # anchoring needs none: it reads the accumulators
+    seg = Segmenter(config=SegmenterConfig(anchor_after=0), refine=RefineConfig())
+    assert seg.refiner is not None
+
+
+def test_exact_chain_solves_jointly_to_the_truth() -> None:
+    """Exact kinematic data: every contact's rows satisfy its constraint, so the joint
+    least squares has zero residual and gives the true properties to 1e-9; with the slide's
+    rows perturbed toward a wrong L the later contacts' rows pull it back."""
+    tr = kinematic_trial(KinematicConfig(seed=2, noise=False))
+    seg = Segmenter(config=SegmenterConfig(fast_path=False), details=False)
+    for s in tr.samples:
+        seg.step(s)
+    truth = tr.geometry.as_properties()
+    got = joint_values(seg.task.subtasks, seg._store.accumulators)
+    for key in ("peg_width", "peg_length", "table_slope", "table_offset", "hole_corner_x",
+                "hole_corner_y", "hole_right_wall", "hole_depth"):  # fmt: skip
+        assert got[key] == pytest.approx(truth[key], abs=1e-9), key
+
+
+def test_the_joint_solve_equals_weighted_batch_least_squares() -> None:
+    """Contact 1 measures a (y1 = a + e); contact 2, substituting a, fits b in
+    y2 = a·x + b + e. The chain takes a from contact 1 alone; the joint solve over the two
+    accumulators equals the stacked batch least squares weighted by each contact's residual
+    variance at the chained solution."""
+    from types import SimpleNamespace
+
+    from propid.core.ident.estimator import LSAccumulator
+
+    rng = np.random.default_rng(0)
+    x = np.linspace(-1.0, 1.0, 60)
+    y1 = 1.0 + 0.05 * rng.standard_normal(40)
+    y2 = 1.3 * x + 0.4 + 0.02 * rng.standard_normal(60)
+    first = LSAccumulator(1)
+    for v in y1:
+        first.add((1.0,), float(v))
+    a0 = float(np.mean(y1))
+    second = LSAccumulator(1, (a0,))
+    for xi, v in zip(x, y2, strict=True):  # τ = y2 − a·x, ∂τ/∂a = −x
+        second.add((1.0,), float(v - a0 * xi), (-float(xi),))
+    spec = SimpleNamespace(estimates=())
+    m1 = SimpleNamespace(needs=(), estimates=("a",), to_props=lambda th, q: (th[0],))
+    m2 = SimpleNamespace(needs=("a",), estimates=("b",), to_props=lambda th, q: (th[0],))
+    got = solve_blocks([Block(spec, m1, first), Block(spec, m2, second)])
+    w1 = 1.0 / np.sqrt(np.sum((y1 - a0) ** 2) / 39)
+    b0 = float(np.mean(y2 - a0 * x))
+    w2 = 1.0 / np.sqrt(np.sum((y2 - a0 * x - b0) ** 2) / 59)
+    design = np.vstack((np.column_stack((np.ones(40), np.zeros(40))) * w1,
+                        np.column_stack((x, np.ones(60))) * w2))  # fmt: skip
+    batch, *_ = np.linalg.lstsq(design, np.concatenate((y1 * w1, y2 * w2)), rcond=None)
+    assert got["a"] == pytest.approx(batch[0], abs=1e-9)
+    assert got["b"] == pytest.approx(batch[1], abs=1e-9)
+    assert abs(got["a"] - a0) > 1e-3  # the second contact's rows moved a
 
 
 @pytest.mark.slow
@@ -80,7 +131,7 @@ def test_the_segmenters_recorder_is_the_refinements() -> None:
 @pytest.mark.slow
 def test_anchoring_finds_complete_on_an_uncalibrated_arm() -> None:
     """0.2 mm/N of compliance not given: the chained L and B carry correlated errors that the
-    complete test (upright peg) cannot absorb; the refinement's values let it pass."""
+    complete test (upright peg) cannot absorb; the joint solve's values let it pass."""
     samples, truth = _samples(_uncalibrated(seed=1, c=2.0e-4))
 
     def run(after: int) -> tuple[Segmenter, list[int]]:
@@ -93,10 +144,8 @@ def test_anchoring_finds_complete_on_an_uncalibrated_arm() -> None:
     assert entered == [2, 3, 4, 5, 6, 7]
     assert 6 not in entered_chained  # the paper's chained substitution misses complete here
     values = anchored._store.anchored
-    for key in ("peg_width", "peg_length", "table_offset", "hole_right_wall"):
-        assert abs(values[key] - truth[key]) < 1.0e-4, key
     est = chained.estimates().to_dict()
-    assert abs(est["peg_length"]["value"] - truth["peg_length"]) > 5.0 * abs(
-        values["peg_length"] - truth["peg_length"]
-    )
+    for key in ("peg_width", "peg_length", "table_offset", "hole_right_wall"):
+        # the joint solve has no compliance in it: 0.4–0.65 mm off, against 1.35–1.7 mm
+        assert abs(est[key]["value"] - truth[key]) > 2.0 * abs(values[key] - truth[key]), key
     assert math.isfinite(anchored.estimates().to_dict()["hole_depth"]["value"])
