@@ -15,15 +15,14 @@ insertion's angles. Each accumulator (core/ident/estimator.py) keeps, besides R 
 substituted properties q is exact: ‖R θ − z(q)‖² + [1; q − q0]ᵀ G [1; q − q0] (τ is linear in
 q). ``joint_values`` minimises Σ_s ‖…‖²/σ_s² over every fitted contact's θ at once (σ_s²
 each contact's residual variance at the chained solution), q of each subtask the properties
-of the θ before it: the exact joint least squares of all the rows so far, from
+of the θ before it: the exact joint least squares of those contacts' rows so far, from
 (p + 1 + m)² numbers per contact — microseconds per evaluation, whatever the trial's length.
 
-``Anchor`` solves it whenever the next hypothesis is first built for, or the segmenter
-enters, a contact subtask after at least ``after`` subtasks with estimates, and its values
-replace the chained ones where a test substitutes them (``EstimateStore.anchor``). The
-published chained estimates (``Segmenter.estimates()``) are not changed: they stay the
-paper's; the joint refinement with the arm's compliance (core/ident/refine.py) gives the
-published final ones.
+``Anchor`` solves it over the first ``after`` subtasks with estimates whenever the next
+hypothesis is built for a contact subtask after them, and its values replace the chained
+ones where a test substitutes them (``EstimateStore.anchor``). The published chained
+estimates (``Segmenter.estimates()``) are not changed: they stay the paper's; the joint
+refinement with the arm's compliance (core/ident/refine.py) gives the published final ones.
 """
 
 from __future__ import annotations
@@ -49,7 +48,7 @@ class Anchor:
     task
         The subtask decomposition.
     after
-        Anchor on entering a contact subtask that follows at least this many subtasks
+        Anchor the test of a contact subtask that follows at least this many subtasks
         with estimates in the cycle (0: never).
     max_cond
         The attempts an estimate may come from (``SegmenterConfig.attempt_max_cond``).

@@ -112,8 +112,8 @@ class SegmenterConfig:
     plausibility: bool = True
     #: How far off the table line the hole's top corner may be (m).
     plausible_table_tol: float = 0.003
-    #: Substitute the joint refinement's values (core/ident/anchor.py) for the chained ones
-    #: on entering a contact subtask after this many subtasks with estimates (0: never,
+    #: Substitute the chain solved jointly (core/ident/anchor.py) for the chained values
+    #: in the test of a contact subtask after this many subtasks with estimates (0: never,
     #: the paper's chained substitution only).
     anchor_after: int = 3
     #: Publish provisional transitions before the full test (core/ident/provisional.py);

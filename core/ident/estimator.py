@@ -27,6 +27,10 @@ from propid.core.model.properties import Contact
 from propid.core.model.regressors import DERIVED, MODELS
 from propid.core.model.task import TaskDecomposition
 
+#: Left-over parts an accumulator holds before it sums them into its Gram matrix (the
+#: memory of a long trial stays bounded when nothing reads it).
+_LEFT_MAX = 256
+
 
 class LSAccumulator:
     """Exact recursive least squares τ = φ·θ over every row added (square-root form).
@@ -67,8 +71,8 @@ class LSAccumulator:
         self._cond_min = math.inf  # smallest cond() seen (excited() is monotone)
         self._solved: tuple[Any, ...] | None = None  # (n, R⁻¹, Cov, ∂θ̂/∂q) of solve()
         #: Gram matrix of [τ | ∂τ/∂q]'s part orthogonal to Φ's columns, (1 + m)²: the
-        #: residual sum of squares at properties q is [1; q − q0]ᵀ G [1; q − q0] (rss_at);
-        #: the folds' left-over parts are summed into it only when it is read.
+        #: residual sum of squares at properties q is [1; q − q0]ᵀ G [1; q − q0]; the folds'
+        #: left-over parts are summed into it when it is read or ``_LEFT_MAX`` are held.
         self._gram = np.zeros((1 + self.m, 1 + self.m))
         self._left: list[Any] = []
 
@@ -112,8 +116,10 @@ class LSAccumulator:
         self._r = [[0.0] * i + top[i][i:p] for i in range(p)]
         self._z = [top[i][p:] for i in range(p)]
         self._rss += top[p][p] ** 2
-        self._left.append(r[p:, p:])  # the rows' part outside Φ's columns (Grams add)
+        self._left.append(r[p:, p:].copy())  # the rows' part outside Φ's columns
         pend.clear()
+        if len(self._left) >= _LEFT_MAX:
+            self._sum_left()
 
     def _givens(self, full: tuple[float, ...]) -> None:
         """Rotate one row [φ | τ, ∂τ/∂q] into the factor; its left-over τ adds to SS_res."""
@@ -141,6 +147,8 @@ class LSAccumulator:
                 rhs[k] = c * b - s * a
         self._rss += rhs[0] * rhs[0]
         self._left.append(rhs)
+        if len(self._left) >= _LEFT_MAX:
+            self._sum_left()
 
     @property
     def r(self) -> list[list[float]]:
@@ -162,22 +170,23 @@ class LSAccumulator:
 
     @property
     def gram(self) -> np.ndarray:
-        """The (1 + m)² Gram matrix of [τ | ∂τ/∂q] outside Φ's columns (see rss_at)."""
+        """The (1 + m)² Gram matrix G of [τ | ∂τ/∂q] outside Φ's columns: the fit's SS_res
+        with the rows moved to properties q is [1; q − q0]ᵀ G [1; q − q0] (τ linear in q)."""
         self._fold()
-        if self._left:
-            rows = [v for v in self._left if isinstance(v, list)]  # single Givens rows
-            parts = [v for v in self._left if not isinstance(v, list)]  # QR tails
-            if rows:
-                parts.append(np.array(rows, float))
-            a = np.vstack(parts)
-            self._gram += a.T @ a
-            self._left = []
+        self._sum_left()
         return self._gram
 
-    def rss_at(self, q: Sequence[float]) -> float:
-        """SS_res of the fit with the rows moved to properties q (τ linear in q: exact)."""
-        v = np.concatenate(([1.0], np.asarray(q, float) - np.asarray(self.q0, float)))
-        return float(v @ self.gram @ v)
+    def _sum_left(self) -> None:
+        """Add the held left-over parts to the Gram matrix (Gram matrices add)."""
+        if not self._left:
+            return
+        rows = [v for v in self._left if isinstance(v, list)]  # single Givens rows
+        parts = [v for v in self._left if not isinstance(v, list)]  # QR tails
+        if rows:
+            parts.append(np.array(rows, float))
+        a = np.vstack(parts)
+        self._gram += a.T @ a
+        self._left = []
 
     def _z_at(self, q: Sequence[float] | None) -> list[float]:
         """Qᵀτ moved to the properties q (τ linear in q: exact)."""

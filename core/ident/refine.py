@@ -526,13 +526,12 @@ def _weighted(
 
 
 def refine_data(
-    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None, spread: bool = True
+    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
 ) -> RefineResult:
     """Joint fit over rows [x, y, cos θ, sin θ, θ(, fx, fy, τ(, t))] per contact (module
     docstring), the compliances RefineConfig leaves unknown among the unknowns, and the
-    table's friction over the slide (core/ident/friction.py; needs t, s). ``spread``: the
-    block jackknife widens the covariance (core/ident/jackknife.py); False gives the
-    values and the model's covariance only (the anchoring, core/ident/anchor.py)."""
+    table's friction over the slide (core/ident/friction.py; needs t, s); the block
+    jackknife widens the covariance (core/ident/jackknife.py)."""
     cfg = config or RefineConfig()
     data, priors, notes = _prepare(data, cfg)
     mean = {k: mu for k, (mu, _sd) in priors.items()}
@@ -549,7 +548,7 @@ def refine_data(
         cov = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         return RefineResult(message="singular normal matrix", notes=notes)
-    if spread and cfg.jackknife_blocks >= 2:
+    if cfg.jackknife_blocks >= 2:
         scale = {c: sig_out[c.value] * math.sqrt(infl[c]) for c in data}
         jack = block_jackknife(
             lambda kp: _weighted(data, keys, priors, kp, scale), keep, sol.x,

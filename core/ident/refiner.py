@@ -125,19 +125,18 @@ class Refiner:
         self._st.append(stamp)
         self._i.extend(meta)
 
-    def result(self, intervals: Sequence[Interval], spread: bool = True) -> RefineResult:
+    def result(self, intervals: Sequence[Interval]) -> RefineResult:
         """The joint refinement over the held samples (``Segmenter.intervals()``); the same
         object again while neither the samples nor the intervals changed. A numerical
-        failure gives ``ok`` False with the reason in ``message``, not an exception.
-        ``spread`` False leaves out the jackknife's error bars (``refine_data``)."""
+        failure gives ``ok`` False with the reason in ``message``, not an exception."""
         n = len(self._st)
         if n == 0:
             return RefineResult(message="no samples", dropped=self.dropped)
-        key = (n, self.dropped, spread, tuple(_interval_key(iv) for iv in intervals))
+        key = (n, self.dropped, tuple(_interval_key(iv) for iv in intervals))
         if self._memo is not None and self._memo[0] == key:
             return self._memo[1]
         try:
-            res = refine_data(self._rows(intervals), self.config, spread)
+            res = refine_data(self._rows(intervals), self.config)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             res = RefineResult(message=f"refinement failed: {exc}")
         res.n_samples = n
