@@ -23,21 +23,36 @@ hypothesis is built for a contact subtask after them, and its values replace the
 ones where a test substitutes them (``EstimateStore.anchor``). The published chained
 estimates (``Segmenter.estimates()``) are not changed: they stay the paper's; the joint
 refinement with the arm's compliance (core/ident/refine.py) gives the published final ones.
+
+The joint solve has no arm compliance in it. Where the live tests do not correct the pose
+for it (no calibration, nothing learned yet) and the contact force varies within a contact
+by ≥ ``MIN_FORCE_VARIATION`` (so c·F is not a constant offset the geometry absorbs), the
+anchoring refits the recorded rows with the compliance unknown instead (``fit_values``:
+the refinement's values, 10–25 ms): on an uncalibrated 0.2 mm/N arm the joint solve's
+lengths are 0.4–0.65 mm off, the refit's 0.09–0.15 mm (tests/core/test_anchor.py).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
 from propid.core.ident.estimator import LSAccumulator
+from propid.core.ident.refine import RefineConfig, fit_values, force_variation
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import DERIVED, MODELS, ContactModel
 from propid.core.model.task import SubtaskSpec, TaskDecomposition
 
 Accumulators = Mapping[tuple[int, Contact], Sequence[LSAccumulator]]
+#: The recorded accepted rows per contact, built when asked (``Refiner.rows``).
+Rows = Callable[[], Mapping[Contact, np.ndarray]]
+
+#: Relative std of the contact-force magnitude within a contact above which the anchoring
+#: refits with the compliance unknown: the force estimate's noise alone gives ~3 %
+#: (core/sim/kinematic.py), an operator's push varying 20–50 % gives 6–40 %.
+MIN_FORCE_VARIATION = 0.10
 
 
 class Anchor:
@@ -52,14 +67,25 @@ class Anchor:
         with estimates in the cycle (0: never).
     max_cond
         The attempts an estimate may come from (``SegmenterConfig.attempt_max_cond``).
+    refine
+        The joint refinement's settings, for the refit with the compliance unknown (module
+        docstring); None: the joint solve only.
     """
 
-    def __init__(self, task: TaskDecomposition, after: int, max_cond: float = math.inf) -> None:
+    def __init__(
+        self,
+        task: TaskDecomposition,
+        after: int,
+        max_cond: float = math.inf,
+        refine: RefineConfig | None = None,
+    ) -> None:
         self.task = task
         self.after = after
         self.max_cond = max_cond
+        self.refine = refine if refine is not None and refine.compliance_terms()[1] else None
         self.runs = 0  # joint solves
         self.failures = 0  # solves that gave nothing (a contact not determined, numerics)
+        self.refits = 0  # of them refitted with the compliance unknown
         self.values: dict[str, float] = {}
 
     def reset(self) -> None:
@@ -87,20 +113,41 @@ class Anchor:
                     return i + 1
         return upto
 
-    def solve(self, upto: int, keep: int, accumulators: Accumulators) -> dict[str, float]:
+    def solve(
+        self, upto: int, keep: int, accumulators: Accumulators, rows: Rows | None = None
+    ) -> dict[str, float]:
         """Solve the chain of the subtasks before ``upto`` (0-based) jointly and keep the
         values of the properties of those before ``keep`` (SI; the current subtask's rows
         inform the earlier ones, its own estimate is re-solved at them); {} when it cannot
-        be solved."""
+        be solved. ``rows``: the recorded rows, when the live tests do not correct the
+        pose for the arm's compliance (refitted with it unknown where the force varies)."""
         self.runs += 1
         subs = self.task.subtasks
         got = joint_values(subs[: self.span(upto)], accumulators, self.max_cond)
         if not got:
             self.failures += 1
             return {}
+        if rows is not None and self.refine is not None:
+            got = self._refit(got, rows())
         kept = {k: got[k] for s in subs[:keep] for k in s.estimates if k in got}
         self.values.update(kept)
         return kept
+
+    def _refit(self, got: dict[str, float], data: Mapping[Contact, np.ndarray]) -> dict[str, float]:
+        """The joint solve's values with the refit's in their place where the force varies
+        enough to determine the compliance."""
+        assert self.refine is not None
+        if force_variation(data) < MIN_FORCE_VARIATION:
+            return got
+        fit = fit_values(data, self.refine)
+        if fit is None:
+            return got
+        self.refits += 1
+        out = {**got, **{k: v for k, v in fit.items() if k in got}}
+        for key, (inputs, fn) in DERIVED.items():
+            if key in out and all(k in out for k in inputs):
+                out[key] = float(fn(*(out[k] for k in inputs)))
+        return out
 
 
 class Block:

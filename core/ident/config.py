@@ -116,6 +116,11 @@ class SegmenterConfig:
     #: in the test of a contact subtask after this many subtasks with estimates (0: never,
     #: the paper's chained substitution only).
     anchor_after: int = 3
+    #: Where the samples are not corrected for the arm's compliance (no arm stiffness
+    #: given) and the contact force varies, the anchoring refits the recorded rows with the
+    #: compliance unknown (core/ident/anchor.py; the segmenter then records every sample,
+    #: ~1.4 µs and 68 B each). False: the joint solve only.
+    anchor_refit: bool = True
     #: Publish provisional transitions before the full test (core/ident/provisional.py);
     #: False gives the paper's decisions only.
     fast_path: bool = True
@@ -206,6 +211,7 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "plausibility": (lambda v: isinstance(v, bool), "true or false"),
     "plausible_table_tol": _POSITIVE,
     "anchor_after": (_count(0), "an integer ≥ 0 (subtasks; 0 = off)"),
+    "anchor_refit": (lambda v: isinstance(v, bool), "true or false"),
     "fast_path": (lambda v: isinstance(v, bool), "true or false"),
     "fast_window": (_count(3), "an integer in [3, window] (samples)"),
     "fast_beta_sigma": _POSITIVE,

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -65,6 +65,8 @@ __all__ = [
     "accepted_indices",
     "data_end",
     "final_estimates",
+    "fit_values",
+    "force_variation",
     "lowest_corner_depth",
     "refine",
     "refine_data",
@@ -459,6 +461,21 @@ def _prepare(
     return out, priors, notes
 
 
+def _start(
+    data: dict[Contact, np.ndarray], priors: Mapping[str, tuple[float, float]]
+) -> tuple[dict[Contact, np.ndarray], list[str], np.ndarray] | None:
+    """(the contacts whose parameters can be started, the unknowns, their starting values:
+    each contact alone at the priors' means, :func:`_init`); None without table rows."""
+    mean = {k: mu for k, (mu, _sd) in priors.items()}
+    p0 = _init({c: _at(mean, d) for c, d in data.items()})
+    if p0 is None:
+        return None
+    keys = [k for k in PARAMS if k in p0]
+    data = {c: d for c, d in data.items() if set(_USES[c]) <= set(keys)}
+    keys += list(priors)
+    return data, keys, np.array([p0.get(k, mean.get(k, 0.0)) for k in keys])
+
+
 def _fit(
     data: Mapping[Contact, np.ndarray],
     keys: list[str],
@@ -534,14 +551,10 @@ def refine_data(
     jackknife widens the covariance (core/ident/jackknife.py)."""
     cfg = config or RefineConfig()
     data, priors, notes = _prepare(data, cfg)
-    mean = {k: mu for k, (mu, _sd) in priors.items()}
-    p0 = _init({c: _at(mean, d) for c, d in data.items()})
-    if p0 is None:
+    start = _start(data, priors)
+    if start is None:
         return RefineResult(message="no accepted table-contact samples", notes=notes)
-    keys = [k for k in PARAMS if k in p0]
-    data = {c: d for c, d in data.items() if set(_USES[c]) <= set(keys)}
-    keys += list(priors)
-    x0 = np.array([p0.get(k, mean.get(k, 0.0)) for k in keys])
+    data, keys, x0 = start
     sol, fun, keep, infl, sig_out = _fit(data, keys, x0, priors, cfg)
     jac = _num_jac(fun, sol.x)
     try:
@@ -571,6 +584,47 @@ def refine_data(
         est, n, sig_out, {c.value: float(f) for c, f in infl.items()}, float(sol.cost), True,
         notes=notes,
     )  # fmt: skip
+
+
+#: LM fits (weights and trimming redone between) of :func:`fit_values`: three reach the
+#: exact data's values to 1e-9 (two leave 1e-9 m); the published refinement uses
+#: ``RefineConfig.passes``.
+_VALUE_PASSES = 3
+
+
+def fit_values(
+    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
+) -> dict[str, float] | None:
+    """The joint fit's values alone (SI; the estimated compliances among them): ``refine_data``
+    without covariance, jackknife or friction and with at most three passes, ~10–25 ms for a
+    15 s trial (core/ident/anchor.py substitutes them in later subtasks' tests); None when
+    there are no table-contact rows."""
+    cfg = config or RefineConfig()
+    data, priors, _notes = _prepare(data, cfg)
+    start = _start(data, priors)
+    if start is None:
+        return None
+    data, keys, x0 = start
+    lean = replace(cfg, passes=min(cfg.passes, _VALUE_PASSES))
+    sol = _fit(data, keys, x0, priors, lean)[0]
+    if not np.all(np.isfinite(sol.x)):
+        return None
+    return {k: float(v) for k, v in zip(keys, sol.x, strict=True)}
+
+
+def force_variation(data: Mapping[Contact, np.ndarray]) -> float:
+    """The largest relative std of the contact-force magnitude |(fx, fy)| within one
+    contact's rows (columns 5–6; 0 without them): what makes the arm's compliance
+    observable — a constant deflection c·F is absorbed into the geometry's offsets."""
+    out = 0.0
+    for d in data.values():
+        if d.shape[1] < 7 or len(d) < 2:
+            continue
+        mag = np.hypot(d[:, 5], d[:, 6])
+        mean = float(np.mean(mag))
+        if mean > 0.0 and math.isfinite(mean):
+            out = max(out, float(np.std(mag)) / mean)
+    return out
 
 
 def _estimates(

@@ -136,7 +136,7 @@ class Refiner:
         if self._memo is not None and self._memo[0] == key:
             return self._memo[1]
         try:
-            res = refine_data(self._rows(intervals), self.config)
+            res = refine_data(self.rows(intervals), self.config)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             res = RefineResult(message=f"refinement failed: {exc}")
         res.n_samples = n
@@ -144,10 +144,9 @@ class Refiner:
         self._memo = (key, res)
         return res
 
-    # -- private -------------------------------------------------------------------------
-
-    def _rows(self, intervals: Sequence[Interval]) -> dict[Any, np.ndarray]:
-        """Rows per active contact of the accepted held samples (core/ident/accepted.py)."""
+    def rows(self, intervals: Sequence[Interval]) -> dict[Any, np.ndarray]:
+        """Rows per active contact of the accepted held samples (core/ident/accepted.py):
+        what ``result`` fits, and the anchoring's refit (core/ident/anchor.py)."""
         stamps = np.array(self._st, dtype=np.int64)
         meta = np.array(self._i, dtype=np.int64).reshape(-1, _NI)
         values = np.array(self._f, dtype=float).reshape(-1, _NF)

@@ -60,7 +60,9 @@ class Segmenter:
         them out — the same decisions, less work.
     refine
         The joint refinement's settings: given, the segmenter records every admitted
-        sample in :attr:`refiner` (the one the service and ``identify`` refine from).
+        sample in :attr:`refiner` (the one the service and ``identify`` refine from). It
+        also records, with the default settings, when the anchoring refits
+        (``SegmenterConfig.anchor_refit`` and no arm stiffness given).
     """
 
     def __init__(
@@ -77,13 +79,22 @@ class Segmenter:
         # the next subtask's data also fit this one's: a transition need not wait for a fail
         self._adds = [self.task.only_adds_contacts(i) for i in range(len(self._subs))]
         cfg = self.config
-        #: The recorder the joint refinement runs from (None: nothing recorded).
+        compensated = cfg.arm_stiffness_n_per_m is not None or (
+            cfg.arm_stiffness_nm_per_rad is not None
+        )
+        refit = cfg.anchor_after > 0 and cfg.anchor_refit and not compensated
+        if refit and refine is None:
+            refine = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
+        #: The recorder the joint refinement (and the anchoring's refit) runs from (None:
+        #: nothing recorded).
         self.refiner: Refiner | None = None
         if refine is not None:
             self.refiner = Refiner(self.task, refine, cfg.window, cfg.boundary_guard)
         self._anchor = None
         if cfg.anchor_after > 0:
-            self._anchor = Anchor(self.task, cfg.anchor_after, cfg.attempt_max_cond)
+            self._anchor = Anchor(
+                self.task, cfg.anchor_after, cfg.attempt_max_cond, refine if refit else None
+            )
         self.reset()
 
     def reset(self) -> None:
@@ -253,7 +264,11 @@ class Segmenter:
         values of the subtasks before the current one (its own is re-solved from them)."""
         a = self._anchor
         if a is not None and a.due(self._index + 1):
-            a.solve(self._index + 1, self._index, self._store.accumulators)
+            rows = None
+            if self.refiner is not None:
+                rec, runs = self.refiner, self._timeline.intervals
+                rows = lambda: rec.rows(runs)  # noqa: E731  (built only when refitted)
+            a.solve(self._index + 1, self._index, self._store.accumulators, rows)
             self._store.anchor(a.values)
         return self._known()
 

@@ -57,8 +57,14 @@ def test_nothing_to_solve_is_counted_and_anchors_nothing() -> None:
     assert (a.runs, a.failures, a.values) == (1, 1, {})
 
 
-def test_no_recorder_without_a_refinement() -> None:
-    assert Segmenter().refiner is None  # anchoring needs none: it reads the accumulators
+def test_a_recorder_only_for_a_refinement_or_the_refit() -> None:
+    assert Segmenter().refiner is not None  # the refit reads the recorded rows
+    for cfg in (
+        SegmenterConfig(anchor_refit=False),  # the joint solve reads the accumulators
+        SegmenterConfig(anchor_after=0),  # the paper's chained substitution
+        SegmenterConfig(arm_stiffness_n_per_m=5e3),  # the samples are corrected
+    ):
+        assert Segmenter(config=cfg).refiner is None, cfg
     seg = Segmenter(config=SegmenterConfig(anchor_after=0), refine=RefineConfig())
     assert seg.refiner is not None
 
@@ -131,21 +137,45 @@ def test_the_segmenters_recorder_is_the_refinements() -> None:
 @pytest.mark.slow
 def test_anchoring_finds_complete_on_an_uncalibrated_arm() -> None:
     """0.2 mm/N of compliance not given: the chained L and B carry correlated errors that the
-    complete test (upright peg) cannot absorb; the joint solve's values let it pass."""
+    complete test (upright peg) cannot absorb; the joint solve's values let it pass, and the
+    refit with the compliance unknown brings them to about 0.1 mm."""
     samples, truth = _samples(_uncalibrated(seed=1, c=2.0e-4))
 
-    def run(after: int) -> tuple[Segmenter, list[int]]:
-        seg = Segmenter(config=SegmenterConfig(anchor_after=after), details=False)
+    def run(after: int, refit: bool) -> tuple[Segmenter, list[int]]:
+        cfg = SegmenterConfig(anchor_after=after, anchor_refit=refit)
+        seg = Segmenter(config=cfg, details=False)
         entered = [e.subtask for s in samples for e in seg.step(s) if e.kind == "enter"]
         return seg, entered
 
-    chained, entered_chained = run(0)
-    anchored, entered = run(3)
-    assert entered == [2, 3, 4, 5, 6, 7]
+    chained, entered_chained = run(0, False)
+    joint, entered_joint = run(3, False)
+    refitted, entered = run(3, True)
+    assert entered == entered_joint == [2, 3, 4, 5, 6, 7]
     assert 6 not in entered_chained  # the paper's chained substitution misses complete here
-    values = anchored._store.anchored
+    assert joint._anchor is not None and joint._anchor.refits == 0
+    assert refitted._anchor is not None and refitted._anchor.refits == 2  # seat, complete
     est = chained.estimates().to_dict()
     for key in ("peg_width", "peg_length", "table_offset", "hole_right_wall"):
+        off_chained = abs(est[key]["value"] - truth[key])
+        off_joint = abs(joint._store.anchored[key] - truth[key])
+        off_refit = abs(refitted._store.anchored[key] - truth[key])
         # the joint solve has no compliance in it: 0.4–0.65 mm off, against 1.35–1.7 mm
-        assert abs(est[key]["value"] - truth[key]) > 2.0 * abs(values[key] - truth[key]), key
-    assert math.isfinite(anchored.estimates().to_dict()["hole_depth"]["value"])
+        assert off_chained > 2.0 * off_joint, key
+        assert off_refit < 2.0e-4 and off_joint > 2.0 * off_refit, key  # 0.09–0.15 mm
+    assert math.isfinite(refitted.estimates().to_dict()["hole_depth"]["value"])
+
+
+def test_no_refit_where_the_force_does_not_vary() -> None:
+    """A constant push (the kinematic trial's 1 N with 3 % noise): a deflection c·F that
+    does not vary is a constant offset the geometry absorbs, so the anchoring does not
+    refit (and gives the joint solve's values)."""
+    samples = kinematic_trial(KinematicConfig(seed=0)).samples
+    seg = Segmenter(details=False)
+    plain = Segmenter(config=SegmenterConfig(anchor_refit=False), details=False)
+    for s in samples:
+        seg.step(s)
+        plain.step(s)
+    assert seg._anchor is not None and seg._anchor.runs >= 1
+    assert seg._anchor.refits == 0
+    assert seg._store.anchored == plain._store.anchored
+    assert seg.estimates().to_dict() == plain.estimates().to_dict()

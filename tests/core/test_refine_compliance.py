@@ -12,7 +12,7 @@ from test_refine import GEOMETRY, _truth_data  # tests/core/test_refine.py
 
 from propid.core.errors import ConfigError
 from propid.core.ident.friction import table_friction
-from propid.core.ident.refine import RefineConfig, refine_data
+from propid.core.ident.refine import RefineConfig, fit_values, force_variation, refine_data
 from propid.core.model.properties import Contact
 from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
 
@@ -49,6 +49,20 @@ def test_exact_data_recover_compliances_and_geometry_to_1e_9() -> None:
     for k, t in truth.items():
         assert res.estimates[k]["value"] == pytest.approx(t, abs=1e-9), k
     assert res.notes == []
+
+
+def test_the_values_alone_equal_the_refinements_on_exact_data() -> None:
+    """``fit_values`` (the anchoring's refit: two passes, no covariance) recovers the same
+    properties from the same exact rows; the pushes' force variation is what it gates on."""
+    got = fit_values(_deflected(True), EXACT)
+    assert got is not None
+    truth = {**GEOMETRY.as_properties(), "arm_compliance": C, "arm_angular_compliance": CT}
+    for k, t in truth.items():
+        if k != "hole_width":  # derived: refine_data adds it, the anchoring derives it
+            assert got[k] == pytest.approx(t, abs=1e-9), k
+    assert force_variation(_deflected(True)) > 0.25  # ±40 %: an RMS of 0.28 over whole periods
+    assert force_variation(_deflected(False)) == pytest.approx(0.0, abs=1e-12)
+    assert fit_values({}, EXACT) is None
 
 
 def test_constant_push_leaves_c_to_its_prior_and_widens_the_std() -> None:
