@@ -27,9 +27,15 @@ refinement with the arm's compliance (core/ident/refine.py) gives the published 
 The joint solve has no arm compliance in it. Where the live tests do not correct the pose
 for it (no calibration, nothing learned yet) and the contact force varies within a contact
 by ≥ ``MIN_FORCE_VARIATION`` (so c·F is not a constant offset the geometry absorbs), the
-anchoring refits the recorded rows with the compliance unknown instead (``fit_values``:
-the refinement's values, 10–25 ms): on an uncalibrated 0.2 mm/N arm the joint solve's
-lengths are 0.4–0.65 mm off, the refit's 0.09–0.15 mm (tests/core/test_anchor.py).
+anchoring also refits the recorded rows with the compliance unknown (``fit_values``: the
+refinement's values, 5–25 ms), from the first subtask with estimates on, and its values
+take the joint solve's place: on an uncalibrated 0.2 mm/N arm the joint solve's lengths
+are 0.4–0.65 mm off, the refit's 0.08–0.12 mm (tests/core/test_anchor.py). The slide's
+chained peg width is 4–8 mm off on some such trials, which put the 1-contact insertion's
+hole corner 3–4 mm off the table line, so the plausibility gate refused the insertion for
+seconds. The current subtask's refitted values serve only the next subtask's tests
+(``ahead``): its own windows, not corrected for the compliance, are still tested against
+its chained estimate; they are kept once a later subtask is entered.
 """
 
 from __future__ import annotations
@@ -83,22 +89,37 @@ class Anchor:
         self.after = after
         self.max_cond = max_cond
         self.refine = refine if refine is not None and refine.compliance_terms()[1] else None
-        self.runs = 0  # joint solves
+        self.runs = 0  # solves
         self.failures = 0  # solves that gave nothing (a contact not determined, numerics)
         self.refits = 0  # of them refitted with the compliance unknown
         self.values: dict[str, float] = {}
+        #: The refit's values of the subtasks from ``keep`` on (the current one's), for the
+        #: next subtask's tests only: the current subtask's own tests keep its chained
+        #: estimate, which its windows (not corrected for the compliance) are tested against.
+        self.ahead: dict[str, float] = {}
+        self._ahead_of = 0  # the subtask (0-based) whose values ``ahead`` holds
 
     def reset(self) -> None:
         """A new cycle (its geometry may differ): forget the values."""
         self.values = {}
+        self.ahead = {}
+
+    def entered(self, index: int) -> None:
+        """Subtask ``index`` (0-based) was entered: the refitted values of one it follows
+        are kept (its tests are over), those of any other dropped (a retry)."""
+        if index > self._ahead_of:
+            self.values.update(self.ahead)
+        self.ahead = {}
 
     def due(self, index: int) -> bool:
         """Entering, or building the test of, the 0-based subtask ``index``: whether to
-        solve first."""
+        solve first (the joint solve after ``after`` subtasks with estimates, the refit
+        after one)."""
         subs = self.task.subtasks
         if self.after <= 0 or index >= len(subs) or not subs[index].has_contact:
             return False
-        return sum(1 for s in subs[:index] if s.estimates) >= self.after
+        before = sum(1 for s in subs[:index] if s.estimates)
+        return before >= (1 if self.refine is not None else self.after)
 
     def span(self, upto: int) -> int:
         """The subtasks solved jointly when the ones before ``upto`` could be: up to the
@@ -120,34 +141,40 @@ class Anchor:
         values of the properties of those before ``keep`` (SI; the current subtask's rows
         inform the earlier ones, its own estimate is re-solved at them); {} when it cannot
         be solved. ``rows``: the recorded rows, when the live tests do not correct the
-        pose for the arm's compliance (refitted with it unknown where the force varies)."""
+        pose for the arm's compliance (refitted with it unknown where the force varies;
+        the current subtask's refitted values go to :attr:`ahead`)."""
         self.runs += 1
         subs = self.task.subtasks
-        got = joint_values(subs[: self.span(upto)], accumulators, self.max_cond)
+        got: dict[str, float] = {}
+        if sum(1 for s in subs[:upto] if s.estimates) >= self.after:
+            got = joint_values(subs[: self.span(upto)], accumulators, self.max_cond)
+        fit = self._refit(rows()) if rows is not None and self.refine is not None else None
+        self.ahead = {}
+        if fit is not None:
+            named = {k for s in subs[:upto] for k in s.estimates}
+            got.update((k, v) for k, v in fit.items() if k in named)
+            for key, (inputs, fn) in DERIVED.items():
+                if key in named and all(k in got for k in inputs):
+                    got[key] = float(fn(*(got[k] for k in inputs)))
+            self.ahead = {k: got[k] for s in subs[keep:upto] for k in s.estimates if k in got}
+            self._ahead_of = keep
         if not got:
             self.failures += 1
             return {}
-        if rows is not None and self.refine is not None:
-            got = self._refit(got, rows())
         kept = {k: got[k] for s in subs[:keep] for k in s.estimates if k in got}
         self.values.update(kept)
         return kept
 
-    def _refit(self, got: dict[str, float], data: Mapping[Contact, np.ndarray]) -> dict[str, float]:
-        """The joint solve's values with the refit's in their place where the force varies
-        enough to determine the compliance."""
+    def _refit(self, data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
+        """The refinement's values where the force varies enough to determine the
+        compliance, else None."""
         assert self.refine is not None
         if force_variation(data) < MIN_FORCE_VARIATION:
-            return got
+            return None
         fit = fit_values(data, self.refine)
-        if fit is None:
-            return got
-        self.refits += 1
-        out = {**got, **{k: v for k, v in fit.items() if k in got}}
-        for key, (inputs, fn) in DERIVED.items():
-            if key in out and all(k in out for k in inputs):
-                out[key] = float(fn(*(out[k] for k in inputs)))
-        return out
+        if fit is not None:
+            self.refits += 1
+        return fit
 
 
 class Block:

@@ -586,17 +586,17 @@ def refine_data(
     )  # fmt: skip
 
 
-#: LM fits (weights and trimming redone between) of :func:`fit_values`: three reach the
-#: exact data's values to 1e-9 (two leave 1e-9 m); the published refinement uses
-#: ``RefineConfig.passes``.
-_VALUE_PASSES = 3
+#: LM fits (weights and trimming redone between, each from the last) of :func:`fit_values`:
+#: four reach exact data's values to 1e-9, a slide's alone included (three leave 3 nm
+#: there); the published refinement uses ``RefineConfig.passes``.
+_VALUE_PASSES = 4
 
 
 def fit_values(
     data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
 ) -> dict[str, float] | None:
     """The joint fit's values alone (SI; the estimated compliances among them): ``refine_data``
-    without covariance, jackknife or friction and with at most three passes, ~10–25 ms for a
+    without covariance, jackknife or friction and with at most four passes, ~5–25 ms for a
     15 s trial (core/ident/anchor.py substitutes them in later subtasks' tests); None when
     there are no table-contact rows."""
     cfg = config or RefineConfig()

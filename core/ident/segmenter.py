@@ -239,9 +239,10 @@ class Segmenter:
         spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
         if not nxt.test(spec, self._next_known, pose, self._gate.on_run):
             return False
-        if refused(nxt.hyp, self._store.last_known(), self.config, self.refusals):
+        assert nxt.hyp is not None  # test() passed
+        # against the values its windows were fitted with
+        if refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals):
             return False
-        assert nxt.hyp is not None
         self._enter(
             nxt.hyp.spec.index - 1, max(k - w + 1, self._queue.entry_k + 1), pose[5], "accepted"
         )
@@ -269,8 +270,8 @@ class Segmenter:
                 rec, runs = self.refiner, self._timeline.intervals
                 rows = lambda: rec.rows(runs)  # noqa: E731  (built only when refitted)
             a.solve(self._index + 1, self._index, self._store.accumulators, rows)
-            self._store.anchor(a.values)
-        return self._known()
+            self._store.anchor(a.values, a.ahead)
+        return self._store.ahead_of(self._known())
 
     # -- transitions ---------------------------------------------------------------------
 
@@ -313,6 +314,9 @@ class Segmenter:
         hypothesis (fed the buffered window)."""
         boundary = self._history.stamp(start_k)
         self._index = new
+        if self._anchor is not None and self._anchor.ahead:
+            self._anchor.entered(new)
+            self._store.anchor(self._anchor.values)
         spec = self._subs[new]
         self._emit("enter", new, boundary, detected, reason)
         self._timeline.open(new, boundary, self._attempt)

@@ -41,6 +41,8 @@ class EstimateStore:
         self.dropped = 0
         #: Values substituted in place of the chained ones (core/ident/anchor.py).
         self.anchored: dict[str, float] = {}
+        #: The current subtask's refitted values, for the next subtask's tests only.
+        self.ahead: dict[str, float] = {}
 
     def open_attempt(self, spec: SubtaskSpec, known: dict[str, float]) -> Accumulators:
         """New accumulators for an attempt at ``spec``, at the substituted values ``known``."""
@@ -59,10 +61,17 @@ class EstimateStore:
             default=0,
         )
 
-    def anchor(self, values: dict[str, float]) -> None:
-        """Substitute ``values`` (SI) for the chained ones from now on ({} : none)."""
+    def anchor(self, values: dict[str, float], ahead: dict[str, float] | None = None) -> None:
+        """Substitute ``values`` (SI) for the chained ones from now on ({} : none), and
+        ``ahead`` for the current subtask's in the next subtask's tests."""
         self.anchored = dict(values)
+        self.ahead = dict(ahead or {})
         self.invalidate()
+
+    def ahead_of(self, known: dict[str, float]) -> dict[str, float]:
+        """``known`` (what :meth:`known` gave) with :attr:`ahead` in place: the values for
+        the next subtask's tests."""
+        return {**known, **self.ahead} if self.ahead else known
 
     def invalidate(self) -> None:
         """Samples were committed: the values for substitution must be recomputed."""
@@ -88,8 +97,9 @@ class EstimateStore:
     def last_known(self) -> dict[str, float]:
         """The values :meth:`known` last gave, without computing anything: reading the
         accumulators folds their queued rows, which would move the block boundaries of
-        their factorisation (the same least squares, other rounding)."""
-        return self._last_known
+        their factorisation (the same least squares, other rounding). With
+        :attr:`ahead` in place (they are for the next subtask's tests)."""
+        return self.ahead_of(self._last_known)
 
     def pool_attempts(self, spec: SubtaskSpec, known: Callable[[], dict[str, float]]) -> None:
         """At a subtask exit: pool its attempts' accumulators into one (module docstring),

@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_refine import GEOMETRY  # tests/core/test_refine.py
 
 from propid.core.ident.anchor import Anchor, Block, joint_values, solve_blocks
 from propid.core.ident.config import SegmenterConfig
@@ -48,6 +49,41 @@ def test_due_after_three_estimating_subtasks() -> None:
     due = [names[i] for i in range(len(names) + 1) if a.due(i)]
     assert due == ["seat", "complete"]  # slide, insert_one, insert_two estimate first
     assert not Anchor(task, after=0).due(4)
+
+
+def test_the_refit_is_due_from_the_slide_on_and_its_current_values_go_ahead() -> None:
+    """With the compliance unknown the refit runs from the first estimating subtask on: the
+    current subtask's refitted values are for the next subtask's tests only (``ahead``),
+    kept once a later subtask is entered and dropped on a retry."""
+    from test_refine_compliance import CT, EXACT, C, _deflected  # tests/core/
+
+    task = load_task(None)
+    names = [s.name for s in task.subtasks]
+    a = Anchor(task, after=3, refine=EXACT)
+    assert [names[i] for i in range(len(names)) if a.due(i)] == [
+        "insert_one", "insert_two", "seat", "complete",
+    ]  # fmt: skip
+    assert (
+        Anchor(task, after=3, refine=replace(EXACT, compliance=C, angular_compliance=CT)).refine
+        is None
+    )
+    rows = _deflected(True)
+    slide = {c: d for c, d in rows.items() if c.value == "corner_on_table"}
+    assert a.solve(2, 1, {}, lambda: slide) == {}  # nothing before the slide to keep
+    truth = GEOMETRY.as_properties()
+    assert set(a.ahead) == {"table_slope", "table_offset", "peg_width", "peg_length"}
+    for k, v in a.ahead.items():
+        assert v == pytest.approx(truth[k], abs=1e-9), k
+    assert (a.runs, a.refits, a.failures, a.values) == (1, 1, 0, {})
+    a.entered(1)  # a retry: back to the slide
+    assert a.ahead == {} and a.values == {}
+    a.solve(2, 1, {}, lambda: slide)
+    a.entered(2)  # insert_one entered: the slide's tests are over
+    assert a.ahead == {} and set(a.values) == {"table_slope", "table_offset", "peg_width",
+                                                "peg_length"}  # fmt: skip
+    constant = {c: d for c, d in _deflected(False).items() if c.value == "corner_on_table"}
+    b = Anchor(task, after=3, refine=EXACT)
+    assert b.solve(2, 1, {}, lambda: constant) == {} and b.refits == 0 and b.ahead == {}
 
 
 def test_nothing_to_solve_is_counted_and_anchors_nothing() -> None:
@@ -138,7 +174,7 @@ def test_the_segmenters_recorder_is_the_refinements() -> None:
 def test_anchoring_finds_complete_on_an_uncalibrated_arm() -> None:
     """0.2 mm/N of compliance not given: the chained L and B carry correlated errors that the
     complete test (upright peg) cannot absorb; the joint solve's values let it pass, and the
-    refit with the compliance unknown brings them to about 0.1 mm."""
+    refit with the compliance unknown (from the slide on) brings them to about 0.1 mm."""
     samples, truth = _samples(_uncalibrated(seed=1, c=2.0e-4))
 
     def run(after: int, refit: bool) -> tuple[Segmenter, list[int]]:
@@ -153,7 +189,8 @@ def test_anchoring_finds_complete_on_an_uncalibrated_arm() -> None:
     assert entered == entered_joint == [2, 3, 4, 5, 6, 7]
     assert 6 not in entered_chained  # the paper's chained substitution misses complete here
     assert joint._anchor is not None and joint._anchor.refits == 0
-    assert refitted._anchor is not None and refitted._anchor.refits == 2  # seat, complete
+    a = refitted._anchor
+    assert a is not None and a.refits == a.runs == 4  # building ins1, ins2, seat, complete
     est = chained.estimates().to_dict()
     for key in ("peg_width", "peg_length", "table_offset", "hole_right_wall"):
         off_chained = abs(est[key]["value"] - truth[key])
@@ -161,7 +198,7 @@ def test_anchoring_finds_complete_on_an_uncalibrated_arm() -> None:
         off_refit = abs(refitted._store.anchored[key] - truth[key])
         # the joint solve has no compliance in it: 0.4–0.65 mm off, against 1.35–1.7 mm
         assert off_chained > 2.0 * off_joint, key
-        assert off_refit < 2.0e-4 and off_joint > 2.0 * off_refit, key  # 0.09–0.15 mm
+        assert off_refit < 2.0e-4 and off_joint > 2.0 * off_refit, key  # 0.08–0.12 mm
     assert math.isfinite(refitted.estimates().to_dict()["hole_depth"]["value"])
 
 
