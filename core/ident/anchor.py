@@ -92,6 +92,7 @@ class Anchor:
         self.runs = 0  # solves
         self.failures = 0  # solves that gave nothing (a contact not determined, numerics)
         self.refits = 0  # of them refitted with the compliance unknown
+        self.refit_failures = 0  # refits that failed numerically (the joint solve's stand)
         self.values: dict[str, float] = {}
         #: The refit's values of the subtasks from ``keep`` on (the current one's), for the
         #: next subtask's tests only: the current subtask's own tests keep its chained
@@ -148,10 +149,12 @@ class Anchor:
         got: dict[str, float] = {}
         if sum(1 for s in subs[:upto] if s.estimates) >= self.after:
             got = joint_values(subs[: self.span(upto)], accumulators, self.max_cond)
-        fit = self._refit(rows()) if rows is not None and self.refine is not None else None
         self.ahead = {}
+        fit, named = None, self._determined(upto, accumulators) if rows is not None else set()
+        if named:
+            assert rows is not None
+            fit = self._refit(rows())
         if fit is not None:
-            named = {k for s in subs[:upto] for k in s.estimates}
             got.update((k, v) for k, v in fit.items() if k in named)
             for key, (inputs, fn) in DERIVED.items():
                 if key in named and all(k in got for k in inputs):
@@ -165,13 +168,34 @@ class Anchor:
         self.values.update(kept)
         return kept
 
+    def _determined(self, upto: int, accumulators: Accumulators) -> set[str]:
+        """The properties of the subtasks before ``upto`` whose own rows determine them (an
+        excited attempt of each contact, as the chained values need); none without a
+        refit."""
+        if self.refine is None:
+            return set()
+        return {
+            k
+            for s in self.task.subtasks[:upto]
+            if s.fitted
+            and all(
+                _latest_excited(accumulators.get((s.index, c), ()), self.max_cond) is not None
+                for c in s.fitted
+            )
+            for k in s.estimates
+        }
+
     def _refit(self, data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
         """The refinement's values where the force varies enough to determine the
         compliance, else None."""
         assert self.refine is not None
         if force_variation(data) < MIN_FORCE_VARIATION:
             return None
-        fit = fit_values(data, self.refine)
+        try:
+            fit = fit_values(data, self.refine)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            self.refit_failures += 1  # numerics: the joint solve's values stand
+            return None
         if fit is not None:
             self.refits += 1
         return fit

@@ -412,11 +412,11 @@ def smooth_forces(d: np.ndarray, width: int) -> np.ndarray:
     step = float(np.median(dt))
     cuts = np.flatnonzero(~((dt > 0) & (dt < 1.5 * step))) + 1
     out = d.copy()
-    h = width // 2
-    kernel = np.ones(2 * h + 1)
     for run in np.split(np.arange(len(d)), cuts):
-        if run.size < 2:
+        h = min(width // 2, (run.size - 1) // 2)  # a run shorter than the kernel: its own
+        if h < 1:
             continue
+        kernel = np.ones(2 * h + 1)
         count = np.convolve(np.ones(run.size), kernel, mode="same")
         for j in (5, 6, 7):
             out[run, j] = np.convolve(d[run, j], kernel, mode="same") / count

@@ -12,6 +12,7 @@ from test_refine import GEOMETRY  # tests/core/test_refine.py
 
 from propid.core.ident.anchor import Anchor, Block, joint_values, solve_blocks
 from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.estimator import LSAccumulator
 from propid.core.ident.refine import RefineConfig
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
@@ -69,21 +70,27 @@ def test_the_refit_is_due_from_the_slide_on_and_its_current_values_go_ahead() ->
     )
     rows = _deflected(True)
     slide = {c: d for c, d in rows.items() if c.value == "corner_on_table"}
-    assert a.solve(2, 1, {}, lambda: slide) == {}  # nothing before the slide to keep
+    ((table, d),) = slide.items()
+    acc = LSAccumulator(4)  # the slide's own rows, as the segmenter accumulates them
+    for x, y, cos, sin, *_ in d:
+        acc.add((x, 1.0, -sin, -cos), y)
+    accs = {(task.subtasks[1].index, table): [acc]}
+    assert a.solve(2, 1, {}, lambda: slide) == {} and a.ahead == {}  # nothing determined
+    assert a.solve(2, 1, accs, lambda: slide) == {}  # nothing before the slide to keep
     truth = GEOMETRY.as_properties()
     assert set(a.ahead) == {"table_slope", "table_offset", "peg_width", "peg_length"}
     for k, v in a.ahead.items():
         assert v == pytest.approx(truth[k], abs=1e-9), k
-    assert (a.runs, a.refits, a.failures, a.values) == (1, 1, 0, {})
+    assert (a.runs, a.refits, a.failures, a.values) == (2, 1, 1, {})
     a.entered(1)  # a retry: back to the slide
     assert a.ahead == {} and a.values == {}
-    a.solve(2, 1, {}, lambda: slide)
+    a.solve(2, 1, accs, lambda: slide)
     a.entered(2)  # insert_one entered: the slide's tests are over
     assert a.ahead == {} and set(a.values) == {"table_slope", "table_offset", "peg_width",
                                                 "peg_length"}  # fmt: skip
     constant = {c: d for c, d in _deflected(False).items() if c.value == "corner_on_table"}
     b = Anchor(task, after=3, refine=EXACT)
-    assert b.solve(2, 1, {}, lambda: constant) == {} and b.refits == 0 and b.ahead == {}
+    assert b.solve(2, 1, accs, lambda: constant) == {} and b.refits == 0 and b.ahead == {}
 
 
 def test_nothing_to_solve_is_counted_and_anchors_nothing() -> None:

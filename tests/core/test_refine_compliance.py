@@ -167,3 +167,21 @@ def test_table_friction_needs_sliding_samples() -> None:
     still[:, 0:2] = still[0, 0:2]
     assert table_friction(still, m, w, length) is None
     assert table_friction(rows[:, :8], m, w, length) is None  # no time column
+
+
+def test_force_smoothing_stays_within_runs_of_any_length() -> None:
+    """Runs of consecutive samples shorter than the kernel (accepted runs clipped by the
+    guard) are smoothed by a kernel of their own length; runs never mix."""
+    from propid.core.ident.refine import smooth_forces
+
+    t = np.concatenate([np.arange(n) * 0.02 + 10.0 * k for k, n in enumerate((1, 2, 5, 20))])
+    d = np.zeros((len(t), 9))
+    d[:, 8] = t
+    d[:, 5] = 3.0  # constant: unchanged
+    d[:, 6] = np.concatenate([np.full(n, float(k)) for k, n in enumerate((1, 2, 5, 20))])
+    d[:, 7] = t  # linear within each run: a centred mean keeps the interior
+    out = smooth_forces(d, 7)
+    assert out.shape == d.shape
+    assert np.allclose(out[:, 5], 3.0) and np.allclose(out[:, 6], d[:, 6])  # no mixing
+    inner = np.r_[5:6, 11:25]  # a half kernel (the run's own: 2 of 5) from each end
+    assert np.allclose(out[inner, 7], d[inner, 7], atol=1e-12)
