@@ -46,6 +46,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from propid.core.ident.estimator import LSAccumulator
+from propid.core.ident.plausibility import implausible
 from propid.core.ident.refine import RefineConfig, fit_values, force_variation
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import DERIVED, MODELS, ContactModel
@@ -76,6 +77,8 @@ class Anchor:
     refine
         The joint refinement's settings, for the refit with the compliance unknown (module
         docstring); None: the joint solve only.
+    table_tol
+        The plausibility gate's table-line tolerance (m), which a refit must meet too.
     """
 
     def __init__(
@@ -84,6 +87,7 @@ class Anchor:
         after: int,
         max_cond: float = math.inf,
         refine: RefineConfig | None = None,
+        table_tol: float = 3.0e-3,
     ) -> None:
         self.task = task
         self.after = after
@@ -92,7 +96,9 @@ class Anchor:
         self.runs = 0  # solves
         self.failures = 0  # solves that gave nothing (a contact not determined, numerics)
         self.refits = 0  # of them refitted with the compliance unknown
-        self.refit_failures = 0  # refits that failed numerically (the joint solve's stand)
+        #: Refits that failed numerically or gave no peg (the joint solve's values stand).
+        self.refit_failures = 0
+        self.table_tol = table_tol
         self.values: dict[str, float] = {}
         #: The refit's values of the subtasks from ``keep`` on (the current one's), for the
         #: next subtask's tests only: the current subtask's own tests keep its chained
@@ -136,14 +142,20 @@ class Anchor:
         return upto
 
     def solve(
-        self, upto: int, keep: int, accumulators: Accumulators, rows: Rows | None = None
+        self,
+        upto: int,
+        keep: int,
+        accumulators: Accumulators,
+        rows: Rows | None = None,
+        start: Mapping[str, float] | None = None,
     ) -> dict[str, float]:
         """Solve the chain of the subtasks before ``upto`` (0-based) jointly and keep the
         values of the properties of those before ``keep`` (SI; the current subtask's rows
         inform the earlier ones, its own estimate is re-solved at them); {} when it cannot
         be solved. ``rows``: the recorded rows, when the live tests do not correct the
-        pose for the arm's compliance (refitted with it unknown where the force varies;
-        the current subtask's refitted values go to :attr:`ahead`)."""
+        pose for the arm's compliance (refitted with it unknown where the force varies,
+        from ``start`` — the values substituted so far — and the joint solve's; the
+        current subtask's refitted values go to :attr:`ahead`)."""
         self.runs += 1
         subs = self.task.subtasks
         got: dict[str, float] = {}
@@ -153,7 +165,7 @@ class Anchor:
         fit, named = None, self._determined(upto, accumulators) if rows is not None else set()
         if named:
             assert rows is not None
-            fit = self._refit(rows())
+            fit = self._refit(rows(), {**(start or {}), **got}, named)
         if fit is not None:
             got.update((k, v) for k, v in fit.items() if k in named)
             for key, (inputs, fn) in DERIVED.items():
@@ -185,20 +197,34 @@ class Anchor:
             for k in s.estimates
         }
 
-    def _refit(self, data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
+    def _refit(
+        self, data: Mapping[Contact, np.ndarray], start: Mapping[str, float], named: set[str]
+    ) -> dict[str, float] | None:
         """The refinement's values where the force varies enough to determine the
-        compliance, else None."""
+        compliance and they describe a peg and a hole (:func:`_physical`), else None."""
         assert self.refine is not None
         if force_variation(data) < MIN_FORCE_VARIATION:
             return None
         try:
-            fit = fit_values(data, self.refine)
+            fit = fit_values(data, self.refine, start)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             self.refit_failures += 1  # numerics: the joint solve's values stand
             return None
-        if fit is not None:
-            self.refits += 1
+        if fit is None:
+            return None
+        if not _physical({k: v for k, v in fit.items() if k in named}, self.table_tol):
+            self.refit_failures += 1  # a local minimum no rig has: the joint solve's stand
+            return None
+        self.refits += 1
         return fit
+
+
+def _physical(values: Mapping[str, float], table_tol: float) -> bool:
+    """A positive peg width and length, and none of the plausibility gate's contradictions
+    (core/ident/plausibility.py) among ``values`` themselves."""
+    if any(values.get(k, 1.0) <= 0.0 for k in ("peg_width", "peg_length")):
+        return False
+    return implausible(values, {}, table_tol) is None
 
 
 class Block:

@@ -462,14 +462,19 @@ def _prepare(
 
 
 def _start(
-    data: dict[Contact, np.ndarray], priors: Mapping[str, tuple[float, float]]
+    data: dict[Contact, np.ndarray],
+    priors: Mapping[str, tuple[float, float]],
+    start: Mapping[str, float] | None = None,
 ) -> tuple[dict[Contact, np.ndarray], list[str], np.ndarray] | None:
     """(the contacts whose parameters can be started, the unknowns, their starting values:
-    each contact alone at the priors' means, :func:`_init`); None without table rows."""
+    each contact alone at the priors' means, :func:`_init`, with ``start``'s values in
+    place); None without table rows."""
     mean = {k: mu for k, (mu, _sd) in priors.items()}
     p0 = _init({c: _at(mean, d) for c, d in data.items()})
     if p0 is None:
         return None
+    if start:
+        p0.update((k, float(v)) for k, v in start.items() if k in p0)
     keys = [k for k in PARAMS if k in p0]
     data = {c: d for c, d in data.items() if set(_USES[c]) <= set(keys)}
     keys += list(priors)
@@ -551,10 +556,10 @@ def refine_data(
     jackknife widens the covariance (core/ident/jackknife.py)."""
     cfg = config or RefineConfig()
     data, priors, notes = _prepare(data, cfg)
-    start = _start(data, priors)
-    if start is None:
+    begun = _start(data, priors)
+    if begun is None:
         return RefineResult(message="no accepted table-contact samples", notes=notes)
-    data, keys, x0 = start
+    data, keys, x0 = begun
     sol, fun, keep, infl, sig_out = _fit(data, keys, x0, priors, cfg)
     jac = _num_jac(fun, sol.x)
     try:
@@ -593,18 +598,22 @@ _VALUE_PASSES = 4
 
 
 def fit_values(
-    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
+    data: Mapping[Contact, np.ndarray],
+    config: RefineConfig | None = None,
+    start: Mapping[str, float] | None = None,
 ) -> dict[str, float] | None:
     """The joint fit's values alone (SI; the estimated compliances among them): ``refine_data``
     without covariance, jackknife or friction and with at most four passes, ~5–25 ms for a
-    15 s trial (core/ident/anchor.py substitutes them in later subtasks' tests); None when
-    there are no table-contact rows."""
+    15 s trial (core/ident/anchor.py substitutes them in later subtasks' tests), started
+    from ``start`` where it has a value (SI; the segmenter's chained or joint values: the
+    seat's lowest-corner rows led a start from each contact alone astray); None when there
+    are no table-contact rows."""
     cfg = config or RefineConfig()
     data, priors, _notes = _prepare(data, cfg)
-    start = _start(data, priors)
-    if start is None:
+    begun = _start(data, priors, start)
+    if begun is None:
         return None
-    data, keys, x0 = start
+    data, keys, x0 = begun
     lean = replace(cfg, passes=min(cfg.passes, _VALUE_PASSES))
     sol = _fit(data, keys, x0, priors, lean)[0]
     if not np.all(np.isfinite(sol.x)):

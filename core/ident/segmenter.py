@@ -93,8 +93,9 @@ class Segmenter:
         self._anchor = None
         if cfg.anchor_after > 0:
             self._anchor = Anchor(
-                self.task, cfg.anchor_after, cfg.attempt_max_cond, refine if refit else None
-            )
+                self.task, cfg.anchor_after, cfg.attempt_max_cond, refine if refit else None,
+                cfg.plausible_table_tol,
+            )  # fmt: skip
         self.reset()
 
     def reset(self) -> None:
@@ -269,7 +270,8 @@ class Segmenter:
             if self.refiner is not None:
                 rec, runs = self.refiner, self._timeline.intervals
                 rows = lambda: rec.rows(runs)  # noqa: E731  (built only when refitted)
-            a.solve(self._index + 1, self._index, self._store.accumulators, rows)
+            start = self._known() if rows is not None else None
+            a.solve(self._index + 1, self._index, self._store.accumulators, rows, start)
             self._store.anchor(a.values, a.ahead)
         return self._store.ahead_of(self._known())
 
