@@ -118,15 +118,15 @@ class Anchor:
             self.values.update(self.ahead)
         self.ahead = {}
 
-    def due(self, index: int) -> bool:
+    def due(self, index: int, refit: bool = False) -> bool:
         """Entering, or building the test of, the 0-based subtask ``index``: whether to
-        solve first (the joint solve after ``after`` subtasks with estimates, the refit
-        after one)."""
+        solve first (the joint solve after ``after`` subtasks with estimates; with
+        ``refit`` — the rows can be refitted — after one)."""
         subs = self.task.subtasks
         if self.after <= 0 or index >= len(subs) or not subs[index].has_contact:
             return False
         before = sum(1 for s in subs[:index] if s.estimates)
-        return before >= (1 if self.refine is not None else self.after)
+        return before >= (1 if refit and self.refine is not None else self.after)
 
     def span(self, upto: int) -> int:
         """The subtasks solved jointly when the ones before ``upto`` could be: up to the
@@ -203,7 +203,7 @@ class Anchor:
         """The refinement's values where the force varies enough to determine the
         compliance and they describe a peg and a hole (:func:`_physical`), else None."""
         assert self.refine is not None
-        if force_variation(data) < MIN_FORCE_VARIATION:
+        if force_variation((d[:, 5], d[:, 6]) for d in data.values()) < MIN_FORCE_VARIATION:
             return None
         try:
             fit = fit_values(data, self.refine, start)

@@ -32,7 +32,7 @@ states here (:func:`refine`) or by the stepped recorder (core/ident/refiner.py).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, cast
 
@@ -621,18 +621,22 @@ def fit_values(
     return {k: float(v) for k, v in zip(keys, sol.x, strict=True)}
 
 
-def force_variation(data: Mapping[Contact, np.ndarray]) -> float:
-    """The largest relative std of the contact-force magnitude |(fx, fy)| within one
-    contact's rows (columns 5–6; 0 without them): what makes the arm's compliance
-    observable — a constant deflection c·F is absorbed into the geometry's offsets."""
+def force_variation(forces: Iterable[tuple[np.ndarray, np.ndarray]]) -> float:
+    """The largest relative spread of the contact-force magnitude |(fx, fy)| within one
+    group of samples (a contact's rows, a subtask's accepted samples; 0 without any): its
+    interquartile range over 1.349 times its median (σ/μ for Gaussian scatter), so a few
+    samples of a contact's onset or lift-off do not count as a varying push. A varying
+    force is what makes the arm's compliance observable: a constant deflection c·F is
+    absorbed into the geometry's offsets."""
     out = 0.0
-    for d in data.values():
-        if d.shape[1] < 7 or len(d) < 2:
+    for fx, fy in forces:
+        n = len(fx)
+        if n < 4:
             continue
-        mag = np.hypot(d[:, 5], d[:, 6])
-        mean = float(np.mean(mag))
-        if mean > 0.0 and math.isfinite(mean):
-            out = max(out, float(np.std(mag)) / mean)
+        ks = (n // 4, n // 2, (3 * n) // 4)  # order statistics: O(n), no full sort
+        q1, q2, q3 = (float(v) for v in np.partition(np.hypot(fx, fy), ks)[list(ks)])
+        if q2 > 0.0 and math.isfinite(q2):
+            out = max(out, (q3 - q1) / (1.349 * q2))
     return out
 
 

@@ -32,7 +32,13 @@ import numpy as np
 from propid.core.ident.accepted import N_VALUES, contact_rows, select_accepted
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.records import Interval, SegmenterState
-from propid.core.ident.refine import RefineConfig, RefineResult, refine_data, task_contacts
+from propid.core.ident.refine import (
+    RefineConfig,
+    RefineResult,
+    force_variation,
+    refine_data,
+    task_contacts,
+)
 from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.sample import Sample
 
@@ -143,6 +149,23 @@ class Refiner:
         res.dropped = self.dropped
         self._memo = (key, res)
         return res
+
+    def force_variation(self) -> float:
+        """``refine.force_variation`` over each subtask's accepted held samples (the
+        anchoring's cheap check before it builds the rows: no copy of the buffers)."""
+        n = len(self._st)
+        if n < 2:
+            return 0.0
+        f = np.frombuffer(self._f, dtype=float).reshape(n, _NF)
+        meta = np.frombuffer(self._i, dtype=np.int32).reshape(n, _NI)
+        keep = np.flatnonzero(meta[:, 2] == 1)
+        if keep.size < 2:
+            return 0.0
+        sub = meta[keep, 0]
+        order = np.argsort(sub, kind="stable")
+        cuts = np.flatnonzero(np.diff(sub[order])) + 1
+        fx, fy = f[keep, 3][order], f[keep, 4][order]
+        return force_variation(zip(np.split(fx, cuts), np.split(fy, cuts), strict=True))
 
     def rows(self, intervals: Sequence[Interval]) -> dict[Any, np.ndarray]:
         """Rows per active contact of the accepted held samples (core/ident/accepted.py):

@@ -17,7 +17,7 @@ retries, cycles) and why each rule is there.
 
 from __future__ import annotations
 
-from propid.core.ident.anchor import Anchor
+from propid.core.ident.anchor import MIN_FORCE_VARIATION, Anchor
 from propid.core.ident.boundary import BoundaryLocator
 from propid.core.ident.commit import CommitQueue
 from propid.core.ident.config import SegmenterConfig
@@ -265,13 +265,23 @@ class Segmenter:
         """``_known`` for building the next hypothesis: anchored first where due, with the
         values of the subtasks before the current one (its own is re-solved from them)."""
         a = self._anchor
-        if a is not None and a.due(self._index + 1):
+        if a is None:
+            return self._known()
+        rec = self.refiner if a.refine is not None else None
+        nxt = self._index + 1
+        refit = (
+            rec is not None
+            and a.due(nxt, refit=True)
+            and rec.force_variation() >= MIN_FORCE_VARIATION
+        )
+        if a.due(nxt, refit):
             rows = None
-            if self.refiner is not None:
-                rec, runs = self.refiner, self._timeline.intervals
+            if refit:
+                assert rec is not None
+                runs = self._timeline.intervals
                 rows = lambda: rec.rows(runs)  # noqa: E731  (built only when refitted)
             start = self._known() if rows is not None else None
-            a.solve(self._index + 1, self._index, self._store.accumulators, rows, start)
+            a.solve(nxt, self._index, self._store.accumulators, rows, start)
             self._store.anchor(a.values, a.ahead)
         return self._store.ahead_of(self._known())
 

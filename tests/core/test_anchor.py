@@ -61,9 +61,10 @@ def test_the_refit_is_due_from_the_slide_on_and_its_current_values_go_ahead() ->
     task = load_task(None)
     names = [s.name for s in task.subtasks]
     a = Anchor(task, after=3, refine=EXACT)
-    assert [names[i] for i in range(len(names)) if a.due(i)] == [
+    assert [names[i] for i in range(len(names)) if a.due(i, refit=True)] == [
         "insert_one", "insert_two", "seat", "complete",
     ]  # fmt: skip
+    assert [names[i] for i in range(len(names)) if a.due(i)] == ["seat", "complete"]
     assert (
         Anchor(task, after=3, refine=replace(EXACT, compliance=C, angular_compliance=CT)).refine
         is None

@@ -60,8 +60,11 @@ def test_the_values_alone_equal_the_refinements_on_exact_data() -> None:
     for k, t in truth.items():
         if k != "hole_width":  # derived: refine_data adds it, the anchoring derives it
             assert got[k] == pytest.approx(t, abs=1e-9), k
-    assert force_variation(_deflected(True)) > 0.25  # ±40 %: an RMS of 0.28 over whole periods
-    assert force_variation(_deflected(False)) == pytest.approx(0.0, abs=1e-12)
+    forces = [(d[:, 5], d[:, 6]) for d in _deflected(True).values()]
+    assert force_variation(forces) > 0.3  # ±40 %: an interquartile range of 0.57 over whole periods
+    constant = [(d[:, 5], d[:, 6]) for d in _deflected(False).values()]
+    assert force_variation(constant) == pytest.approx(0.0, abs=1e-12)
+    assert force_variation([]) == 0.0
     assert fit_values({}, EXACT) is None
 
 
