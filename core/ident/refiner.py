@@ -24,6 +24,7 @@ e.g. on a subtask exit or a query, not per sample; publish
 from __future__ import annotations
 
 from array import array
+from bisect import bisect_left
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -150,14 +151,16 @@ class Refiner:
         self._memo = (key, res)
         return res
 
-    def force_variation(self) -> float:
-        """``refine.force_variation`` over each subtask's accepted held samples (the
-        anchoring's cheap check before it builds the rows: no copy of the buffers)."""
-        n = len(self._st)
+    def force_variation(self, since_ns: int | None = None) -> float:
+        """``refine.force_variation`` over each subtask's accepted held samples from
+        ``since_ns`` on (the anchoring's cheap check before it builds the rows: no copy of
+        the buffers)."""
+        start = self._first(since_ns)
+        n = len(self._st) - start
         if n < 2:
             return 0.0
-        f = np.frombuffer(self._f, dtype=float).reshape(n, _NF)
-        meta = np.frombuffer(self._i, dtype=np.int32).reshape(n, _NI)
+        f = np.frombuffer(self._f, dtype=float).reshape(-1, _NF)[start:]
+        meta = np.frombuffer(self._i, dtype=np.int32).reshape(-1, _NI)[start:]
         keep = np.flatnonzero(meta[:, 2] == 1)
         if keep.size < 2:
             return 0.0
@@ -167,16 +170,24 @@ class Refiner:
         fx, fy = f[keep, 3][order], f[keep, 4][order]
         return force_variation(zip(np.split(fx, cuts), np.split(fy, cuts), strict=True))
 
-    def rows(self, intervals: Sequence[Interval]) -> dict[Any, np.ndarray]:
+    def rows(
+        self, intervals: Sequence[Interval], since_ns: int | None = None
+    ) -> dict[Any, np.ndarray]:
         """Rows per active contact of the accepted held samples (core/ident/accepted.py):
-        what ``result`` fits, and the anchoring's refit (core/ident/anchor.py)."""
-        stamps = np.array(self._st, dtype=np.int64)
-        meta = np.array(self._i, dtype=np.int64).reshape(-1, _NI)
-        values = np.array(self._f, dtype=float).reshape(-1, _NF)
+        what ``result`` fits, and the anchoring's refit (core/ident/anchor.py: one cycle's,
+        the held samples from ``since_ns`` on, with that cycle's ``intervals``)."""
+        start = self._first(since_ns)
+        stamps = np.array(self._st[start:], dtype=np.int64)
+        meta = np.array(self._i[_NI * start :], dtype=np.int64).reshape(-1, _NI)
+        values = np.array(self._f[_NF * start :], dtype=float).reshape(-1, _NF)
         marks = select_accepted(
             stamps, meta, intervals, self.window, self.guard, clipped=self.dropped > 0
         )
         return contact_rows(values, stamps, marks, self._contacts)
+
+    def _first(self, since_ns: int | None) -> int:
+        """Index of the first held sample stamped at or after ``since_ns`` (0 for None)."""
+        return 0 if since_ns is None else bisect_left(self._st, since_ns)
 
 
 def _interval_key(iv: Interval) -> tuple[Any, ...]:

@@ -130,6 +130,7 @@ class Segmenter:
             parts = (self._history, self._queue, self._next, self._store)
             self._fast = FastPath(self.task, cfg, *parts, adds=self._adds)
         self._seq = 0
+        self._cycle_ns: int | None = None  # where the current cycle began (ns; None: first)
         if self.refiner is not None:
             self.refiner.reset()
         if self._anchor is not None:
@@ -272,14 +273,17 @@ class Segmenter:
         refit = (
             rec is not None
             and a.due(nxt, refit=True)
-            and rec.force_variation() >= MIN_FORCE_VARIATION
+            and rec.force_variation(self._cycle_ns) >= MIN_FORCE_VARIATION
         )
         if a.due(nxt, refit):
             rows = None
-            if refit:
+            if refit:  # this cycle's rows (another cycle's geometry may differ)
                 assert rec is not None
+                since = self._cycle_ns
                 runs = self._timeline.intervals
-                rows = lambda: rec.rows(runs)  # noqa: E731  (built only when refitted)
+                if since is not None:
+                    runs = [iv for iv in runs if iv.start_ns >= since]
+                rows = lambda: rec.rows(runs, since)  # noqa: E731  (built only when refitted)
             start = self._known() if rows is not None else None
             a.solve(nxt, self._index, self._store.accumulators, rows, start)
             self._store.anchor(a.values, a.ahead)
@@ -360,6 +364,7 @@ class Segmenter:
             if self._anchor is not None:  # a new cycle's geometry may differ
                 self._anchor.reset()
                 self._store.anchor({})
+            self._cycle_ns = self._history.stamp(start)
         self._enter(nxt, start, stamp, "force_gate")
 
     def _lift_off(self, pose: Pose) -> bool:

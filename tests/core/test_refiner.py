@@ -182,3 +182,23 @@ def test_defaults_and_config_checks() -> None:
     r = Refiner(window=40)
     assert r.window == 40 and r.guard == 20
     assert Refiner(config=RefineConfig(window=20, boundary_guard=3)).guard == 3
+
+
+def test_rows_since_a_stamp_are_a_fresh_recorders(kin_samples: list) -> None:
+    """``rows(intervals, since_ns)`` (the anchoring's refit of one cycle) equals the rows of
+    a recorder fed only the samples from ``since_ns`` on, with the intervals from there;
+    ``force_variation(since_ns)`` likewise."""
+    seg = Segmenter(details=False)
+    states = [seg.update(s) for s in kin_samples]
+    intervals = seg.intervals()
+    since = intervals[2].start_ns
+    later = [iv for iv in intervals if iv.start_ns >= since]
+    whole = _fed(kin_samples, states)
+    tail = [(s, st) for s, st in zip(kin_samples, states, strict=True) if st.stamp_ns >= since]
+    fresh = _fed([s for s, _ in tail], [st for _, st in tail])
+    got, want = whole.rows(later, since), fresh.rows(later)
+    assert got.keys() == want.keys() and got
+    for c in got:
+        assert np.array_equal(got[c], want[c]), c
+    assert whole.force_variation(since) == fresh.force_variation()
+    assert whole.rows(intervals, None).keys() >= got.keys()
