@@ -47,7 +47,7 @@ from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
 from propid.core.sim.operator import OperatorConfig
-from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial
+from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial, wide_geometry
 from propid.core.sim.world import sim_arm_compliance
 from propid.core.stream.decimate import Decimator, DecimatorConfig
 from propid.services.rig import rig_refine_config, rig_segmenter_config
@@ -179,16 +179,20 @@ UNCAL_PUSH_FREQUENCY_HZ = (0.2, 0.8)
 UNCAL_FRICTION = (0.1, 0.4)
 
 
-def uncalibrated_config(seed: int) -> tuple[TrialConfig, float, float, float]:
-    """(trial, compliance m/N, angular rad/(N·m), μ) of the uncalibrated variant's trial."""
+def uncalibrated_config(seed: int, wide: bool = False) -> tuple[TrialConfig, float, float, float]:
+    """(trial, compliance m/N, angular rad/(N·m), μ) of the uncalibrated variant's trial;
+    ``wide``: its geometry from core/sim/trial.py ``wide_geometry`` (w 8–20 mm, L 40–70 mm,
+    hole width 1.6–2.4 w, depth 0.3–0.8 L)."""
     rng = np.random.default_rng([seed, 9])
     c = max(float(rng.uniform(*UNCAL_COMPLIANCE)), 1e-7)
     ct = c * UNCAL_ANGULAR_RATIO
     mu = float(rng.uniform(*UNCAL_FRICTION))
     base = TrialConfig()
+    geometry = wide_geometry(np.random.default_rng([seed, 77])) if wide else None
     tcfg = TrialConfig(
         seed=seed,
-        randomise=True,
+        geometry=geometry,
+        randomise=not wide,
         arm=replace(base.arm, stiffness=1.0 / c, angular_stiffness=1.0 / ct),
         contact=replace(base.contact, friction=mu),
         operator=replace(base.operator, push_variation=UNCAL_PUSH_VARIATION,
@@ -200,7 +204,7 @@ def uncalibrated_config(seed: int) -> tuple[TrialConfig, float, float, float]:
 def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
     """The uncalibrated variant (R² test): no compliance given to propid, which estimates
     it (default RefineConfig: unknown with its PHANToM-class prior)."""
-    tcfg, c, ct, mu = uncalibrated_config(seed)
+    tcfg, c, ct, mu = uncalibrated_config(seed, opt.get("wide", False))
     dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
     samples = []
     geometry = None
@@ -444,6 +448,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--no-uncalibrated", action="store_true", help="skip the uncalibrated-rig variant"
     )
+    p.add_argument(
+        "--wide-geometry",
+        action="store_true",
+        help="the uncalibrated variant's geometry from the wide ranges (w 8-20 mm, L 40-70 "
+        "mm, hole width 1.6-2.4 w, depth 0.3-0.8 L; core/sim/trial.py WIDE_RANGES)",
+    )
     return p.parse_args(argv)
 
 
@@ -460,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     seg_over = _seg_overrides(a.seg)
     opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
            "compliance": comp, "modes": modes, "seg": seg_over,
-           "uncalibrated": not a.no_uncalibrated}  # fmt: skip
+           "uncalibrated": not a.no_uncalibrated, "wide": a.wide_geometry}  # fmt: skip
     print(f"accuracy study: {a.trials} trials, seeds {a.seed}..{a.seed + a.trials - 1}, "
           f"{a.workers} workers, window {a.window}, alpha_r {a.alpha_r}, decimator "
           f"{a.decimation}, refine compliance {comp}, segmenter overrides {seg_over}")  # fmt: skip
@@ -526,7 +536,8 @@ def main(argv: list[str] | None = None) -> int:
         uf = summ["uncal/final"]
         print(
             "summary of uncal/final (uncalibrated rig: compliance 0-0.3 mm/N per trial not "
-            "given, push varying 20-50 % at 0.2-0.8 Hz, friction 0.1-0.4):"
+            "given, push varying 20-50 % at 0.2-0.8 Hz, friction 0.1-0.4"
+            + (", geometry from WIDE_RANGES):" if a.wide_geometry else "):")
         )
         print(f"uncalibrated_worst_median_error_mm: {uf['med']:.3f}")
         print(f"uncalibrated_worst_p95_error_mm: {uf['p95']:.3f}")

@@ -108,6 +108,45 @@ def random_geometry(rng: np.random.Generator) -> Geometry:
             return g
 
 
+#: Ranges of :func:`wide_geometry` (SI; the hole width and depth relative to the peg's):
+#: the kinds of rig an independent evaluation draws, far beyond ``RANDOM_RANGES``.
+WIDE_RANGES: dict[str, tuple[float, float]] = {
+    "peg_width": (0.008, 0.020),
+    "peg_length": (0.040, 0.070),
+    "table_slope": (-0.05, 0.05),
+    "hole_width_per_peg_width": (1.6, 2.4),
+    "hole_depth_per_peg_length": (0.3, 0.8),
+}
+
+
+def wide_geometry(rng: np.random.Generator) -> Geometry:
+    """A geometry drawn from ``WIDE_RANGES`` (table offset and hole corner within
+    ``RANDOM_RANGES`` of the reference) whose seat angle ψ* lies in 15°..45°, the range a
+    given geometry must meet; deterministic in ``rng``."""
+    ref = REFERENCE_GEOMETRY
+    r = WIDE_RANGES
+    while True:
+        w, length, m = (float(rng.uniform(*r[k])) for k in ("peg_width", "peg_length",
+                                                              "table_slope"))  # fmt: skip
+        b = ref.table_offset + float(rng.uniform(-1, 1)) * RANDOM_RANGES["table_offset"]
+        alpha = ref.hole_corner_x + float(rng.uniform(-1, 1)) * RANDOM_RANGES["hole_corner_x"]
+        beta = m * alpha + b
+        wh = w * float(rng.uniform(*r["hole_width_per_peg_width"]))
+        g = Geometry(
+            peg_width=w,
+            peg_length=length,
+            table_slope=m,
+            table_offset=b,
+            hole_corner_x=alpha,
+            hole_corner_y=beta,
+            hole_right_wall=alpha + m * beta + wh * math.sqrt(1.0 + m * m),
+            hole_depth=length * float(rng.uniform(*r["hole_depth_per_peg_length"])),
+        )
+        psi = seat_angle(g)
+        if math.isfinite(psi) and _SEAT_LIMITS[0] <= psi <= _SEAT_LIMITS[1]:
+            return g
+
+
 class SimulatedTrial:
     """The stepped simulated rig (see module docstring)."""
 

@@ -238,3 +238,28 @@ def test_a_refit_that_describes_no_peg_is_not_used() -> None:
     assert not _physical({**good, "hole_corner_y": good["hole_corner_y"] + 5e-3}, 3e-3)
     assert not _physical({**good, "hole_depth": good["peg_length"] * 1.1}, 3e-3)
     assert _physical({}, 3e-3)  # nothing to contradict
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 3, 4])
+def test_an_uncalibrated_arm_on_wide_geometry_reaches_every_subtask(seed: int) -> None:
+    """The kinds of rig an independent evaluation draws (w 8–20 mm, L 40–70 mm, hole
+    1.6–2.4 w wide, 0.3–0.8 L deep; core/sim/trial.py ``wide_geometry``) on an arm of
+    0.2 mm/N nobody gave the segmenter: every subtask is entered and every final estimate
+    holds the truth within 3 std."""
+    from propid.core.ident.refine import final_estimates
+    from propid.core.sim.trial import wide_geometry
+
+    cfg = replace(
+        _uncalibrated(seed=seed, c=2.0e-4),
+        randomise=False,
+        geometry=wide_geometry(np.random.default_rng([seed, 77])),
+    )
+    samples, truth = _samples(cfg)
+    seg = Segmenter(details=False)
+    entered = {e.subtask for s in samples for e in seg.step(s) if e.kind == "enter"}
+    assert entered >= {2, 3, 4, 5, 6, 7}
+    assert seg.refiner is not None
+    final = final_estimates(seg.estimates().to_dict(), seg.refiner.result(seg.intervals()))
+    for key, t in truth.items():
+        assert abs(final[key]["value"] - t) <= 3.0 * final[key]["std"], key

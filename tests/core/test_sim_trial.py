@@ -103,6 +103,28 @@ def test_randomised_geometry_is_within_ranges_and_seeded() -> None:
     assert SimulatedTrial(TrialConfig(seed=11)).geometry == REFERENCE_GEOMETRY
 
 
+def test_wide_geometry_is_within_its_ranges_seeded_and_insertable() -> None:
+    import math
+
+    from propid.core.sim.plan import seat_angle
+    from propid.core.sim.trial import WIDE_RANGES, wide_geometry
+
+    gs = [wide_geometry(np.random.default_rng([k, 77])) for k in range(40)]
+    assert gs[3] == wide_geometry(np.random.default_rng([3, 77])) != gs[4]
+    r = WIDE_RANGES
+    for g in gs:
+        assert r["peg_width"][0] <= g.peg_width <= r["peg_width"][1]
+        assert r["peg_length"][0] <= g.peg_length <= r["peg_length"][1]
+        lo, hi = r["hole_width_per_peg_width"]
+        assert lo * g.peg_width <= g.hole_width + 1e-12 and g.hole_width <= hi * g.peg_width + 1e-12
+        lo, hi = r["hole_depth_per_peg_length"]
+        assert lo * g.peg_length <= g.hole_depth <= hi * g.peg_length
+        assert g.hole_corner_y == pytest.approx(g.table_slope * g.hole_corner_x + g.table_offset)
+        assert math.radians(15.0) <= seat_angle(g) <= math.radians(45.0)
+        TrialConfig(geometry=g)  # a geometry the operator's plan accepts
+    assert max(g.peg_width for g in gs) - min(g.peg_width for g in gs) > 0.008
+
+
 def test_decimate_simple(trial_blocks: list) -> None:
     samples = decimate_simple(trial_blocks[:40])  # 4000 steps → 20 samples at 50 Hz
     assert len(samples) == 20
