@@ -47,7 +47,13 @@ from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
 from propid.core.sim.operator import OperatorConfig
-from propid.core.sim.trial import RANDOM_RANGES, TrialConfig, run_trial, wide_geometry
+from propid.core.sim.trial import (
+    RANDOM_RANGES,
+    WIDE_RANGES,
+    TrialConfig,
+    run_trial,
+    wide_geometry,
+)
 from propid.core.sim.world import sim_arm_compliance
 from propid.core.stream.decimate import Decimator, DecimatorConfig
 from propid.services.rig import rig_refine_config, rig_segmenter_config
@@ -476,6 +482,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{a.decimation}, refine compliance {comp}, segmenter overrides {seg_over}")  # fmt: skip
     print("geometry ranges (± around the reference rig, mm; slope ×1): " + ", ".join(
         f"{k} ±{v * _scale(k):g}" for k, v in RANDOM_RANGES.items()))  # fmt: skip
+    if a.wide_geometry:
+        print("uncalibrated variant's geometry (core/sim/trial.py WIDE_RANGES, SI): " + ", ".join(
+            f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in WIDE_RANGES.items()))  # fmt: skip
     op = OperatorConfig()
     print("operator ranges: " + ", ".join(
         f"{f.name} {getattr(op, f.name)}" for f in fields(op)))  # fmt: skip

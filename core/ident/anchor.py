@@ -56,9 +56,10 @@ Accumulators = Mapping[tuple[int, Contact], Sequence[LSAccumulator]]
 #: The recorded accepted rows per contact, built when asked (``Refiner.rows``).
 Rows = Callable[[], Mapping[Contact, np.ndarray]]
 
-#: Relative std of the contact-force magnitude within a contact above which the anchoring
-#: refits with the compliance unknown: the force estimate's noise alone gives ~3 %
-#: (core/sim/kinematic.py), an operator's push varying 20–50 % gives 6–40 %.
+#: Relative spread of the contact-force magnitude within a contact or subtask
+#: (``refine.force_variation``) from which the anchoring refits with the compliance
+#: unknown: the force estimate's noise alone gives ~0.03 (core/sim/kinematic.py), an
+#: operator's push varying 20–50 % gives 0.06–0.40.
 MIN_FORCE_VARIATION = 0.10
 
 
