@@ -63,6 +63,12 @@ Rows = Callable[[], Mapping[Contact, np.ndarray]]
 MIN_FORCE_VARIATION = 0.10
 
 
+#: Rows per contact the refit takes, the latest (30 s at 50 Hz): it runs inside the
+#: segmenter's update and its time grows with the rows (~15 µs a row; 5–25 ms for a 15 s
+#: trial), so a minutes-long contact would stall the live state for seconds.
+MAX_REFIT_ROWS = 1500
+
+
 class Anchor:
     """When to solve the chain jointly and which values to keep.
 
@@ -206,6 +212,7 @@ class Anchor:
         assert self.refine is not None
         if force_variation((d[:, 5], d[:, 6]) for d in data.values()) < MIN_FORCE_VARIATION:
             return None
+        data = {c: d[-MAX_REFIT_ROWS:] for c, d in data.items()}  # a bounded stall
         try:
             fit = fit_values(data, self.refine, start)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):

@@ -263,3 +263,25 @@ def test_an_uncalibrated_arm_on_wide_geometry_reaches_every_subtask(seed: int) -
     final = final_estimates(seg.estimates().to_dict(), seg.refiner.result(seg.intervals()))
     for key, t in truth.items():
         assert abs(final[key]["value"] - t) <= 3.0 * final[key]["std"], key
+
+
+def test_the_refit_takes_each_contacts_latest_rows_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A minutes-long contact does not stall the live state: the refit fits the latest
+    ``MAX_REFIT_ROWS`` rows of each contact."""
+    from test_refine_compliance import EXACT, _deflected  # tests/core/
+
+    import propid.core.ident.anchor as anchor_mod
+
+    seen: list[dict[str, int]] = []
+
+    def fake(data, config, start):  # noqa: ANN001, ANN202  (records what it was given)
+        seen.append({c.value: len(d) for c, d in data.items()})
+        return None
+
+    monkeypatch.setattr(anchor_mod, "fit_values", fake)
+    rows = {c: np.vstack([d] * 20) for c, d in _deflected(True).items()}
+    a = Anchor(load_task(None), after=3, refine=EXACT)
+    a._refit(rows, {}, {"peg_width"})
+    (got,) = seen
+    assert max(len(d) for d in rows.values()) > anchor_mod.MAX_REFIT_ROWS
+    assert got == {c.value: min(len(d), anchor_mod.MAX_REFIT_ROWS) for c, d in rows.items()}
