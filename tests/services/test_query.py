@@ -18,7 +18,7 @@ from propid.core.stream.decimate import Decimator
 from propid.core.stream.messages import encode_raw_block, raw_block_to_dict, sample_to_dict
 from propid.services.archive import iter_messages
 from propid.services.query import ask
-from propid.services.session import declare_publisher, key
+from propid.services.session import QueryError, declare_publisher, key
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +30,10 @@ def trial() -> dict[str, Any]:
         samples.extend(dec.update(raw))
         n_after.append(len(samples))
     return {"raw": raws, "samples": samples, "n_after": n_after}
+
+
+#: Raw blocks published before waiting for them to be handled (1 s of data).
+_CHUNK = 100
 
 
 def _last_json(text: str) -> dict[str, Any]:
@@ -85,22 +89,38 @@ def test_live_pipeline_survives_malformed_and_query_returns_live_estimates(
         wait_until(lambda: raw_pub.matching_status.matching, timeout=15)
         wait_until(lambda: sample_pub.matching_status.matching, timeout=15)
         half = len(trial["raw"]) // 2
-        for raw in trial["raw"][:half]:
-            raw_pub.put(encode_raw_block(raw))
         n_half = trial["n_after"][half - 1]
 
         def handled() -> int:
-            return int((ask(zsession, rig, "state", 2.0) or {}).get("samples", 0))
+            try:
+                return int((ask(zsession, rig, "state", 2.0) or {}).get("samples", 0))
+            except QueryError:  # {"error": "no value yet"}: no sample handled so far
+                return 0
 
-        wait_until(lambda: handled() >= n_half, timeout=60, message="first half not handled")
+        # in chunks of 1 s of data, each handled before the next: the data streams drop on
+        # congestion by design (services/session.py STREAM_QOS), and one burst of the whole
+        # half (~7 s of raw blocks at once) made the recorder miss 121 of a stream's
+        # messages in one CI run of 6 (it exits 1 on any gap)
+        for start in range(0, half, _CHUNK):
+            end = min(start + _CHUNK, half)
+            for raw in trial["raw"][start:end]:
+                raw_pub.put(encode_raw_block(raw))
+            n = trial["n_after"][end - 1]
+            wait_until(lambda n=n: handled() >= n, timeout=60, message="first half not handled")
         bad_raw = _bad_raw(trial["raw"][half])
         bad_samples = _bad_samples(trial["samples"][n_half - 1])
         for p in bad_raw:
             raw_pub.put(p)
         for p in bad_samples:
             sample_pub.put(p)
-        for raw in trial["raw"][half:]:
-            raw_pub.put(encode_raw_block(raw))
+        for start in range(half, len(trial["raw"]), _CHUNK):
+            end = min(start + _CHUNK, len(trial["raw"]))
+            for raw in trial["raw"][start:end]:
+                raw_pub.put(encode_raw_block(raw))
+            # a lower bound only: the far-earlier stamp is counted once later samples show
+            # it stray
+            n = trial["n_after"][end - 1]
+            wait_until(lambda n=n: handled() >= n, timeout=60, message="a chunk not handled")
         total = len(trial["samples"]) + len(bad_samples)
         wait_until(lambda: handled() >= total, timeout=60, message="not every sample handled")
 
