@@ -49,7 +49,7 @@ from propid.core.ident.estimator import LSAccumulator
 from propid.core.ident.plausibility import implausible
 from propid.core.ident.refine import RefineConfig, fit_values, force_variation
 from propid.core.model.properties import Contact
-from propid.core.model.regressors import DERIVED, MODELS, ContactModel
+from propid.core.model.regressors import MODELS, ContactModel, derive
 from propid.core.model.task import SubtaskSpec, TaskDecomposition
 
 Accumulators = Mapping[tuple[int, Contact], Sequence[LSAccumulator]]
@@ -175,9 +175,7 @@ class Anchor:
             fit = self._refit(rows(), {**(start or {}), **got}, named)
         if fit is not None:
             got.update((k, v) for k, v in fit.items() if k in named)
-            for key, (inputs, fn) in DERIVED.items():
-                if key in named and all(k in got for k in inputs):
-                    got[key] = float(fn(*(got[k] for k in inputs)))
+            derive(got, named, replace=True)  # from the refitted inputs
             self.ahead = {k: got[k] for s in subs[keep:upto] for k in s.estimates if k in got}
             self._ahead_of = keep
         if not got:
@@ -335,11 +333,7 @@ def _linearised(
             if needs:
                 g += dprops[i, p:] @ np.array([grad[k] for k in needs])
             grad[key] = g
-        for key in b.spec.estimates:
-            if key in DERIVED and key not in val:
-                inputs, fn = DERIVED[key]
-                if all(k in val for k in inputs):
-                    val[key] = float(fn(*(val[k] for k in inputs)))
+        derive(val, b.spec.estimates)
         at += p
     return np.concatenate(fs), np.vstack(rows), val
 

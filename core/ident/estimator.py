@@ -24,7 +24,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from propid.core.model.properties import Contact
-from propid.core.model.regressors import DERIVED, MODELS
+from propid.core.model.regressors import DERIVED, MODELS, derive
 from propid.core.model.task import TaskDecomposition
 
 #: Left-over parts an accumulator holds before it sums them into its Gram matrix (the
@@ -449,11 +449,7 @@ def combined_values(
                     memo[slot] = (stamp, props)
             if props is not None:
                 val.update(zip(model.estimates, props, strict=True))
-        for key in spec.estimates:
-            if key in DERIVED and key not in val:
-                inputs, fn = DERIVED[key]
-                if all(k in val for k in inputs):
-                    val[key] = float(fn(*(val[k] for k in inputs)))
+        derive(val, spec.estimates)
         if anchored:
             val.update((k, anchored[k]) for k in spec.estimates if k in anchored)
     return val

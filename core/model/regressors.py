@@ -17,7 +17,7 @@ A ``fit``/``single`` model also has a residual form once its own properties are 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from propid.core.model.properties import Contact
@@ -448,3 +448,13 @@ DERIVED: dict[str, tuple[tuple[str, ...], Callable[..., float]]] = {
         hole_width,
     ),
 }
+
+
+def derive(values: dict[str, float], keys: Iterable[str], replace: bool = False) -> None:
+    """Add to ``values`` (SI) the derived properties among ``keys`` whose inputs it holds
+    (``DERIVED``); ``replace``: recompute those it already has (their inputs changed)."""
+    for key in keys:
+        if key in DERIVED and (replace or key not in values):
+            inputs, fn = DERIVED[key]
+            if all(k in values for k in inputs):
+                values[key] = float(fn(*(values[k] for k in inputs)))

@@ -83,6 +83,24 @@ class TrialConfig:
             raise ConfigError("trial.max_seconds", "a number > 0", self.max_seconds)
 
 
+def _hole_in_table(
+    w: float, length: float, m: float, b: float, alpha: float, wh: float, depth: float
+) -> Geometry:
+    """The geometry of a peg (w, L) and a hole of width W_h and depth D whose top-left
+    corner α lies on the table y = M x + B (β = M α + B, ρ = α + M β + W_h √(1+M²)); SI."""
+    beta = m * alpha + b
+    return Geometry(
+        peg_width=w,
+        peg_length=length,
+        table_slope=m,
+        table_offset=b,
+        hole_corner_x=alpha,
+        hole_corner_y=beta,
+        hole_right_wall=alpha + m * beta + wh * math.sqrt(1.0 + m * m),
+        hole_depth=depth,
+    )
+
+
 def random_geometry(rng: np.random.Generator) -> Geometry:
     """A geometry within RANDOM_RANGES of the reference whose seat angle ψ* lies in
     24°..42° (so the operator's insertion plan exists); deterministic in ``rng``."""
@@ -92,18 +110,10 @@ def random_geometry(rng: np.random.Generator) -> Geometry:
         m = d["table_slope"]
         b = ref.table_offset + d["table_offset"]
         alpha = ref.hole_corner_x + d["hole_corner_x"]
-        beta = m * alpha + b
-        wh = ref.hole_width + d["hole_width"]
-        g = Geometry(
-            peg_width=ref.peg_width + d["peg_width"],
-            peg_length=ref.peg_length + d["peg_length"],
-            table_slope=m,
-            table_offset=b,
-            hole_corner_x=alpha,
-            hole_corner_y=beta,
-            hole_right_wall=alpha + m * beta + wh * math.sqrt(1.0 + m * m),
-            hole_depth=ref.hole_depth + d["hole_depth"],
-        )
+        g = _hole_in_table(
+            ref.peg_width + d["peg_width"], ref.peg_length + d["peg_length"], m, b, alpha,
+            ref.hole_width + d["hole_width"], ref.hole_depth + d["hole_depth"],
+        )  # fmt: skip
         if _SEAT_RANGE[0] <= seat_angle(g) <= _SEAT_RANGE[1]:
             return g
 
@@ -130,18 +140,9 @@ def wide_geometry(rng: np.random.Generator) -> Geometry:
                                                               "table_slope"))  # fmt: skip
         b = ref.table_offset + float(rng.uniform(-1, 1)) * RANDOM_RANGES["table_offset"]
         alpha = ref.hole_corner_x + float(rng.uniform(-1, 1)) * RANDOM_RANGES["hole_corner_x"]
-        beta = m * alpha + b
         wh = w * float(rng.uniform(*r["hole_width_per_peg_width"]))
-        g = Geometry(
-            peg_width=w,
-            peg_length=length,
-            table_slope=m,
-            table_offset=b,
-            hole_corner_x=alpha,
-            hole_corner_y=beta,
-            hole_right_wall=alpha + m * beta + wh * math.sqrt(1.0 + m * m),
-            hole_depth=length * float(rng.uniform(*r["hole_depth_per_peg_length"])),
-        )
+        depth = length * float(rng.uniform(*r["hole_depth_per_peg_length"]))
+        g = _hole_in_table(w, length, m, b, alpha, wh, depth)
         psi = seat_angle(g)
         if math.isfinite(psi) and _SEAT_LIMITS[0] <= psi <= _SEAT_LIMITS[1]:
             return g
