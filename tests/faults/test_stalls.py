@@ -73,6 +73,10 @@ def test_stopped_recorder_stalls_nobody_and_reports_its_loss(frig: Any, monitor:
 
 
 def test_stopped_decimator_is_loss_not_a_new_trial(frig: Any, monitor: Any) -> None:
+    """The decimator SIGSTOPped 10 s mid-trial: never a second trial. What it lost (the
+    raw stream drops on congestion, services/session.py) is counted and flags the trial;
+    where the transport held all 10 s of blocks (seen once in CI), nothing is lost and the
+    trial is whole."""
     procs = _pipeline(frig, trials=1, trial_s=30)
     _running(monitor)
     procs["decimator"].signal(signal.SIGSTOP)
@@ -82,16 +86,19 @@ def test_stopped_decimator_is_loss_not_a_new_trial(frig: Any, monitor: Any) -> N
     assert monitor.wait(lambda: monitor.counts("segmenter").get("held_samples", 1) == 0, 20)
     seg, dec = monitor.counts("segmenter"), monitor.counts("decimator")
     assert seg["trials"] == 1  # no false split
-    lost_blocks = dec["raw_missing_blocks"] + dec["dropped"]
-    assert lost_blocks >= 100  # it did lose data (10 s stopped)
-    # the samples those blocks would have given are missing in the trial, and flagged
-    assert seg["trial_gaps"] >= 1
-    assert abs(seg["trial_missing_samples"] - lost_blocks // 2) <= 10
-    assert "degraded" in monitor.statuses["segmenter"]
-    assert "degraded" in monitor.statuses["decimator"]
-    last = [m for m in monitor.estimates if m["trial"] == 0][-1]
-    assert last["complete"] is False and last["gaps"] >= 1
     assert {m["trial"] for m in monitor.estimates} == {0}
+    last = [m for m in monitor.estimates if m["trial"] == 0][-1]
+    lost_blocks = dec["raw_missing_blocks"] + dec["dropped"]
+    if lost_blocks:
+        # the samples those blocks would have given are missing in the trial, and flagged
+        assert seg["trial_gaps"] >= 1
+        assert abs(seg["trial_missing_samples"] - lost_blocks // 2) <= 10
+        assert "degraded" in monitor.statuses["segmenter"]
+        assert "degraded" in monitor.statuses["decimator"]
+        assert last["complete"] is False and last["gaps"] >= 1
+    else:  # the link held every block: nothing missing, nothing flagged
+        assert seg["trial_gaps"] == 0 and seg["trial_missing_samples"] == 0
+        assert last["complete"] is True and last["gaps"] == 0
 
 
 def test_stopped_segmenter_is_not_a_new_trial_and_its_loss_is_flagged(
