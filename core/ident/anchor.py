@@ -35,7 +35,9 @@ chained peg width is 4–8 mm off on some such trials, which put the 1-contact i
 hole corner 3–4 mm off the table line, so the plausibility gate refused the insertion for
 seconds. The current subtask's refitted values serve only the next subtask's tests
 (``ahead``): its own windows, not corrected for the compliance, are still tested against
-its chained estimate; they are kept once a later subtask is entered.
+its chained estimate; they are kept once a later subtask is entered. The refit's
+compliances are :attr:`Anchor.learned`: the segmenter corrects its live tests by them from
+the next subtask on (docs/segmenter.md, ``learn_compliance``).
 """
 
 from __future__ import annotations
@@ -112,6 +114,10 @@ class Anchor:
         #: estimate, which its windows (not corrected for the compliance) are tested against.
         self.ahead: dict[str, float] = {}
         self._ahead_of = 0  # the subtask (0-based) whose values ``ahead`` holds
+        #: The latest refit's arm compliances (m/N, rad/(N·m)), which the segmenter
+        #: corrects its live tests by from the next subtask on (the arm's, kept across
+        #: cycles; None: none yet).
+        self.learned: tuple[float, float] | None = None
 
     def reset(self) -> None:
         """A new cycle (its geometry may differ): forget the values."""
@@ -206,7 +212,8 @@ class Anchor:
         self, data: Mapping[Contact, np.ndarray], start: Mapping[str, float], named: set[str]
     ) -> dict[str, float] | None:
         """The refinement's values where the force varies enough to determine the
-        compliance and they describe a peg and a hole (:func:`_physical`), else None."""
+        compliance and they describe a peg and a hole (:func:`_physical`), else None; its
+        compliances become :attr:`learned`."""
         assert self.refine is not None
         if force_variation((d[:, 5], d[:, 6]) for d in data.values()) < MIN_FORCE_VARIATION:
             return None
@@ -222,6 +229,8 @@ class Anchor:
             self.refit_failures += 1  # a local minimum no rig has: the joint solve's stand
             return None
         self.refits += 1
+        if "arm_compliance" in fit:
+            self.learned = (fit["arm_compliance"], fit.get("arm_angular_compliance", 0.0))
         return fit
 
 

@@ -121,6 +121,10 @@ class SegmenterConfig:
     #: compliance unknown (core/ident/anchor.py; the segmenter then records every sample,
     #: ~1.4 µs and 68 B each). False: the joint solve only.
     anchor_refit: bool = True
+    #: Correct the live tests for the compliance the refit found, from the next subtask on
+    #: (the held samples too; kept for the stream: the arm's). False: the live tests stay
+    #: uncorrected (the refit's values still substituted).
+    learn_compliance: bool = True
     #: Publish provisional transitions before the full test (core/ident/provisional.py);
     #: False gives the paper's decisions only.
     fast_path: bool = True
@@ -212,6 +216,7 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "plausible_table_tol": _POSITIVE,
     "anchor_after": (_count(0), "an integer ≥ 0 (subtasks; 0 = off)"),
     "anchor_refit": (lambda v: isinstance(v, bool), "true or false"),
+    "learn_compliance": (lambda v: isinstance(v, bool), "true or false"),
     "fast_path": (lambda v: isinstance(v, bool), "true or false"),
     "fast_window": (_count(3), "an integer in [3, window] (samples)"),
     "fast_beta_sigma": _POSITIVE,

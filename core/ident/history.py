@@ -12,6 +12,8 @@ tests"). The spread's sums are brought up to date only when it is asked for.
 
 from __future__ import annotations
 
+import math
+
 from propid.core.ident.inputs import Pose
 
 _EMPTY: Pose = (0.0, 0.0, 1.0, 0.0, 0.0, 0)
@@ -42,16 +44,31 @@ class SampleHistory:
         self.latest = -1
         self._poses: list[Pose] = [_EMPTY] * self.size
         self._forces: list[float] = [0.0] * self.size
+        self._side: list[tuple[float, float]] = [(0.0, 0.0)] * self.size  # (fx, τ)
         self._sums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # Σd, Σd² of x, y, θ about _ref
         self._ref = (0.0, 0.0, 0.0)
         self._sums_at = -1  # the sample the sums are up to date with
 
-    def push(self, pose: Pose, fy: float) -> int:
-        """Hold one sample; its index."""
+    def push(self, pose: Pose, fy: float, fx: float = 0.0, torque: float = 0.0) -> int:
+        """Hold one sample (its raw force, N and N·m); its index."""
         k = self.latest = self.latest + 1
-        self._poses[k % self.size] = pose
-        self._forces[k % self.size] = fy
+        i = k % self.size
+        self._poses[i] = pose
+        self._forces[i] = fy
+        self._side[i] = (fx, torque)
         return k
+
+    def recorrect(self, dc: float, dc_theta: float) -> None:
+        """Move every held pose by a change of the arm-compliance correction
+        (core/ident/inputs.py): X − dc·fx, Y − dc·fy, θ − dc_θ·τ (m/N, rad/(N·m))."""
+        for k in range(self.oldest(self.size), self.latest + 1):
+            i = k % self.size
+            x, y, _c, _s, th, stamp = self._poses[i]
+            fx, tq = self._side[i]
+            th -= dc_theta * tq
+            self._poses[i] = (x - dc * fx, y - dc * self._forces[i], math.cos(th),
+                              math.sin(th), th, stamp)  # fmt: skip
+        self._sums_at = -1  # the spread's sums are recomputed when next asked for
 
     def pose(self, k: int) -> Pose:
         """Held sample ``k`` (one of the last ``size``)."""

@@ -39,6 +39,17 @@ class InputCheck:
         self._c_theta = angular_compliance if angular_compliance is not None else 0.0
         self.reset()
 
+    @property
+    def correction(self) -> tuple[float, float]:
+        """The compliances (m/N, rad/(N·m)) the poses are corrected by (0 when none)."""
+        return self._c, self._c_theta
+
+    def correct(self, compliance: float, angular_compliance: float) -> None:
+        """Correct the poses from now on by these compliances (m/N, rad/(N·m)): what the
+        segmenter learned on an uncalibrated arm (core/ident/anchor.py)."""
+        self._c, self._c_theta = float(compliance), float(angular_compliance)
+        self.compensated = True
+
     def reset(self) -> None:
         """Forget the last stamp and the counts."""
         self.counts: dict[str, int] = {}

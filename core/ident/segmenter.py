@@ -90,6 +90,7 @@ class Segmenter:
         self.refiner: Refiner | None = None
         if refine is not None:
             self.refiner = Refiner(self.task, refine, cfg.window, cfg.boundary_guard)
+        self._learns = cfg.learn_compliance
         self._anchor = None
         if cfg.anchor_after > 0:
             self._anchor = Anchor(
@@ -135,6 +136,7 @@ class Segmenter:
             self.refiner.reset()
         if self._anchor is not None:
             self._anchor.reset()
+            self._anchor.learned = None
 
     # -- public --------------------------------------------------------------------------
 
@@ -183,7 +185,7 @@ class Segmenter:
             return admitted
         pose, fy = admitted
         self._timeline.new_sample(pose[5], self._attempt)
-        self._history.push(pose, fy)
+        self._history.push(pose, fy, sample.fx, sample.torque)
         self._gate.update(fy)
         if not self.task.contactful[self._index]:
             changed = self._gate.on_run > 0
@@ -334,6 +336,9 @@ class Segmenter:
             self._anchor.entered(new)
             self._store.anchor(self._anchor.values)
         spec = self._subs[new]
+        a = self._anchor
+        if a is not None and a.learned is not None and spec.has_contact and self._learns:
+            self._learn(*a.learned)
         self._emit("enter", new, boundary, detected, reason)
         self._timeline.open(new, boundary, self._attempt)
         self._next.clear()
@@ -350,6 +355,17 @@ class Segmenter:
         if hyp.accepted:
             self._queue.mark(self._history.latest - self._w + 1, self._history.latest)
         self._est = None
+
+    def _learn(self, c: float, c_theta: float) -> None:
+        """Correct the live tests for the arm compliance the anchoring's refit found (issue
+        9: what the segmenter learned), from the subtask being entered on: the held samples
+        too, so its first window is in one frame. The earlier subtasks' values the tests
+        substitute are the refit's, in that frame (core/ident/anchor.py)."""
+        c0, t0 = self._input.correction
+        if (c, c_theta) == (c0, t0):
+            return
+        self._input.correct(c, c_theta)
+        self._history.recorrect(c - c0, c_theta - t0)
 
     def _leave_free(self, stamp: int) -> None:
         """Contact began in a contact-free subtask: the next contact subtask starts (after

@@ -18,7 +18,11 @@ mapped to the world frame by the table's slope. Subtasks (docs/model.md table):
 Optionally a retry (insert_one abandoned: lift out, carry back, slide again) and
 PHANToM-class noise (position white noise + 0.03 mm quantisation, angle noise + resolution).
 The force estimate is fy ≈ −contact_force in contact (< −0.2 N), ≈ 0 in free motion; the
-operator's switch is pressed late by a reaction time at each true subtask change.
+operator's switch is pressed late by a reaction time at each true subtask change. An
+uncalibrated rig (issue 9's evaluation) adds a push varying by ``push_variation`` at
+``push_hz``, Coulomb friction ``friction`` on the slide, the wrench's moment about the tip,
+and the pose displaced along that force estimate by ``compliance`` (m/N) and
+``angular_compliance`` (rad/(N·m)) before the encoders.
 """
 
 from __future__ import annotations
@@ -63,8 +67,20 @@ class KinematicConfig:
     retry: bool = False
     reaction_s: tuple[float, float] = (0.15, 0.4)
     start_ns: int = 0
+    push_variation: float = 0.0
+    push_hz: float = 0.5
+    friction: float = 0.0
+    compliance: float = 0.0
+    angular_compliance: float = 0.0
 
     def __post_init__(self) -> None:
+        for key in ("push_variation", "push_hz", "friction", "compliance", "angular_compliance"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"kinematic.{key}", "a finite number ≥ 0", v)
+        if self.push_variation >= 1.0:
+            raise ConfigError("kinematic.push_variation", "< 1 (of the mean push)",
+                              self.push_variation)  # fmt: skip
         g = self.geometry
         if abs(g.hole_corner_y - (g.table_slope * g.hole_corner_x + g.table_offset)) > 1e-9:
             raise ConfigError(
@@ -252,6 +268,8 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
     fy = -cfg.contact_force * ramp
     fx = -0.3 * cfg.contact_force * ramp * np.sign(vx)
     tq = np.zeros(n)
+    if _wrenched(cfg):
+        x, y, theta, fx, fy, tq = _wrench(cfg, label, x, y, theta, fy, dt)
     if cfg.noise:
         x = _quant(x + rng.normal(0.0, cfg.pos_noise, n), cfg.pos_quant)
         y = _quant(y + rng.normal(0.0, cfg.pos_noise, n), cfg.pos_quant)
@@ -267,6 +285,37 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
         for i in range(n)
     ]
     return Trial(samples, label, g, cfg)
+
+
+def _wrenched(cfg: KinematicConfig) -> bool:
+    return bool(cfg.push_variation or cfg.friction or cfg.compliance or cfg.angular_compliance)
+
+
+def _wrench(
+    cfg: KinematicConfig,
+    label: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    theta: np.ndarray,
+    fy: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, ...]:
+    """An uncalibrated rig's force estimate and measured pose (issue 9's evaluation): the
+    push varies by ``push_variation`` at ``push_hz``; on the slide the table's Coulomb
+    friction μ|F_y| along the lowest-left corner's velocity; the torque that wrench's moment
+    about the tip at that corner; the pose displaced along it by the arm's compliance
+    (X + c·fx, Y + c·fy, θ + c_θ·τ: docs/model.md, sensing), before the encoders."""
+    g = cfg.geometry
+    t = np.arange(len(x)) * dt
+    fy = fy * (1.0 + cfg.push_variation * np.sin(2.0 * math.pi * cfg.push_hz * t))
+    c, s = np.cos(theta), np.sin(theta)
+    rx = -0.5 * g.peg_width * c + g.peg_length * s  # the lowest-left corner from the tip
+    ry = -0.5 * g.peg_width * s - g.peg_length * c
+    vc = np.gradient(x + rx, dt)
+    fx = np.where(label == 2, cfg.friction * np.abs(fy) * np.sign(vc), 0.0)
+    tq = rx * fy - ry * fx
+    return (x + cfg.compliance * fx, y + cfg.compliance * fy,
+            theta + cfg.angular_compliance * tq, fx, fy, tq)  # fmt: skip
 
 
 def _path(cfg: KinematicConfig) -> _Builder:
