@@ -46,6 +46,7 @@ from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.properties import LENGTH_KEYS, PROPERTY_KEYS
+from propid.core.sim.kinematic import KinematicConfig, kinematic_trial
 from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import (
     RANDOM_RANGES,
@@ -207,17 +208,43 @@ def uncalibrated_config(seed: int, wide: bool = False) -> tuple[TrialConfig, flo
     return tcfg, c, ct, mu
 
 
+def kinematic_rig_config(seed: int) -> tuple[KinematicConfig, float, float, float]:
+    """(trial, compliance m/N, angular rad/(N·m), μ) of the kinematic uncalibrated rig: 50 Hz
+    trials drawn as issue 9's independent evaluation describes its own (core/sim/kinematic.py:
+    each subtask's constraints exact, the pose displaced along the force estimate by the
+    arm's compliance): wide geometry, tilt 25–40°, rocking 3–8°, a push varying 20–50 % at
+    0.2–0.8 Hz, μ 0.1–0.3 on the slide, 10–30 µm position noise, 30 µm and 0.02–0.08°
+    counts, 0.3 % outliers, 0–0.3 mm/N."""
+    rng = np.random.default_rng([seed, 31])
+    c = max(float(rng.uniform(*UNCAL_COMPLIANCE)), 1e-7)
+    mu = float(rng.uniform(0.1, 0.3))
+    kcfg = KinematicConfig(
+        geometry=wide_geometry(rng), seed=seed, contact_force=float(rng.uniform(1.5, 3.0)),
+        slide_tilt=math.radians(rng.uniform(25.0, 40.0)),
+        rock_amplitude=math.radians(rng.uniform(3.0, 8.0)),
+        push_variation=float(rng.uniform(*UNCAL_PUSH_VARIATION)),
+        push_hz=float(rng.uniform(*UNCAL_PUSH_FREQUENCY_HZ)), friction=mu, compliance=c,
+        angular_compliance=c * UNCAL_ANGULAR_RATIO, pos_noise=float(rng.uniform(1e-5, 3e-5)),
+        angle_quant=math.radians(rng.uniform(0.02, 0.08)), outliers=0.003,
+    )  # fmt: skip
+    return kcfg, c, c * UNCAL_ANGULAR_RATIO, mu
+
+
 def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
     """The uncalibrated variant (R² test): no compliance given to propid, which estimates
-    it (default RefineConfig: unknown with its PHANToM-class prior)."""
-    tcfg, c, ct, mu = uncalibrated_config(seed, opt.get("wide", False))
-    dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
-    samples = []
-    geometry = None
-    for raw, truth in run_trial(tcfg):
-        samples.extend(dec.update(raw))
-        geometry = truth.geometry
-    assert geometry is not None
+    it (default RefineConfig: unknown with its PHANToM-class prior); on the dynamic
+    simulator, or the kinematic rig (``opt["kinematic"]``)."""
+    if opt.get("kinematic"):
+        kcfg, c, ct, mu = kinematic_rig_config(seed)
+        samples = kinematic_trial(kcfg).samples
+        geometry = kcfg.geometry
+    else:
+        tcfg, c, ct, mu = uncalibrated_config(seed, opt.get("wide", False))
+        dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
+        samples = []
+        for raw, truth in run_trial(tcfg):
+            samples.extend(dec.update(raw))
+            geometry = truth.geometry
     cfg = replace(SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"]), **opt["seg"])
     rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
     sg = Segmenter(None, cfg, details=False, refine=rc)
@@ -418,7 +445,12 @@ def _seg_overrides(items: list[str]) -> dict[str, Any]:
             raise SystemExit(f"--seg: unknown SegmenterConfig key {key!r}")
         default = getattr(base, key)
         kind = type(default) if default is not None else float
-        out[key] = None if text == "None" else kind(text)
+        if kind is bool:  # bool("false") is True
+            if text.lower() not in ("true", "false"):
+                raise SystemExit(f"--seg {key}: expected true or false, got {text!r}")
+            out[key] = text.lower() == "true"
+        else:
+            out[key] = None if text == "None" else kind(text)
     SegmenterConfig(**out)  # check
     return out
 
@@ -460,6 +492,13 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="the uncalibrated variant's geometry from the wide ranges (w 8-20 mm, L 40-70 "
         "mm, hole width 1.6-2.4 w, depth 0.3-0.8 L; core/sim/trial.py WIDE_RANGES)",
     )
+    p.add_argument(
+        "--kinematic-rig",
+        action="store_true",
+        help="the uncalibrated variant on kinematic trials drawn as issue 9's evaluation "
+        "describes its own (kinematic_rig_config: the pose displaced along the force "
+        "estimate, wide geometry, 0.3 %% outliers)",
+    )
     return p.parse_args(argv)
 
 
@@ -476,13 +515,14 @@ def main(argv: list[str] | None = None) -> int:
     seg_over = _seg_overrides(a.seg)
     opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
            "compliance": comp, "modes": modes, "seg": seg_over,
-           "uncalibrated": not a.no_uncalibrated, "wide": a.wide_geometry}  # fmt: skip
+           "uncalibrated": not a.no_uncalibrated, "wide": a.wide_geometry,
+           "kinematic": a.kinematic_rig}  # fmt: skip
     print(f"accuracy study: {a.trials} trials, seeds {a.seed}..{a.seed + a.trials - 1}, "
           f"{a.workers} workers, window {a.window}, alpha_r {a.alpha_r}, decimator "
           f"{a.decimation}, refine compliance {comp}, segmenter overrides {seg_over}")  # fmt: skip
     print("geometry ranges (± around the reference rig, mm; slope ×1): " + ", ".join(
         f"{k} ±{v * _scale(k):g}" for k, v in RANDOM_RANGES.items()))  # fmt: skip
-    if a.wide_geometry:
+    if a.wide_geometry or a.kinematic_rig:
         print("uncalibrated variant's geometry (core/sim/trial.py WIDE_RANGES, SI): " + ", ".join(
             f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in WIDE_RANGES.items()))  # fmt: skip
     op = OperatorConfig()
@@ -543,11 +583,18 @@ def main(argv: list[str] | None = None) -> int:
     if not a.no_uncalibrated:
         un = _uncal_summary(results)
         uf = summ["uncal/final"]
-        print(
-            "summary of uncal/final (uncalibrated rig: compliance 0-0.3 mm/N per trial not "
-            "given, push varying 20-50 % at 0.2-0.8 Hz, friction 0.1-0.4"
-            + (", geometry from WIDE_RANGES):" if a.wide_geometry else "):")
-        )
+        if a.kinematic_rig:
+            print(
+                "summary of uncal/final (the kinematic uncalibrated rig, kinematic_rig_config: "
+                "compliance 0-0.3 mm/N along the force estimate not given, push varying "
+                "20-50 % at 0.2-0.8 Hz, friction 0.1-0.3, geometry from WIDE_RANGES):"
+            )
+        else:
+            print(
+                "summary of uncal/final (uncalibrated rig: compliance 0-0.3 mm/N per trial not "
+                "given, push varying 20-50 % at 0.2-0.8 Hz, friction 0.1-0.4"
+                + (", geometry from WIDE_RANGES):" if a.wide_geometry else "):")
+            )
         print(f"uncalibrated_worst_median_error_mm: {uf['med']:.3f}")
         print(f"uncalibrated_worst_p95_error_mm: {uf['p95']:.3f}")
         print(f"uncalibrated_worst_calibration: {uf['cov']:.2f}")

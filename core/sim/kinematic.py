@@ -38,6 +38,7 @@ from propid.core.model.properties import REFERENCE_GEOMETRY, Geometry
 from propid.core.stream.sample import FLOAT_FIELDS, Sample
 
 PERIOD_NS = 20_000_000  # 50 Hz
+_OUTLIER_M = 2.0e-3  # std of an outlier's position error (m)
 
 
 @dataclass(frozen=True)
@@ -72,9 +73,11 @@ class KinematicConfig:
     friction: float = 0.0
     compliance: float = 0.0
     angular_compliance: float = 0.0
+    outliers: float = 0.0
 
     def __post_init__(self) -> None:
-        for key in ("push_variation", "push_hz", "friction", "compliance", "angular_compliance"):
+        for key in ("push_variation", "push_hz", "friction", "compliance", "angular_compliance",
+                    "outliers"):  # fmt: skip
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"kinematic.{key}", "a finite number ≥ 0", v)
@@ -278,6 +281,10 @@ def kinematic_trial(config: KinematicConfig | None = None) -> Trial:
         fy = fy + rng.normal(0.0, cfg.force_noise, n)
         tq = tq + rng.normal(0.0, 0.1 * cfg.force_noise, n)
     switch = _switch_presses(label, cfg, rng, dt)
+    if cfg.outliers > 0.0:  # gross position errors (2 mm std) on a share of the samples
+        bad = rng.random(n) < cfg.outliers
+        x = np.where(bad, x + rng.normal(0.0, _OUTLIER_M, n), x)
+        y = np.where(bad, y + rng.normal(0.0, _OUTLIER_M, n), y)
     stamps = cfg.start_ns + PERIOD_NS * np.arange(n, dtype=np.int64)
     cols = dict(zip(FLOAT_FIELDS, (x, y, theta, vx, vy, om, fx, fy, tq), strict=True))
     samples = [

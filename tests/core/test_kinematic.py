@@ -84,3 +84,33 @@ def test_config_checks() -> None:
         KinematicConfig(geometry=Geometry(hole_corner_y=-0.07))
     with pytest.raises(ConfigError, match="slide_s"):
         KinematicConfig(slide_s=0.5)
+
+
+def test_the_uncalibrated_rigs_wrench_and_deflection() -> None:
+    """``KinematicConfig``'s uncalibrated rig: without noise, the measured pose is the exact
+    one displaced along the force estimate (c·fx, c·fy, c_θ·τ), the push varies ±40 % about
+    its mean, friction acts on the slide only; outliers off leave a trial as it was."""
+    exact = kinematic_trial(KinematicConfig(noise=False))
+    rig = kinematic_trial(KinematicConfig(noise=False, push_variation=0.4, push_hz=0.5,
+                                          friction=0.2, compliance=2e-4,
+                                          angular_compliance=0.05))  # fmt: skip
+    cols = ("x", "y", "theta", "fx", "fy", "torque")
+    a, b = (np.array([[getattr(s, k) for k in cols] for s in t.samples]) for t in (exact, rig))
+    np.testing.assert_allclose(b[:, 0], a[:, 0] + 2e-4 * b[:, 3], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(b[:, 1], a[:, 1] + 2e-4 * b[:, 4], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(b[:, 2], a[:, 2] + 0.05 * b[:, 5], rtol=0, atol=1e-15)
+    slide = rig.subtask == 2
+    assert np.all(b[~slide, 3] == 0.0) and np.any(b[slide, 3] != 0.0)
+    loaded = a[:, 4] < -0.99  # the 1 N push, ramped up
+    ratio = b[loaded, 4] / a[loaded, 4]
+    assert ratio.min() == pytest.approx(0.6, abs=0.01)
+    assert ratio.max() == pytest.approx(1.4, abs=0.01)
+    plain, off = (kinematic_trial(KinematicConfig(seed=3, outliers=o)) for o in (0.0, 0.0))
+    assert [s.x for s in plain.samples] == [s.x for s in off.samples]
+    noisy = kinematic_trial(KinematicConfig(seed=3, outliers=0.05))
+    jumps = np.abs([p.x - q.x for p, q in zip(noisy.samples, plain.samples, strict=True)])
+    assert 0.02 < np.mean(jumps > 1e-4) < 0.08  # 5 % of the samples, errors of 2 mm std
+    with pytest.raises(ConfigError, match="push_variation"):
+        KinematicConfig(push_variation=1.0)
+    with pytest.raises(ConfigError, match="outliers"):
+        KinematicConfig(outliers=-0.1)
