@@ -308,18 +308,25 @@ def _wrench(
     dt: float,
 ) -> tuple[np.ndarray, ...]:
     """An uncalibrated rig's force estimate and measured pose (issue 9's evaluation): the
-    push varies by ``push_variation`` at ``push_hz``; on the slide the table's Coulomb
-    friction μ|F_y| along the lowest-left corner's velocity; the torque that wrench's moment
-    about the tip at that corner; the pose displaced along it by the arm's compliance
-    (X + c·fx, Y + c·fy, θ + c_θ·τ: docs/model.md, sensing), before the encoders."""
+    push N varies by ``push_variation`` at ``push_hz``; on the slide it balances the
+    table's reaction, normal N and Coulomb friction μN against the lowest-left corner's
+    velocity along the table (F = −N n + μN sgn(v_c) t, core/ident/friction.py), elsewhere
+    it is vertical; the torque is that force's moment about the tip at that corner; the
+    pose is displaced along it by the arm's compliance (X + c·fx, Y + c·fy, θ + c_θ·τ:
+    docs/model.md, sensing), before the encoders."""
     g = cfg.geometry
     t = np.arange(len(x)) * dt
-    fy = fy * (1.0 + cfg.push_variation * np.sin(2.0 * math.pi * cfg.push_hz * t))
+    push = -fy * (1.0 + cfg.push_variation * np.sin(2.0 * math.pi * cfg.push_hz * t))
     c, s = np.cos(theta), np.sin(theta)
     rx = -0.5 * g.peg_width * c + g.peg_length * s  # the lowest-left corner from the tip
     ry = -0.5 * g.peg_width * s - g.peg_length * c
-    vc = np.gradient(x + rx, dt)
-    fx = np.where(label == 2, cfg.friction * np.abs(fy) * np.sign(vc), 0.0)
+    phi = math.atan(g.table_slope)
+    tx, ty = math.cos(phi), math.sin(phi)  # the table's tangent; its normal (−ty, tx)
+    sgn = np.sign(np.gradient(x + rx, dt) * tx + np.gradient(y + ry, dt) * ty)
+    slide = label == 2
+    mu = np.where(slide, cfg.friction * sgn, 0.0)
+    fx = np.where(slide, push * (ty + mu * tx), 0.0)
+    fy = np.where(slide, push * (-tx + mu * ty), -push)
     tq = rx * fy - ry * fx
     return (x + cfg.compliance * fx, y + cfg.compliance * fy,
             theta + cfg.angular_compliance * tq, fx, fy, tq)  # fmt: skip
