@@ -76,6 +76,21 @@ class LSAccumulator:
         self._gram = np.zeros((1 + self.m, 1 + self.m))
         self._left: list[Any] = []
 
+    def copy(self) -> LSAccumulator:
+        """An independent accumulator with the same rows and fold state: reading it (which
+        folds its pending rows and sums the Gram matrix's parts) leaves this one's fold
+        schedule, and so its later bits, as they were (``EstimateStore.estimates``)."""
+        out = LSAccumulator.__new__(LSAccumulator)
+        out.p, out.m, out.q0 = self.p, self.m, self.q0
+        out._r = [list(ri) for ri in self._r]
+        out._z = [list(zi) for zi in self._z]
+        out._rss, out.n, out.attempts = self._rss, self.n, self.attempts
+        out._pending = list(self._pending)
+        out.block, out._cond_min, out._solved = self.block, self._cond_min, self._solved
+        out._gram = self._gram.copy()
+        out._left = list(self._left)
+        return out
+
     def add(self, phi: Sequence[float], tau: float, dtau: Sequence[float] = ()) -> None:
         """Queue one row [φ | τ, ∂τ/∂q]; folded into the factor in blocks."""
         pend = self._pending

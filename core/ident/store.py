@@ -127,6 +127,10 @@ class EstimateStore:
     def estimates(self) -> Estimates:
         """The combined estimates (SI) with std over every accepted sample."""
         cfg = self.config
-        est = combine(self.task, self.accumulators, cfg.consistency_prob, cfg.attempt_max_cond)
+        # on copies: reading an accumulator folds its pending rows, and a fold schedule
+        # that depended on when the estimates were asked for (a service publishing them,
+        # an offline run not) would change the later bits of every decision
+        accs = {k: [a.copy() for a in v] for k, v in self.accumulators.items()}
+        est = combine(self.task, accs, cfg.consistency_prob, cfg.attempt_max_cond)
         est.dropped_attempts += self.dropped
         return est

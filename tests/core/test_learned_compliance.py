@@ -122,3 +122,20 @@ def test_nothing_learned_under_a_constant_push_or_with_a_calibration() -> None:
     for s in kinematic_trial(_RIG).samples:
         cal.step(s)
     assert cal._input.correction == (1.0 / 4000.0, 0.0)
+
+
+def test_asking_for_the_estimates_changes_nothing() -> None:
+    """A service asks for the estimates after every change, an offline run at the end:
+    reading the accumulators (which folds their pending rows) works on copies, so both
+    decide the same and end with the same bits — here through a refit and a learned
+    correction, which amplified a fold schedule's last bits to 3e-9 of the estimates."""
+    samples = kinematic_trial(_RIG).samples
+
+    def run(poll: bool) -> tuple[dict, list]:
+        seg = Segmenter(details=False)
+        for s in samples:
+            if seg.update(s).estimates_changed and poll:
+                seg.estimates()
+        return seg.estimates().to_dict(), [iv.to_dict() for iv in seg.intervals()]
+
+    assert run(True) == run(False)
