@@ -139,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.paper:
         SEGMENTER["fast_path"] = False
         SEGMENTER["anchor_after"] = 0
+        SEGMENTER["min_spread_sigmas"] = None
     now = json.loads(json.dumps(dump(a.trials, a.minutes)))
     if a.save:
         a.save.write_text(json.dumps(now))

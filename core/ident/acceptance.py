@@ -7,7 +7,8 @@
   given (0.99) or derived from a false-acceptance probability: under the null of no
   correlation, with k regressors including a constant, R² ~ Beta((k−1)/2, (n−k)/2).
 - σ test for a single unknown (paper eq. 17): window std ≤ β_σ (0.8 mm), and the window must
-  move (spread ≥ ``min_spread``) — a pause is constant in any single unknown.
+  move (spread ≥ ``min_spread``, or ≥ ``min_spread_floor`` and ``min_spread_sigmas`` times
+  its σ) — a pause is constant in any single unknown.
 - χ² test (beyond the paper): SS_res ≤ σ_n² χ²_{n−p}(1 − p_reject), residuals against the
   sensor noise level; it does not reward large motion as R² does.
 - Excitation: the column-scaled condition number of the window's Φ ≤ ``max_cond``; and of
@@ -58,6 +59,9 @@ class Thresholds:
     res_ss_max: float
     max_cond: float
     min_spread2: float
+    #: The relative "window moved" test: spread² ≥ floor² and ≥ k² σ² (k² 0: off).
+    floor_spread2: float = math.inf
+    spread_sigmas2: float = 0.0
 
 
 @lru_cache(maxsize=256)
@@ -83,6 +87,8 @@ def thresholds(config: SegmenterConfig, n_params: int, has_intercept: bool) -> T
         res_ss_max,
         config.max_cond,
         config.min_spread**2,
+        config.min_spread_floor**2 if config.min_spread_sigmas is not None else math.inf,
+        config.min_spread_sigmas**2 if config.min_spread_sigmas is not None else 0.0,
     )
 
 
@@ -97,10 +103,14 @@ def accept_fit(r2: float, ss_res: float, th: Thresholds) -> bool:
 def accept_single(
     sigma: float, ss_res: float, spread2: Callable[[], float], th: Thresholds
 ) -> bool:
-    """One unknown: σ ≤ β_σ (or χ²) and the window moved (spread² ≥ min_spread², m²;
-    ``spread2`` is called only when the σ test passes)."""
+    """One unknown: σ ≤ β_σ (or χ²) and the window moved: spread² ≥ min_spread², or
+    ≥ floor² and ≥ k² σ² (m²; a slow motion many times the fit's own scatter, not a
+    pause's noise; ``spread2`` is called only when the σ test passes)."""
     ok = ss_res <= th.ss_max if th.mode is TestMode.CHI2 else sigma <= th.sigma_max
-    return ok and spread2() >= th.min_spread2
+    if not ok:
+        return False
+    s2 = spread2()
+    return s2 >= th.min_spread2 or (s2 >= th.floor_spread2 and s2 >= th.spread_sigmas2 * sigma**2)
 
 
 def accept_residual(ss: float, th: Thresholds) -> bool:

@@ -71,6 +71,11 @@ class SegmenterConfig:
     attempt_max_cond: float = 1.0e4
     #: A single unknown's window must move at least this far (m, spread of the tip).
     min_spread: float = 0.0005
+    #: Or move at least ``min_spread_floor`` (m) and this many times the single unknown's
+    #: own σ over the window: a slow insertion (2–5° in 2 s) moves 0.2–0.5 mm, 10× its σ,
+    #: a pause moves its noise. None: ``min_spread`` only (the paper mode's decisions).
+    min_spread_sigmas: float | None = 5.0
+    min_spread_floor: float = 1.0e-4
     #: Lever arm ℓ turning angle into length in the spread (m).
     spread_lever: float = 0.05
     #: RMS residual tolerance of a fully known contact's window (m).
@@ -186,6 +191,8 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "beta_sigma": _POSITIVE,
     "force_cutoff_hz": _POSITIVE,
     "min_spread": _POSITIVE,
+    "min_spread_sigmas": (_optional(_positive), "None (off) or a number > 0 (σ)"),
+    "min_spread_floor": _POSITIVE,
     "spread_lever": _POSITIVE,
     "residual_tol": _POSITIVE,
     "noise_std": _POSITIVE,

@@ -132,3 +132,19 @@ def test_excitation_bound_inf_when_singular() -> None:
     for _ in range(30):
         e.push((0.01, 1.0, -0.5, -0.8), 30)  # a pause: identical rows
     assert e.bound() == math.inf
+
+
+def test_a_slow_motion_many_sigmas_long_counts_as_moved_and_a_pause_does_not() -> None:
+    """The σ test's "window moved": ≥ min_spread (0.5 mm), or ≥ min_spread_floor (0.1 mm)
+    and ≥ min_spread_sigmas (5) × the fit's σ; None keeps the absolute test alone."""
+    th = thresholds(SegmenterConfig(), 1, True)
+    ok = lambda sigma, spread: accept_single(sigma, 0.0, lambda: spread**2, th)  # noqa: E731
+    assert ok(2e-5, 6e-4)  # the absolute test
+    assert ok(2e-5, 2e-4)  # a slow insertion: 0.2 mm, 10 σ
+    assert not ok(5e-5, 2e-4)  # 0.2 mm is 4 σ only
+    assert not ok(5e-6, 5e-5)  # a pause: 10 σ, but under the 0.1 mm floor
+    assert not ok(9e-4, 6e-4)  # σ over β_σ
+    paper = thresholds(SegmenterConfig(min_spread_sigmas=None), 1, True)
+    assert not accept_single(2e-5, 0.0, lambda: 4e-8, paper)
+    with pytest.raises(ConfigError, match="min_spread_sigmas"):
+        SegmenterConfig(min_spread_sigmas=-1.0)
