@@ -336,6 +336,7 @@ class SegmenterService(InboxService):
             record=self.record,
         )
         msg["rig_prior"] = self.refine.prior
+        msg["live_correction"] = self.segmenter.live_correction
         return to_json(msg)
 
     def _publish_estimates(self) -> None:

@@ -156,6 +156,16 @@ class Segmenter:
         return self._index + 1
 
     @property
+    def live_correction(self) -> dict[str, float]:
+        """The compliances the live tests correct the pose by (m/N, rad/(N·m)): a given
+        arm stiffness's, or what the segmenter learned (``learn_compliance``); {} while
+        they are uncorrected."""
+        if not self._input.compensated:
+            return {}
+        c, ct = self._input.correction
+        return {"arm_compliance": c, "arm_angular_compliance": ct}
+
+    @property
     def bad_counts(self) -> dict[str, int]:
         """Bad-input counts by reason since reset."""
         return dict(self._input.counts)

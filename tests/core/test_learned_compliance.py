@@ -104,6 +104,7 @@ def test_learned_compliance_carries_an_uncalibrated_trial_to_release() -> None:
     assert 6 not in plain
     assert learned == ALL
     c, ct = seg._input.correction
+    assert seg.live_correction == {"arm_compliance": c, "arm_angular_compliance": ct}
     assert c == pytest.approx(_RIG.compliance, rel=0.1)
     assert ct == pytest.approx(_RIG.angular_compliance, rel=0.1)
 
@@ -117,7 +118,7 @@ def test_nothing_learned_under_a_constant_push_or_with_a_calibration() -> None:
     for s in kinematic_trial(KinematicConfig(seed=0)).samples:
         const.step(s)
     assert const._anchor is not None and const._anchor.learned is None
-    assert const._input.correction == (0.0, 0.0)
+    assert const._input.correction == (0.0, 0.0) and const.live_correction == {}
     cal = Segmenter(config=SegmenterConfig(arm_stiffness_n_per_m=4000.0), details=False)
     for s in kinematic_trial(_RIG).samples:
         cal.step(s)

@@ -149,6 +149,11 @@ def test_each_trial_resets_and_memory_stays_bounded(
         }  # fmt: skip
         msg = json.loads(svc.estimates_reply())
         assert msg["rig_prior"] == svc.refine.prior
+        # the third trial's live tests: corrected by the compliance learned before it
+        assert msg["live_correction"] == svc.segmenter.live_correction != {}
+        assert msg["live_correction"]["arm_compliance"] == pytest.approx(
+            svc.refine.prior["arm_compliance"], rel=1e-12
+        )
         _validator("estimates_message").validate(msg)
         assert svc.snapshot().counts["seq_gaps"] == 0
     finally:
