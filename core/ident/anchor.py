@@ -71,6 +71,11 @@ MIN_FORCE_VARIATION = 0.10
 MAX_REFIT_ROWS = 1500
 
 
+#: A refit's compliance beyond its prior's mean + this many std is not learned
+#: (``Anchor._plausible_compliance``; 0.83 mm/N with the default prior).
+LEARN_PRIOR_SIGMAS = 4.0
+
+
 class Anchor:
     """When to solve the chain jointly and which values to keep.
 
@@ -229,9 +234,29 @@ class Anchor:
             self.refit_failures += 1  # a local minimum no rig has: the joint solve's stand
             return None
         self.refits += 1
-        if "arm_compliance" in fit:
-            self.learned = (fit["arm_compliance"], fit.get("arm_angular_compliance", 0.0))
+        learned = self._plausible_compliance(fit)
+        if learned is not None:
+            self.learned = learned
         return fit
+
+    def _plausible_compliance(self, fit: Mapping[str, float]) -> tuple[float, float] | None:
+        """The refit's (c, c_θ) to correct the live tests by, each estimated one at least 0
+        (a compliance is not negative: an estimate below is noise about 0) and at most its
+        prior's mean + ``LEARN_PRIOR_SIGMAS`` std; None (keep what was learned before) when
+        one is beyond: the correction is kept for the stream, so one refit that went astray
+        must not set it."""
+        assert self.refine is not None
+        priors = self.refine.compliance_terms()[1]
+        out = []
+        for key in ("arm_compliance", "arm_angular_compliance"):
+            v = fit.get(key, 0.0)
+            if key in priors:
+                mean, sd = priors[key]
+                if not v <= mean + LEARN_PRIOR_SIGMAS * sd:
+                    return None
+                v = max(v, 0.0)
+            out.append(v)
+        return out[0], out[1]
 
 
 def _physical(values: Mapping[str, float], table_tol: float) -> bool:

@@ -140,3 +140,18 @@ def test_asking_for_the_estimates_changes_nothing() -> None:
         return seg.estimates().to_dict(), [iv.to_dict() for iv in seg.intervals()]
 
     assert run(True) == run(False)
+
+
+def test_only_a_plausible_compliance_is_learned() -> None:
+    """A negative estimate is noise about 0 and learned as 0; one beyond the prior's mean
+    + 4 std (0.83 mm/N) is not learned at all (the correction lasts the stream)."""
+    from propid.core.ident.anchor import Anchor
+    from propid.core.ident.refine import RefineConfig
+    from propid.core.model.task import load_task
+
+    a = Anchor(load_task(None), 3, refine=RefineConfig())
+    ok = a._plausible_compliance
+    assert ok({"arm_compliance": 2e-4, "arm_angular_compliance": 0.05}) == (2e-4, 0.05)
+    assert ok({"arm_compliance": -1e-6, "arm_angular_compliance": -3e-4}) == (0.0, 0.0)
+    assert ok({"arm_compliance": 0.9e-3, "arm_angular_compliance": 0.05}) is None
+    assert ok({"arm_compliance": 2e-4, "arm_angular_compliance": 0.3}) is None
