@@ -124,10 +124,13 @@ class Anchor:
         #: cycles; None: none yet).
         self.learned: tuple[float, float] | None = None
 
-    def reset(self) -> None:
-        """A new cycle (its geometry may differ): forget the values."""
+    def reset(self, stream: bool = False) -> None:
+        """A new cycle (its geometry may differ): forget the values; a new ``stream`` (perhaps
+        another arm): also what was learned."""
         self.values = {}
         self.ahead = {}
+        if stream:
+            self.learned = None
 
     def entered(self, index: int) -> None:
         """Subtask ``index`` (0-based) was entered: the refitted values of one it follows

@@ -117,27 +117,20 @@ class Refiner:
         """Record one admitted sample (its fields already checked) with the segmenter's
         subtask (1-based), attempt and accepted flag: :meth:`update` without a state (the
         segmenter's own recorder, core/ident/anchor.py)."""
-        if len(self._st) >= self.max_samples:
-            self._drop_oldest()
-        # the fields are finite numbers (admitted): the arrays convert them
-        self._f.extend((sample.x, sample.y, sample.theta, sample.fx, sample.fy, sample.torque))
-        self._st.append(stamp)
-        self._i.extend((subtask, attempt, 1 if accepted else 0))
+        # the fields are finite numbers (admitted): the array converts them
+        row = (sample.x, sample.y, sample.theta, sample.fx, sample.fy, sample.torque)
+        self._append(row, (subtask, attempt, 1 if accepted else 0), stamp)
 
     def _append(self, row: tuple[float, ...], meta: tuple[int, int, int], stamp: int) -> None:
         if len(self._st) >= self.max_samples:
-            self._drop_oldest()
+            k = min(self._drop, len(self._st))
+            del self._f[: _NF * k]
+            del self._st[:k]
+            del self._i[: _NI * k]
+            self.dropped += k
         self._f.extend(row)
         self._st.append(stamp)
         self._i.extend(meta)
-
-    def _drop_oldest(self) -> None:
-        """Drop the oldest 1/64 of the bound (``max_samples``), counted in ``dropped``."""
-        k = min(self._drop, len(self._st))
-        del self._f[: _NF * k]
-        del self._st[:k]
-        del self._i[: _NI * k]
-        self.dropped += k
 
     def result(self, intervals: Sequence[Interval]) -> RefineResult:
         """The joint refinement over the held samples (``Segmenter.intervals()``); the same

@@ -90,7 +90,6 @@ class Segmenter:
         self.refiner: Refiner | None = None
         if refine is not None:
             self.refiner = Refiner(self.task, refine, cfg.window, cfg.boundary_guard)
-        self._learns = cfg.learn_compliance
         self._anchor = None
         if cfg.anchor_after > 0:
             self._anchor = Anchor(
@@ -135,8 +134,7 @@ class Segmenter:
         if self.refiner is not None:
             self.refiner.reset()
         if self._anchor is not None:
-            self._anchor.reset()
-            self._anchor.learned = None
+            self._anchor.reset(stream=True)
 
     # -- public --------------------------------------------------------------------------
 
@@ -347,7 +345,12 @@ class Segmenter:
             self._store.anchor(self._anchor.values)
         spec = self._subs[new]
         a = self._anchor
-        if a is not None and a.learned is not None and spec.has_contact and self._learns:
+        if (
+            a is not None
+            and a.learned is not None
+            and spec.has_contact
+            and self.config.learn_compliance
+        ):
             self._learn(*a.learned)
         self._emit("enter", new, boundary, detected, reason)
         self._timeline.open(new, boundary, self._attempt)
