@@ -130,7 +130,7 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
         out[f"{mode}/chained"] = _score(chained, true_props)
         refined = {}
         for name, rec in recs.items():
-            refined[name] = rec.result(intervals)
+            refined[name] = rec.result(intervals, sg.refine_start)
             out[f"{mode}/{name}"] = _score(refined[name].estimates, true_props)
         live = refined["refined+comp" if comp is not None else "refined"]
         if comp is not None:
@@ -148,7 +148,7 @@ def run_one(args: tuple[int, dict[str, Any]]) -> dict[str, Any]:
                     events.extend(st.events)
             intervals = sg.intervals()
             chained = sg.estimates().to_dict()
-            live = rec.result(intervals)
+            live = rec.result(intervals, sg.refine_start)
             auto = scoring.interval_runs(intervals, end_ns)
             delays = scoring.boundary_delays(truth_runs, auto, presses)
             out[f"{mode}/chained+comp"] = _score(chained, true_props)
@@ -255,7 +255,7 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
         st = sg.update(smp)
         if st.events:
             names.extend(e.subtask for e in st.events if e.kind == "enter")
-    res = rec.result(sg.intervals())
+    res = rec.result(sg.intervals(), sg.refine_start)
     final = final_estimates(sg.estimates().to_dict(), res)
     out = {"uncal/final": _score(final, geometry.as_properties())}
     e = res.estimates if res.ok else {}

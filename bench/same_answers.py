@@ -52,7 +52,7 @@ def _live(samples: list[Any], cfg: SegmenterConfig, rc: RefineConfig) -> dict[st
         events.extend(e.to_dict() for e in st.events)
         rec.update(smp, st)
     intervals = sg.intervals()
-    res = rec.result(intervals)
+    res = rec.result(intervals, sg.refine_start)
     return {
         "chained": sg.estimates().to_dict(),
         "intervals": [i.to_dict() for i in intervals],

@@ -353,7 +353,8 @@ class SegmenterService(InboxService):
         """Run the joint refinement over the trial so far and publish the estimates (the
         worker calls this; tests may too)."""
         t = time.perf_counter()
-        if not self.refine.run(self.segmenter.intervals, self.samples, self.bad):
+        seg = self.segmenter
+        if not self.refine.run(seg.intervals, self.samples, self.bad, lambda: seg.refine_start):
             return
         self._publish_estimates()
         self.refine.publishing = False

@@ -49,14 +49,21 @@ class RefineSchedule:
         """Stale, and the stream paused (``idle``) or the period since the last run passed."""
         return self.stale and (idle or time.monotonic() >= self._due)
 
-    def run(self, intervals: Callable[[], Sequence[Interval]], samples: int, bad: BadInput) -> bool:
-        """Refine over the trial's ``intervals()`` if stale; a failure is reported through
+    def run(
+        self,
+        intervals: Callable[[], Sequence[Interval]],
+        samples: int,
+        bad: BadInput,
+        start: Callable[[], dict[str, float]] | None = None,
+    ) -> bool:
+        """Refine over the trial's ``intervals()`` (fitted from ``start()`` too: the
+        segmenter's ``refine_start``) if stale; a failure is reported through
         ``bad`` and leaves ``result`` None. Sets ``publishing``: the caller publishes the
         estimates, then clears it. False when there was nothing to do."""
         if self.refiner is None or not self.stale:
             return False
         try:
-            self.result = self.refiner.result(intervals())
+            self.result = self.refiner.result(intervals(), start() if start else None)
         except Exception as e:  # noqa: BLE001 - a numerical failure must not stop the service
             bad.report("refine", f"joint refinement failed: {e}")
             self.result = None

@@ -242,6 +242,47 @@ class Anchor:
             self.learned = learned
         return fit
 
+    def reconsider(
+        self,
+        data: Mapping[Contact, np.ndarray],
+        start: Mapping[str, float],
+        upto: int,
+    ) -> dict[str, float] | None:
+        """A second opinion on a refused transition into the 0-based subtask ``upto``:
+        the refinement's values from the cycle's rows and the candidate window's, in
+        ``data`` (the compliance unknown), when those of the subtasks up to ``upto``
+        describe a peg and a hole (:func:`_physical`); None otherwise — numerics, or
+        values that contradict each other as the window did (a slide taken for the
+        insertion). The refusal came from earlier estimates the arm's deflection had
+        biased; fitted jointly with the window's rows they need not contradict it."""
+        if self.refine is None:
+            return None
+        data = {c: d[-MAX_REFIT_ROWS:] for c, d in data.items()}
+        try:
+            fit = fit_values(data, self.refine, start)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return None
+        if fit is None:
+            return None
+        named = {k for s in self.task.subtasks[: upto + 1] for k in s.estimates}
+        got = {k: v for k, v in fit.items() if k in named}
+        derive(got, named, replace=True)
+        if not _physical(got, self.table_tol):
+            return None
+        return {**fit, **got}
+
+    def adopt(self, fit: Mapping[str, float], upto: int) -> None:
+        """Keep a second opinion's values of the subtasks before the 0-based ``upto`` (the
+        one entered) and, where plausible, its compliances (:attr:`learned`)."""
+        self.values.update(
+            (k, fit[k]) for s in self.task.subtasks[:upto] for k in s.estimates if k in fit
+        )
+        self.ahead = {}
+        self.refits += 1
+        learned = self._plausible_compliance(fit)
+        if learned is not None:
+            self.learned = learned
+
     def _plausible_compliance(self, fit: Mapping[str, float]) -> tuple[float, float] | None:
         """The refit's (c, c_θ) to correct the live tests by, each estimated one at least 0
         (a compliance is not negative: an estimate below is noise about 0) and at most its

@@ -112,11 +112,21 @@ class SegmenterConfig:
     locate_force: float = 0.5
     #: Samples held for boundary location (None: 4 windows).
     locate_history: int | None = None
+    #: A sample in contact this far (m) off its track, and back at the next sample, is a
+    #: one-sample outlier: held a sample, then dropped and counted (core/ident/outliers.py;
+    #: clean data stay under 0.26 mm). None: no outlier check (the paper's decisions).
+    outlier_threshold: float | None = 1.0e-3
+    #: The same for the angle θ (rad; clean data stay under 0.5°).
+    outlier_angle_threshold: float = 0.03
     #: Refuse a transition whose window estimates contradict what is known
     #: (core/ident/plausibility.py).
     plausibility: bool = True
     #: How far off the table line the hole's top corner may be (m).
     plausible_table_tol: float = 0.003
+    #: A refused transition is tested again at the anchoring refit's values from the
+    #: cycle's rows and the candidate window's, the compliance unknown (the earlier
+    #: estimates the refusal came from may carry the arm's deflection); needs the refit.
+    second_opinion: bool = True
     #: Substitute the chain solved jointly (core/ident/anchor.py) for the chained values
     #: in the test of a contact subtask after this many subtasks with estimates (0: never,
     #: the paper's chained substitution only).
@@ -219,8 +229,11 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         _optional(_count(1)),
         "None (= 4 × window) or an integer ≥ window (samples)",
     ),
+    "outlier_threshold": (_optional(_positive), "None (off) or a positive distance (m)"),
+    "outlier_angle_threshold": (_positive, "a positive angle (rad)"),
     "plausibility": (lambda v: isinstance(v, bool), "true or false"),
     "plausible_table_tol": _POSITIVE,
+    "second_opinion": (lambda v: isinstance(v, bool), "true or false"),
     "anchor_after": (_count(0), "an integer ≥ 0 (subtasks; 0 = off)"),
     "anchor_refit": (lambda v: isinstance(v, bool), "true or false"),
     "learn_compliance": (lambda v: isinstance(v, bool), "true or false"),

@@ -83,7 +83,8 @@ def identify(
             new = seg.step(sample)  # the same decisions as update(), no state built
         if new:
             events.extend(new)
+    events.extend(seg.flush())  # a sample the outlier check held at the end
     est = seg.estimates()
     intervals = seg.intervals()
-    refined = rec.result(intervals) if rec is not None else None
+    refined = rec.result(intervals, seg.refine_start) if rec is not None else None
     return IdentifyResult(est.to_dict(), intervals, events, n, seg.bad_counts, est, states, refined)

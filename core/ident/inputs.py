@@ -16,6 +16,8 @@ from propid.core.stream.sample import Sample
 
 #: A held sample: (x, y, cos θ, sin θ, θ, stamp_ns) — m, rad, ns.
 Pose = tuple[float, float, float, float, float, int]
+#: A validated sample's raw (x, y, θ, stamp_ns), before the compliance correction.
+Raw = tuple[float, float, float, int]
 
 #: Positions (m) and angle (rad) beyond ±1 km / ±1000 rad are bad input (their squares and
 #: products downstream would overflow long before).
@@ -59,7 +61,15 @@ class InputCheck:
 
     def admit(self, sample: Sample) -> tuple[Pose, float] | str:
         """The corrected pose and the raw vertical force (N) of a good sample, or the reason
-        a bad one is skipped (counted)."""
+        a bad one is skipped (counted): ``validate`` then ``pose``."""
+        raw = self.validate(sample)
+        if isinstance(raw, str):
+            return raw
+        return self.pose(sample, raw), float(sample.fy)
+
+    def validate(self, sample: Sample) -> Raw | str:
+        """A good sample's raw (x, y, θ, stamp_ns), or the reason a bad one is skipped
+        (counted; its stamp is not taken)."""
         try:
             stamp = sample.stamp_ns
             x, y, th, fy = sample.x, sample.y, sample.theta, sample.fy
@@ -83,12 +93,20 @@ class InputCheck:
         if last is not None and stamp <= last:
             return self._bad("repeated stamp" if stamp == last else "earlier stamp")
         self.last_stamp = stamp
-        x, y, th = float(x), float(y), float(th)
+        return float(x), float(y), float(th), stamp
+
+    def pose(self, sample: Sample, raw: Raw) -> Pose:
+        """A validated sample's pose, corrected by the compliances set now."""
+        x, y, th, stamp = raw
         if self.compensated:
             x -= self._c * sample.fx
-            y -= self._c * fy
+            y -= self._c * sample.fy
             th -= self._c_theta * sample.torque
-        return (x, y, math.cos(th), math.sin(th), th, stamp), float(fy)
+        return (x, y, math.cos(th), math.sin(th), th, stamp)
+
+    def reject(self, reason: str) -> None:
+        """Count a validated sample that a later check dropped (an outlier)."""
+        self._bad(reason)
 
     def _bad(self, reason: str) -> str:
         self.counts[reason] = self.counts.get(reason, 0) + 1

@@ -548,19 +548,35 @@ def _weighted(
 
 
 def refine_data(
-    data: Mapping[Contact, np.ndarray], config: RefineConfig | None = None
+    data: Mapping[Contact, np.ndarray],
+    config: RefineConfig | None = None,
+    start: Mapping[str, float] | None = None,
 ) -> RefineResult:
     """Joint fit over rows [x, y, cos θ, sin θ, θ(, fx, fy, τ(, t))] per contact (module
     docstring), the compliances RefineConfig leaves unknown among the unknowns, and the
     table's friction over the slide (core/ident/friction.py; needs t, s); the block
-    jackknife widens the covariance (core/ident/jackknife.py)."""
+    jackknife widens the covariance (core/ident/jackknife.py).
+
+    ``start``: values (SI) to fit from as well, besides each contact alone — the
+    segmenter's anchored values (``Segmenter.refine_start``). The contacts-alone start
+    begins at the slide's linear fit, which an uncalibrated arm's deflection can put
+    20 mm off, and the fit can settle there: its residuals weighted by their own RMS make
+    a poor fit look as good as the right one. The fit from ``start`` is kept when its
+    robust likelihood is clearly higher (:func:`_robust_nll`)."""
     cfg = config or RefineConfig()
     data, priors, notes = _prepare(data, cfg)
     begun = _start(data, priors)
     if begun is None:
         return RefineResult(message="no accepted table-contact samples", notes=notes)
     data, keys, x0 = begun
-    sol, fun, keep, infl, sig_out = _fit(data, keys, x0, priors, cfg)
+    fitted = _fit(data, keys, x0, priors, cfg)
+    if start:
+        x1 = np.array([float(start.get(k, v)) for k, v in zip(keys, x0, strict=True)])
+        other = _fit(data, keys, x1, priors, cfg)
+        if _robust_nll(data, keys, other[0].x) < _robust_nll(data, keys, fitted[0].x) - _NLL_MARGIN:
+            fitted = other
+            notes = [*notes, "fitted from the segmenter's anchored values"]
+    sol, fun, keep, infl, sig_out = fitted
     jac = _num_jac(fun, sol.x)
     try:
         cov = np.linalg.inv(jac.T @ jac)
@@ -589,6 +605,25 @@ def refine_data(
         est, n, sig_out, {c.value: float(f) for c, f in infl.items()}, float(sol.cost), True,
         notes=notes,
     )  # fmt: skip
+
+
+#: How much lower (in units of −2 log L) a fit's robust likelihood must be to replace the
+#: contacts-alone one (:func:`refine_data`): the same minimum reached from two starts differs
+#: by far less, a wrong one by hundreds.
+_NLL_MARGIN = 10.0
+
+
+def _robust_nll(data: Mapping[Contact, np.ndarray], keys: list[str], x: np.ndarray) -> float:
+    """−2 log-likelihood up to a constant of the residuals at ``x``, each contact with its
+    own variance, robustly: Σ_c n_c log s_c², s_c the residuals' median absolute value
+    (every row counts, none trimmed: comparable between solutions)."""
+    p = dict(zip(keys, x, strict=True))
+    out = 0.0
+    for c, d in data.items():
+        r = _residuals(c, p, _at(p, d))
+        s = max(float(np.median(np.abs(r))), _SIGMA_MIN)
+        out += r.size * math.log(s * s)
+    return out
 
 
 #: LM fits (weights and trimming redone between, each from the last) of :func:`fit_values`:

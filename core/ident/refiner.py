@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from array import array
 from bisect import bisect_left
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -132,18 +132,23 @@ class Refiner:
         self._st.append(stamp)
         self._i.extend(meta)
 
-    def result(self, intervals: Sequence[Interval]) -> RefineResult:
-        """The joint refinement over the held samples (``Segmenter.intervals()``); the same
-        object again while neither the samples nor the intervals changed. A numerical
-        failure gives ``ok`` False with the reason in ``message``, not an exception."""
+    def result(
+        self, intervals: Sequence[Interval], start: Mapping[str, float] | None = None
+    ) -> RefineResult:
+        """The joint refinement over the held samples (``Segmenter.intervals()``), fitted
+        from ``start`` too where given (``Segmenter.refine_start``; core/ident/refine.py
+        ``refine_data``); the same object again while neither the samples, the intervals
+        nor ``start`` changed. A numerical failure gives ``ok`` False with the reason in
+        ``message``, not an exception."""
         n = len(self._st)
         if n == 0:
             return RefineResult(message="no samples", dropped=self.dropped)
-        key = (n, self.dropped, tuple(_interval_key(iv) for iv in intervals))
+        hint = tuple(sorted(start.items())) if start else ()
+        key = (n, self.dropped, tuple(_interval_key(iv) for iv in intervals), hint)
         if self._memo is not None and self._memo[0] == key:
             return self._memo[1]
         try:
-            res = refine_data(self.rows(intervals), self.config)
+            res = refine_data(self.rows(intervals), self.config, start)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             res = RefineResult(message=f"refinement failed: {exc}")
         res.n_samples = n
@@ -183,6 +188,18 @@ class Refiner:
         marks = select_accepted(
             stamps, meta, intervals, self.window, self.guard, clipped=self.dropped > 0
         )
+        return contact_rows(values, stamps, marks, self._contacts)
+
+    def recent_rows(self, n: int, subtask: int) -> dict[Any, np.ndarray]:
+        """Rows of the latest ``n`` held samples as the contacts of ``subtask`` (1-based):
+        a candidate window, not yet accepted anywhere (core/ident/anchor.py
+        ``Anchor.reconsider``)."""
+        start = max(len(self._st) - n, 0)
+        stamps = np.array(self._st[start:], dtype=np.int64)
+        if stamps.size == 0:
+            return {}
+        values = np.array(self._f[_NF * start :], dtype=float).reshape(-1, _NF)
+        marks = [(subtask, 0, np.arange(stamps.size))]
         return contact_rows(values, stamps, marks, self._contacts)
 
     def _first(self, since_ns: int | None) -> int:

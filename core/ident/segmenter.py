@@ -17,6 +17,10 @@ retries, cycles) and why each rule is there.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import numpy as np
+
 from propid.core.ident.anchor import MIN_FORCE_VARIATION, Anchor
 from propid.core.ident.boundary import BoundaryLocator
 from propid.core.ident.commit import CommitQueue
@@ -25,7 +29,8 @@ from propid.core.ident.estimator import Estimates
 from propid.core.ident.gate import ContactGate
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
-from propid.core.ident.inputs import InputCheck, Pose
+from propid.core.ident.inputs import InputCheck, Pose, Raw
+from propid.core.ident.outliers import SpikeFilter
 from propid.core.ident.plausibility import refused
 from propid.core.ident.provisional import FastPath
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
@@ -39,6 +44,9 @@ from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.sample import Sample
 
 __all__ = ["Event", "Interval", "Segmenter", "SegmenterState"]
+
+#: The bad-input reason of a sample the outlier check dropped (core/ident/outliers.py).
+OUTLIER_REASON = "one-sample outlier: off its track in contact and back at the next sample"
 
 
 def _inverse(stiffness: float | None) -> float | None:
@@ -105,6 +113,11 @@ class Segmenter:
         self._input = InputCheck(
             _inverse(cfg.arm_stiffness_n_per_m), _inverse(cfg.arm_stiffness_nm_per_rad)
         )
+        self._spikes: SpikeFilter[tuple[Sample, Raw]] | None = None
+        if cfg.outlier_threshold is not None:
+            self._spikes = SpikeFilter(
+                cfg.outlier_threshold, cfg.outlier_angle_threshold, cfg.force_threshold
+            )
         self._gate = ContactGate(cfg)
         depth = cfg.locate_history if cfg.locate_history is not None else 4 * w
         self._history = SampleHistory(w, depth, cfg.spread_lever)
@@ -125,6 +138,9 @@ class Segmenter:
         self._timeline = Timeline(self._subs)
         #: Transitions refused as physically implausible, by reason.
         self.refusals: dict[str, int] = {}
+        #: Refused transitions taken on a second opinion (``_reconsidered``).
+        self.reconsidered = 0
+        self._reconsider_k = 0  # the first sample a second opinion may be sought again
         self._fast = None
         if cfg.fast_path:
             parts = (self._history, self._queue, self._next, self._store)
@@ -164,6 +180,19 @@ class Segmenter:
         return {"arm_compliance": c, "arm_angular_compliance": ct}
 
     @property
+    def refine_start(self) -> dict[str, float]:
+        """Values (SI) for the joint refinement to fit from besides its own start
+        (``Refiner.result``): the anchoring's refitted values and the compliances it
+        learned; {} when it has none."""
+        a = self._anchor
+        if a is None or a.refine is None:
+            return {}
+        out = dict(a.values)
+        if a.learned is not None:
+            out["arm_compliance"], out["arm_angular_compliance"] = a.learned
+        return out
+
+    @property
     def bad_counts(self) -> dict[str, int]:
         """Bad-input counts by reason since reset."""
         return dict(self._input.counts)
@@ -186,12 +215,47 @@ class Segmenter:
     # -- per sample ----------------------------------------------------------------------
 
     def _process(self, sample: Sample) -> bool | str:
-        """One sample: whether the estimates changed, or why it was skipped."""
+        """One sample: whether the estimates changed, or why it was skipped. With the
+        outlier check on, a suspect sample waits for the next one (core/ident/outliers.py):
+        its events then come with the next sample's, decided at its stamp."""
         self._timeline.events = []
-        admitted = self._input.admit(sample)
-        if isinstance(admitted, str):
-            return admitted
-        pose, fy = admitted
+        raw = self._input.validate(sample)
+        if isinstance(raw, str):
+            return raw
+        spikes = self._spikes
+        if spikes is None:
+            return self._consume(sample, raw)
+        ready, dropped = spikes.update((sample, raw), *raw[:3], sample.fy, raw[3])
+        if dropped:
+            self._input.reject(OUTLIER_REASON)
+        return self._consume_all(ready, raw[3])
+
+    def flush(self) -> list[Event]:
+        """The end of the stream: the sample the outlier check holds, if any, is processed
+        (nothing comes to decide it by); its events."""
+        self._timeline.events = []
+        if self._spikes is not None and self._spikes.holding:
+            stamp = self._input.last_stamp
+            assert stamp is not None
+            self._consume_all(self._spikes.flush(), stamp)
+        return self._timeline.events
+
+    def _consume_all(self, ready: list[tuple[Sample, Raw]], now: int) -> bool:
+        """Process the released samples in turn; the events of one released late are
+        stamped as decided ``now``."""
+        changed = False
+        events: list[Event] = []
+        for sample, raw in ready:
+            changed = self._consume(sample, raw) or changed
+            own = self._timeline.events
+            events += own if raw[3] == now else [replace(e, detected_ns=now) for e in own]
+        self._timeline.events = events
+        return changed
+
+    def _consume(self, sample: Sample, raw: Raw) -> bool:
+        """One admitted sample, corrected now: whether the estimates changed."""
+        pose = self._input.pose(sample, raw)
+        fy = float(sample.fy)
         self._timeline.new_sample(pose[5], self._attempt)
         self._history.push(pose, fy, sample.fx, sample.torque)
         self._gate.update(fy)
@@ -254,11 +318,44 @@ class Segmenter:
         assert nxt.hyp is not None  # test() passed
         # against the values its windows were fitted with
         if refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals):
-            return False
+            hyp = self._reconsidered(nxt.hyp)
+            if hyp is None:
+                return False
+            nxt.hyp = hyp
         self._enter(
             nxt.hyp.spec.index - 1, max(k - w + 1, self._queue.entry_k + 1), pose[5], "accepted"
         )
         return True
+
+    def _reconsidered(self, hyp: Hypothesis) -> Hypothesis | None:
+        """A refused next hypothesis, tested again at a second opinion's values: the
+        anchoring's refit of this cycle's rows with the candidate window's (compliance
+        unknown; core/ident/anchor.py ``Anchor.reconsider``), at most every half window.
+        The new hypothesis when it passes and is plausible at those values (they are then
+        kept, as a refit's), else None: the refusal stands."""
+        a, rec = self._anchor, self.refiner
+        k = self._history.latest
+        if a is None or a.refine is None or rec is None or not self.config.second_opinion:
+            return None
+        if k < self._reconsider_k:
+            return None
+        self._reconsider_k = k + max(self._w // 2, 1)
+        since, spec = self._cycle_ns, hyp.spec
+        runs = [iv for iv in self._timeline.intervals if since is None or iv.start_ns >= since]
+        data = dict(rec.rows(runs, since))
+        for c, d in rec.recent_rows(self._w - 1, spec.index).items():  # this sample not yet
+            data[c] = np.concatenate((data[c], d)) if c in data else d
+        fit = a.reconsider(data, {**hyp.known, **hyp.window_estimates()}, spec.index - 1)
+        if fit is None:
+            return None
+        known = {key: fit.get(key, v) for key, v in hyp.known.items()}
+        new = self._build.following(spec, known, None, hyp.ready_n, self._gate.on_run)
+        if not new.accepted or refused(new, known, self.config, {}):
+            return None
+        a.adopt(fit, spec.index - 1)
+        self._store.anchor(a.values)
+        self.reconsidered += 1
+        return new
 
     def _invalidate(self) -> None:
         self._est = None

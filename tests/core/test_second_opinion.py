@@ -1,0 +1,125 @@
+"""Two places where an uncalibrated rig's earlier estimates mislead a later step, and what
+the segmenter's anchored values (the refit with the compliance unknown) do there:
+
+- a refused transition is tested again at a refit of the cycle's rows and the candidate
+  window's (``SegmenterConfig.second_opinion``, core/ident/anchor.py ``reconsider``);
+- the joint refinement also fits from the anchored values (``Segmenter.refine_start``) and
+  keeps that fit when its robust likelihood is clearly higher (core/ident/refine.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from propid.core.errors import ConfigError
+from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.refine import RefineConfig, refine_data
+from propid.core.ident.segmenter import Segmenter
+from propid.core.model.properties import Geometry
+from propid.core.sim.kinematic import KinematicConfig, Trial, kinematic_trial
+
+ALL = [2, 3, 4, 5, 6, 7]
+
+
+def _geometry(w: float, length: float, m: float, b: float, a: float, rho: float, d: float):
+    return Geometry(peg_width=w, peg_length=length, table_slope=m, table_offset=b,
+                    hole_corner_x=a, hole_corner_y=m * a + b, hole_right_wall=rho,
+                    hole_depth=d)  # fmt: skip
+
+
+#: A slow push (34 % at 0.32 Hz: 1.3 cycles over the 4 s slide) on a 0.23 mm/N arm: the
+#: slide's chained table line is 10 mm off, so every 1-contact insertion window puts the
+#: hole corner off it and is refused.
+_SLOW_PUSH = _geometry(0.0108, 0.0641, 0.0096, -0.0774, 0.0486, 0.0703, 0.0373)
+
+
+def _slow_push(seed: int) -> KinematicConfig:
+    return KinematicConfig(
+        geometry=_SLOW_PUSH, seed=seed, pos_noise=2.9e-5, angle_quant=math.radians(0.063),
+        contact_force=2.5, slide_tilt=math.radians(32.0), rock_amplitude=math.radians(6.6),
+        push_variation=0.34, push_hz=0.32, friction=0.12, compliance=0.23e-3,
+        angular_compliance=0.057,
+    )  # fmt: skip
+
+
+def _entered(seg: Segmenter, trial: Trial) -> list[tuple[int, int]]:
+    return [
+        (e.subtask, e.stamp_ns) for s in trial.samples for e in seg.step(s) if e.kind == "enter"
+    ]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_refused_insertion_is_taken_on_a_second_opinion(seed: int) -> None:
+    trial = _slow_push(seed)
+    tr = kinematic_trial(trial)
+    off = Segmenter(config=SegmenterConfig(second_opinion=False), details=False)
+    stuck = _entered(off, tr)
+    assert [s for s, _ in stuck] == [2, 3]  # the insertion only long after, then stuck
+    assert off.refusals["hole corner off the table line"] > 100 and off.reconsidered == 0
+    seg = Segmenter(details=False)
+    got = _entered(seg, tr)
+    assert [s for s, _ in got] == ALL
+    assert seg.reconsidered == 1
+    # the slide's own windows taken for the insertion were refused on the second opinion
+    # too (their corner is off the refit's table line): no boundary before its truth
+    assert seg.refusals["hole corner off the table line"] > 0
+    true_start = {s: runs[0][0] for s, runs in tr.intervals().items()}
+    for s, stamp in got[:-1]:  # release: where the force goes, after the truth's lift
+        assert abs(stamp - true_start[s]) <= 3 * 20_000_000, (s, stamp, true_start[s])
+    c, ct = seg.live_correction["arm_compliance"], seg.live_correction["arm_angular_compliance"]
+    assert c == pytest.approx(0.23e-3, rel=0.25) and ct == pytest.approx(0.057, rel=0.5)
+
+
+def test_second_opinion_is_checked() -> None:
+    with pytest.raises(ConfigError, match="second_opinion"):
+        SegmenterConfig(second_opinion=1)  # type: ignore[arg-type]
+
+
+#: Rocking of 3.3° on the slide: its linear fit (the refinement's own start) puts w and L
+#: 20 mm off, and the refinement settles there.
+_WEAK_ROCKING = _geometry(0.0116, 0.0569, 0.0337, -0.0838, 0.0525, 0.0752, 0.0446)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_the_refinement_fits_from_the_anchored_values_too(seed: int) -> None:
+    cfg = KinematicConfig(
+        geometry=_WEAK_ROCKING, seed=seed, contact_force=2.5, slide_tilt=math.radians(25.7),
+        rock_amplitude=math.radians(3.3), push_variation=0.47, push_hz=0.53, friction=0.14,
+        compliance=0.05e-3, angular_compliance=0.0126, angle_quant=math.radians(0.045),
+    )  # fmt: skip
+    seg = Segmenter(details=False, refine=RefineConfig())
+    for s in kinematic_trial(cfg).samples:
+        seg.step(s)
+    assert seg.refiner is not None
+    truth = _WEAK_ROCKING.as_properties()
+    keys = [k for k in truth if k != "table_slope"]
+
+    def worst(res) -> float:
+        return max(abs(res.estimates[k]["value"] - truth[k]) for k in keys)
+
+    alone = seg.refiner.result(seg.intervals())
+    both = seg.refiner.result(seg.intervals(), seg.refine_start)
+    assert worst(alone) > 5e-3  # the case is real: the contacts-alone start goes astray
+    assert worst(both) < 1e-4
+    assert "fitted from the segmenter's anchored values" in both.notes
+    for k in keys:  # and its error bars cover it
+        e = both.estimates[k]
+        assert abs(e["value"] - truth[k]) <= 3 * e["std"], k
+
+
+def test_a_start_at_the_same_minimum_changes_nothing() -> None:
+    """Where the contacts-alone start reaches the minimum, a start elsewhere near it does
+    not replace it: the result is the same, bit for bit."""
+    seg = Segmenter(details=False, refine=RefineConfig())
+    for s in kinematic_trial(KinematicConfig(seed=2)).samples:
+        seg.step(s)
+    assert seg.refiner is not None
+    rows = seg.refiner.rows(seg.intervals())
+    plain = refine_data(rows)
+    start = {k: e["value"] * (1 + 1e-4) for k, e in plain.estimates.items()}
+    again = refine_data(rows, start=start)
+    assert again.estimates == plain.estimates
+    assert np.isfinite(plain.cost)
