@@ -132,14 +132,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--paper",
         action="store_true",
-        help="the paper's decisions: fast path and anchoring off (fast_path = false, "
-        "anchor_after = 0)",
+        help="the paper's decisions: fast path, anchoring and outlier check off (fast_path = "
+        "false, anchor_after = 0, min_spread_sigmas = none, outlier_threshold = none)",
     )
     a = p.parse_args(argv)
     if a.paper:
         SEGMENTER["fast_path"] = False
         SEGMENTER["anchor_after"] = 0
         SEGMENTER["min_spread_sigmas"] = None
+        SEGMENTER["outlier_threshold"] = None
     now = json.loads(json.dumps(dump(a.trials, a.minutes)))
     if a.save:
         a.save.write_text(json.dumps(now))

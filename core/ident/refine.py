@@ -25,6 +25,12 @@ weighted problem, plus a floor in quadrature (``std_floor`` per point coordinate
 peg width, w = −2 c_x; propagated to the hole width). Hole width
 W_h = (ρ − α − Mβ)/√(1+M²) with first-order propagation.
 
+The fit starts from each contact alone (the slide's linear fit first). With ``start`` (the
+segmenter's anchored values, ``Segmenter.refine_start``) it is also fitted from there and
+the fit with the clearly higher robust likelihood is kept: on a slide rocked by 3°, the
+linear start put w and L 21 mm off and the fit stayed there, its residuals weighted by their
+own RMS (tests/core/test_second_opinion.py).
+
 The accepted samples are chosen by core/ident/accepted.py (the one selector), over kept
 states here (:func:`refine`) or by the stepped recorder (core/ident/refiner.py).
 """
