@@ -70,6 +70,17 @@ class SampleHistory:
                               math.sin(th), th, stamp)  # fmt: skip
         self._sums_at = -1  # the spread's sums are recomputed when next asked for
 
+    def window_points(self, dc: float = 0.0, dc_theta: float = 0.0) -> list[tuple[float, ...]]:
+        """The current window's (x, y, θ), oldest first, moved as :meth:`recorrect` would by
+        a further change of the correction (the held poses are not changed)."""
+        out = []
+        for k in range(self.oldest(self.window_size), self.latest + 1):
+            i = k % self.size
+            x, y, _c, _s, th, _stamp = self._poses[i]
+            fx, tq = self._side[i]
+            out.append((x - dc * fx, y - dc * self._forces[i], th - dc_theta * tq))
+        return out
+
     def pose(self, k: int) -> Pose:
         """Held sample ``k`` (one of the last ``size``)."""
         return self._poses[k % self.size]

@@ -15,7 +15,7 @@ A check whose inputs are not all known yet is skipped.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.hypothesis import Hypothesis
@@ -73,17 +73,55 @@ def implausible(
     return None
 
 
+#: The reason of a hole corner off the table line (the one :func:`corner_on_table_line`
+#: reconsiders).
+OFF_TABLE = _CHECKS[0][0]
+
+
 def refused(
     hyp: Hypothesis | None,
     known: Mapping[str, float],
     config: SegmenterConfig,
     counts: dict[str, int],
-) -> bool:
-    """A passing next hypothesis is refused: its window estimates contradict ``known``
-    (counted by reason in ``counts``); never with ``config.plausibility`` off."""
+) -> str | None:
+    """Why a passing next hypothesis is refused: its window estimates contradict ``known``
+    (counted by reason in ``counts``); None when not, and always with
+    ``config.plausibility`` off."""
     if hyp is None or not config.plausibility:
-        return False
+        return None
     why = implausible(hyp.window_estimates(), known, config.plausible_table_tol)
     if why is not None:
         counts[why] = counts.get(why, 0) + 1
-    return why is not None
+    return why
+
+
+def corner_on_table_line(
+    points: Sequence[tuple[float, ...]], known: Mapping[str, float], tol: float
+) -> float | None:
+    """The hole corner's x (m) when the window's (x, y, θ) ``points`` fit the 1-contact
+    insertion with the corner on the table line, β = M α + B (MODEL.md eq. 16 with one
+    unknown: X cos θ + Y sin θ − w/2 − B sin θ = α (cos θ + M sin θ)) within an RMS of
+    ``tol`` (m); None otherwise or when w, M, B are not known.
+
+    The free fit of (α, β) is ill-conditioned along the peg's side when the peg turns by
+    a degree or so over the window: its corner then wanders tens of millimetres along the
+    side, off the table line, while the data fit a corner on it as well. A slide taken for
+    the insertion does not: the point where the peg's side crosses the table line moves
+    with the peg."""
+    try:
+        w, m, b = known["peg_width"], known["table_slope"], known["table_offset"]
+    except KeyError:
+        return None
+    if len(points) < 3:
+        return None
+    zs, ps = [], []
+    for x, y, th in points:
+        c, s = math.cos(th), math.sin(th)
+        zs.append(x * c + y * s - 0.5 * w - b * s)
+        ps.append(c + m * s)
+    pp = math.fsum(p * p for p in ps)
+    if not pp > 0.0:
+        return None
+    alpha = math.fsum(p * z for p, z in zip(ps, zs, strict=True)) / pp
+    ss = math.fsum((z - alpha * p) ** 2 for p, z in zip(ps, zs, strict=True))
+    return alpha if ss <= len(points) * tol * tol else None

@@ -31,7 +31,7 @@ from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.inputs import InputCheck, Pose, Raw
 from propid.core.ident.outliers import SpikeFilter
-from propid.core.ident.plausibility import refused
+from propid.core.ident.plausibility import OFF_TABLE, corner_on_table_line, refused
 from propid.core.ident.provisional import FastPath
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
 from propid.core.ident.refine import RefineConfig
@@ -138,8 +138,8 @@ class Segmenter:
         self._timeline = Timeline(self._subs)
         #: Transitions refused as physically implausible, by reason.
         self.refusals: dict[str, int] = {}
-        #: Refused transitions taken on a second opinion (``_reconsidered``).
-        self.reconsidered = 0
+        #: Refused transitions taken on a second opinion (``_reconsidered``), by how.
+        self.reconsidered: dict[str, int] = {}
         self._reconsider_k = 0  # the first sample a second opinion may be sought again
         self._fast = None
         if cfg.fast_path:
@@ -317,8 +317,9 @@ class Segmenter:
             return False
         assert nxt.hyp is not None  # test() passed
         # against the values its windows were fitted with
-        if refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals):
-            hyp = self._reconsidered(nxt.hyp)
+        why = refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals)
+        if why is not None:
+            hyp = self._reconsidered(nxt.hyp, why)
             if hyp is None:
                 return False
             nxt.hyp = hyp
@@ -327,18 +328,44 @@ class Segmenter:
         )
         return True
 
-    def _reconsidered(self, hyp: Hypothesis) -> Hypothesis | None:
-        """A refused next hypothesis, tested again at a second opinion's values: the
-        anchoring's refit of this cycle's rows with the candidate window's (compliance
-        unknown; core/ident/anchor.py ``Anchor.reconsider``), at most every half window.
-        The new hypothesis when it passes and is plausible at those values (they are then
-        kept, as a refit's), else None: the refusal stands."""
+    def _reconsidered(self, hyp: Hypothesis, why: str) -> Hypothesis | None:
+        """A second opinion on a next hypothesis refused for ``why`` (``second_opinion``;
+        the hypothesis to take, else None: the refusal stands):
+
+        - the hypothesis rebuilt at the anchoring's refit of this cycle's rows with the
+          candidate window's (compliance unknown; core/ident/anchor.py
+          ``Anchor.reconsider``) when it passes and is plausible at those values (they
+          are then kept, as a refit's); at most every half window, but always when:
+        - for a hole corner off the refit's table line, the window fits a corner on the
+          line as well (``corner_on_table_line``, in the frame of the compliance learned
+          so far): without a refit that passes, the hypothesis as it is."""
         a, rec = self._anchor, self.refiner
         k = self._history.latest
         if a is None or a.refine is None or rec is None or not self.config.second_opinion:
             return None
-        if k < self._reconsider_k:
+        on_line = False
+        # only against a refit's table line: a chained one can be 10 mm off, and a corner
+        # on it fits a peg turning by a degree as well
+        if why == OFF_TABLE and "table_offset" in {**a.values, **a.ahead}:
+            dc = dct = 0.0
+            if a.learned is not None and self.config.learn_compliance:
+                c0, t0 = self._input.correction
+                dc, dct = a.learned[0] - c0, a.learned[1] - t0
+            points = self._history.window_points(dc, dct)
+            on_line = corner_on_table_line(points, hyp.known, self.config.residual_tol) is not None
+        if k < self._reconsider_k and not on_line:
             return None
+        new = self._refit_with_window(hyp)
+        if new is None and on_line:
+            self._count_second("corner on the table line")
+            return hyp
+        return new
+
+    def _refit_with_window(self, hyp: Hypothesis) -> Hypothesis | None:
+        """``_reconsidered``'s refit: the rebuilt hypothesis, or None."""
+        a, rec = self._anchor, self.refiner
+        assert a is not None and rec is not None
+        k = self._history.latest
         self._reconsider_k = k + max(self._w // 2, 1)
         since, spec = self._cycle_ns, hyp.spec
         runs = [iv for iv in self._timeline.intervals if since is None or iv.start_ns >= since]
@@ -350,12 +377,15 @@ class Segmenter:
             return None
         known = {key: fit.get(key, v) for key, v in hyp.known.items()}
         new = self._build.following(spec, known, None, hyp.ready_n, self._gate.on_run)
-        if not new.accepted or refused(new, known, self.config, {}):
+        if not new.accepted or refused(new, known, self.config, {}) is not None:
             return None
         a.adopt(fit, spec.index - 1)
         self._store.anchor(a.values)
-        self.reconsidered += 1
+        self._count_second("refit with the window")
         return new
+
+    def _count_second(self, how: str) -> None:
+        self.reconsidered[how] = self.reconsidered.get(how, 0) + 1
 
     def _invalidate(self) -> None:
         self._est = None

@@ -16,6 +16,7 @@ import pytest
 
 from propid.core.errors import ConfigError
 from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.plausibility import corner_on_table_line
 from propid.core.ident.refine import RefineConfig, refine_data
 from propid.core.ident.segmenter import Segmenter
 from propid.core.model.properties import Geometry
@@ -58,11 +59,12 @@ def test_a_refused_insertion_is_taken_on_a_second_opinion(seed: int) -> None:
     off = Segmenter(config=SegmenterConfig(second_opinion=False), details=False)
     stuck = _entered(off, tr)
     assert [s for s, _ in stuck] == [2, 3]  # the insertion only long after, then stuck
-    assert off.refusals["hole corner off the table line"] > 100 and off.reconsidered == 0
+    assert off.refusals["hole corner off the table line"] > 100 and off.reconsidered == {}
     seg = Segmenter(details=False)
     got = _entered(seg, tr)
     assert [s for s, _ in got] == ALL
-    assert seg.reconsidered == 1
+    # the chained table line is off: the refit with the window, not the line test
+    assert seg.reconsidered == {"refit with the window": 1}
     # the slide's own windows taken for the insertion were refused on the second opinion
     # too (their corner is off the refit's table line): no boundary before its truth
     assert seg.refusals["hole corner off the table line"] > 0
@@ -71,6 +73,28 @@ def test_a_refused_insertion_is_taken_on_a_second_opinion(seed: int) -> None:
         assert abs(stamp - true_start[s]) <= 3 * 20_000_000, (s, stamp, true_start[s])
     c, ct = seg.live_correction["arm_compliance"], seg.live_correction["arm_angular_compliance"]
     assert c == pytest.approx(0.23e-3, rel=0.25) and ct == pytest.approx(0.057, rel=0.5)
+
+
+def test_a_corner_on_the_table_line_is_found_where_the_free_fit_wanders() -> None:
+    """Exact data of a peg turning by 1° about the hole corner on the table line: the
+    constrained fit finds the corner's x to 1e-12 and passes a zero tolerance's worth
+    of residual; a slide (the peg translated along the table) does not fit it."""
+    w, m, b, alpha = 0.015, 0.02, -0.08, 0.05
+    beta = m * alpha + b
+    known = {"peg_width": w, "table_slope": m, "table_offset": b}
+    turn = []
+    for i in range(30):
+        th = math.radians(40.0 + i / 29.0)
+        c, s = math.cos(th), math.sin(th)
+        # the tip on the line through the corner along the side: (X − α) c + (Y − β) s = w/2
+        u = -0.03 - 0.0005 * i  # along the side
+        turn.append((alpha + 0.5 * w * c - u * s, beta + 0.5 * w * s + u * c, th))
+    got = corner_on_table_line(turn, known, 1e-12)
+    assert got == pytest.approx(alpha, abs=1e-12)
+    slide = [(x + 0.0004 * i * math.sqrt(1 / (1 + m * m)), y + 0.0004 * i * m, th)
+             for i, (x, y, th) in enumerate([turn[0]] * 30)]  # fmt: skip
+    assert corner_on_table_line(slide, known, 5e-4) is None
+    assert corner_on_table_line(turn, {"peg_width": w}, 1.0) is None  # line unknown
 
 
 def test_second_opinion_is_checked() -> None:

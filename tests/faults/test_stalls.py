@@ -73,10 +73,11 @@ def test_stopped_recorder_stalls_nobody_and_reports_its_loss(frig: Any, monitor:
 
 
 def test_stopped_decimator_is_loss_not_a_new_trial(frig: Any, monitor: Any) -> None:
-    """The decimator SIGSTOPped 10 s mid-trial: never a second trial. What it lost (the
-    raw stream drops on congestion, services/session.py) is counted and flags the trial;
-    where the transport held all 10 s of blocks (seen once in CI), nothing is lost and the
-    trial is whole."""
+    """The decimator SIGSTOPped 10 s mid-trial: never a second trial. What was lost on
+    the way is counted and flags the trial: raw blocks the decimator missed (the raw stream
+    drops on congestion, services/session.py), or samples of its catch-up burst after
+    SIGCONT that the sample link dropped (also DROP on congestion; seen once in CI with no
+    raw block lost). Where everything arrived (seen once in CI) the trial is whole."""
     procs = _pipeline(frig, trials=1, trial_s=30)
     _running(monitor)
     procs["decimator"].signal(signal.SIGSTOP)
@@ -89,15 +90,19 @@ def test_stopped_decimator_is_loss_not_a_new_trial(frig: Any, monitor: Any) -> N
     assert {m["trial"] for m in monitor.estimates} == {0}
     last = [m for m in monitor.estimates if m["trial"] == 0][-1]
     lost_blocks = dec["raw_missing_blocks"] + dec["dropped"]
+    # never more missing than the 10 s stopped (500 samples) and a burst's margin
+    assert seg["trial_missing_samples"] <= 600
     if lost_blocks:
-        # the samples those blocks would have given are missing in the trial, and flagged
+        # the samples those blocks would have given are missing in the trial
         assert seg["trial_gaps"] >= 1
-        assert abs(seg["trial_missing_samples"] - lost_blocks // 2) <= 10
-        assert "degraded" in monitor.statuses["segmenter"]
+        assert seg["trial_missing_samples"] >= lost_blocks // 2 - 10
         assert "degraded" in monitor.statuses["decimator"]
+    if seg["trial_gaps"]:  # lost anywhere on the way: counted and flagged
+        assert seg["trial_missing_samples"] >= 1
+        assert "degraded" in monitor.statuses["segmenter"]
         assert last["complete"] is False and last["gaps"] >= 1
-    else:  # the link held every block: nothing missing, nothing flagged
-        assert seg["trial_gaps"] == 0 and seg["trial_missing_samples"] == 0
+    else:  # every block and sample arrived: nothing missing, nothing flagged
+        assert lost_blocks == 0 and seg["trial_missing_samples"] == 0
         assert last["complete"] is True and last["gaps"] == 0
 
 
