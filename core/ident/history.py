@@ -73,7 +73,7 @@ class SampleHistory:
     def window_points(self, dc: float = 0.0, dc_theta: float = 0.0) -> list[tuple[float, ...]]:
         """The current window's (x, y, θ), oldest first, moved as :meth:`recorrect` would by
         a further change of the correction (the held poses are not changed)."""
-        out = []
+        out: list[tuple[float, ...]] = []
         for k in range(self.oldest(self.window_size), self.latest + 1):
             i = k % self.size
             x, y, _c, _s, th, _stamp = self._poses[i]

@@ -60,7 +60,8 @@ class SpikeFilter(Generic[Item]):
 
     def reset(self) -> None:
         """Forget the track, the held sample and the count."""
-        self._track: list[_Point] = []  # the last two released samples' points
+        self._a: _Point | None = None  # the last two released samples' points, older first
+        self._b: _Point | None = None
         self._track_contact = False  # the last released sample was in contact
         self._held: _Held[Item] | None = None
         #: Samples dropped as outliers since reset.
@@ -73,11 +74,17 @@ class SpikeFilter(Generic[Item]):
 
     def update(
         self, item: Item, x: float, y: float, theta: float, fy: float, stamp: int
-    ) -> tuple[list[Item], bool]:
+    ) -> tuple[list[Item], bool] | None:
         """One admitted sample: (the samples released now, oldest first; whether a held
-        sample was dropped as an outlier)."""
+        sample was dropped as an outlier), or None when it passes straight through — no
+        sample held before, none now: the caller processes ``item`` (the common case,
+        without building the lists)."""
         point = (x, y, theta, stamp)
         contact = fy < self.force_threshold
+        if self._held is None and not (contact and self._track_contact and self._off_track(point)):
+            self._a, self._b = self._b, point
+            self._track_contact = contact
+            return None
         out: list[Item] = []
         dropped = False
         held = self._held
@@ -108,14 +115,15 @@ class SpikeFilter(Generic[Item]):
 
     def _release(self, item: Item, point: _Point, contact: bool, out: list[Item]) -> None:
         out.append(item)
-        self._track = [*self._track[-1:], point]
+        self._a, self._b = self._b, point
         self._track_contact = contact
 
     def _off_track(self, p: _Point) -> bool:
         """``p`` is beyond a threshold from the track extrapolated to its stamp."""
-        if len(self._track) < 2:
+        a, b = self._a, self._b
+        if a is None or b is None:
             return False
-        e = _extrapolate(self._track[0], self._track[1], p[3])
+        e = _extrapolate(a, b, p[3])
         return math.hypot(p[0] - e[0], p[1] - e[1]) > self.threshold or (
             abs(p[2] - e[2]) > self.angle_threshold
         )
@@ -124,9 +132,9 @@ class SpikeFilter(Generic[Item]):
         """``held`` was a one-sample excursion: ``nxt`` is on the track extrapolated past it
         (within half the excursion) and ``held`` is off the chord from the last released
         sample to ``nxt`` by more than a threshold — in position or in angle."""
-        if len(self._track) < 2:
+        a, b = self._a, self._b
+        if a is None or b is None:
             return False
-        a, b = self._track
         back = _extrapolate(a, b, nxt[3])
         chord = _extrapolate(b, nxt, held[3])
         off = math.hypot(held[0] - chord[0], held[1] - chord[1])

@@ -225,7 +225,10 @@ class Segmenter:
         spikes = self._spikes
         if spikes is None:
             return self._consume(sample, raw)
-        ready, dropped = spikes.update((sample, raw), *raw[:3], sample.fy, raw[3])
+        got = spikes.update((sample, raw), raw[0], raw[1], raw[2], sample.fy, raw[3])
+        if got is None:  # passed straight through
+            return self._consume(sample, raw)
+        ready, dropped = got
         if dropped:
             self._input.reject(OUTLIER_REASON)
         return self._consume_all(ready, raw[3])

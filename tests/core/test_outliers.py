@@ -24,7 +24,8 @@ def _run(points: list[tuple[float, float, float, float]]) -> tuple[list[int], li
     f: SpikeFilter[int] = SpikeFilter(1e-3, 0.03, -0.2)
     out, dropped = [], []
     for i, (x, y, th, fy) in enumerate(points):
-        ready, gone = f.update(i, x, y, th, fy, i * _DT)
+        got = f.update(i, x, y, th, fy, i * _DT)
+        ready, gone = ([i], False) if got is None else got
         out += ready
         if gone:
             dropped.append(i - 1)
@@ -80,7 +81,10 @@ def test_flush_releases_the_held_sample() -> None:
     x, y, th, fy = pts[11]
     pts[11] = (x + 2e-3, y, th, fy)
     f: SpikeFilter[int] = SpikeFilter(1e-3, 0.03, -0.2)
-    got = [j for i, (x, y, th, fy) in enumerate(pts) for j in f.update(i, x, y, th, fy, i * _DT)[0]]
+    got: list[int] = []
+    for i, (x, y, th, fy) in enumerate(pts):
+        r = f.update(i, x, y, th, fy, i * _DT)
+        got += [i] if r is None else r[0]
     assert got == list(range(11)) and f.holding
     assert f.flush() == [11] and not f.holding
 
