@@ -56,6 +56,7 @@ class SpikeFilter(Generic[Item]):
         self.threshold = threshold
         self.angle_threshold = angle_threshold
         self.force_threshold = force_threshold
+        self._t2 = threshold * threshold
         self.reset()
 
     def reset(self) -> None:
@@ -72,19 +73,34 @@ class SpikeFilter(Generic[Item]):
         """A sample waits for the next one."""
         return self._held is not None
 
+    def passes(self, x: float, y: float, theta: float, fy: float, stamp: int) -> bool:
+        """Nothing is held and this sample is not suspect: it joins the track and the
+        caller processes it (the common case, kept cheap); False: call :meth:`update`."""
+        if self._held is not None:
+            return False
+        contact = fy < self.force_threshold
+        a, b = self._a, self._b
+        if contact and self._track_contact and a is not None and b is not None:
+            span = b[3] - a[3]
+            u = (stamp - b[3]) / span if span > 0 else 0.0
+            dx = x - b[0] - u * (b[0] - a[0])
+            dy = y - b[1] - u * (b[1] - a[1])
+            if dx * dx + dy * dy > self._t2 or (
+                abs(theta - b[2] - u * (b[2] - a[2])) > self.angle_threshold
+            ):
+                return False
+        self._a, self._b = b, (x, y, theta, stamp)
+        self._track_contact = contact
+        return True
+
     def update(
         self, item: Item, x: float, y: float, theta: float, fy: float, stamp: int
-    ) -> tuple[list[Item], bool] | None:
-        """One admitted sample: (the samples released now, oldest first; whether a held
-        sample was dropped as an outlier), or None when it passes straight through — no
-        sample held before, none now: the caller processes ``item`` (the common case,
-        without building the lists)."""
+    ) -> tuple[list[Item], bool]:
+        """One admitted sample that did not pass (:meth:`passes`), or any sample: (the
+        samples released now, oldest first; whether a held sample was dropped as an
+        outlier)."""
         point = (x, y, theta, stamp)
         contact = fy < self.force_threshold
-        if self._held is None and not (contact and self._track_contact and self._off_track(point)):
-            self._a, self._b = self._b, point
-            self._track_contact = contact
-            return None
         out: list[Item] = []
         dropped = False
         held = self._held

@@ -218,20 +218,19 @@ class Segmenter:
         """One sample: whether the estimates changed, or why it was skipped. With the
         outlier check on, a suspect sample waits for the next one (core/ident/outliers.py):
         its events then come with the next sample's, decided at its stamp."""
-        self._timeline.events = []
         raw = self._input.validate(sample)
         if isinstance(raw, str):
+            self._timeline.events = []
             return raw
         spikes = self._spikes
-        if spikes is None:
-            return self._consume(sample, raw)
-        got = spikes.update((sample, raw), raw[0], raw[1], raw[2], sample.fy, raw[3])
-        if got is None:  # passed straight through
-            return self._consume(sample, raw)
-        ready, dropped = got
+        x, y, th, stamp = raw
+        if spikes is None or spikes.passes(x, y, th, sample.fy, stamp):
+            return self._consume(sample, raw)  # its events start empty (new_sample)
+        self._timeline.events = []
+        ready, dropped = spikes.update((sample, raw), x, y, th, sample.fy, stamp)
         if dropped:
             self._input.reject(OUTLIER_REASON)
-        return self._consume_all(ready, raw[3])
+        return self._consume_all(ready, stamp)
 
     def flush(self) -> list[Event]:
         """The end of the stream: the sample the outlier check holds, if any, is processed

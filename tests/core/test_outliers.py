@@ -24,8 +24,7 @@ def _run(points: list[tuple[float, float, float, float]]) -> tuple[list[int], li
     f: SpikeFilter[int] = SpikeFilter(1e-3, 0.03, -0.2)
     out, dropped = [], []
     for i, (x, y, th, fy) in enumerate(points):
-        got = f.update(i, x, y, th, fy, i * _DT)
-        ready, gone = ([i], False) if got is None else got
+        ready, gone = f.update(i, x, y, th, fy, i * _DT)
         out += ready
         if gone:
             dropped.append(i - 1)
@@ -83,8 +82,7 @@ def test_flush_releases_the_held_sample() -> None:
     f: SpikeFilter[int] = SpikeFilter(1e-3, 0.03, -0.2)
     got: list[int] = []
     for i, (x, y, th, fy) in enumerate(pts):
-        r = f.update(i, x, y, th, fy, i * _DT)
-        got += [i] if r is None else r[0]
+        got += [i] if f.passes(x, y, th, fy, i * _DT) else f.update(i, x, y, th, fy, i * _DT)[0]
     assert got == list(range(11)) and f.holding
     assert f.flush() == [11] and not f.holding
 
