@@ -238,8 +238,13 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
         kcfg, c, ct, mu = kinematic_rig_config(seed)
         samples = kinematic_trial(kcfg).samples
         geometry = kcfg.geometry
+        contact_c = 0.0  # the pose is displaced by the arm's compliance alone
     else:
         tcfg, c, ct, mu = uncalibrated_config(seed, opt.get("wide", False))
+        # the penalty contact's own give along its normal (core/sim/contact.py), in series
+        # with the arm's: the measured pose sees both, and no pose-based estimate can tell
+        # them apart along the contact normal
+        contact_c = 1.0 / tcfg.contact.stiffness
         dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
         samples = []
         for raw, truth in run_trial(tcfg):
@@ -261,6 +266,7 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
     e = res.estimates if res.ok else {}
     out["uncal/compliance"] = {
         "truth": (c, ct, mu),
+        "series": c + contact_c,
         "est": tuple(e.get(k, {}).get("value") for k in
                      ("arm_compliance", "arm_angular_compliance", "table_friction")),
         "std": tuple(e.get(k, {}).get("std") for k in
@@ -290,6 +296,17 @@ def _uncal_summary(results: list[dict[str, Any]]) -> dict[str, float]:
         print(f"{k:<24} {_fmt(med):>14} {_fmt(p95):>11} {_fmt(scoring.share(cov), 2):>7} "
               f"{_fmt(n / len(results), 2):>6}")  # fmt: skip
         out[k] = med
+    rel, cov = [], []
+    for r in results:
+        d = r["uncal/compliance"]
+        t, v, sd = d.get("series", d["truth"][0]), d["est"][0], d["std"][0]
+        if v is not None and t > 0:
+            rel.append(abs(v - t) / t)
+            cov.append(abs(v - t) <= 2 * sd)
+    med, p95 = scoring.median_p95(rel)
+    print(f"{'  vs arm + contact':<24} {_fmt(med):>14} {_fmt(p95):>11} "
+          f"{_fmt(scoring.share(cov), 2):>7}   (arm_compliance against the series compliance "
+          "the pose sees: the arm's and the simulated contact's 1/stiffness)")  # fmt: skip
     entered = [r["uncal/entered"] for r in results]
     shares = [f"{s}: {sum(s in e for e in entered) / len(entered):.2f}" for s in range(2, 8)]
     print("subtask entered in share of trials: " + ", ".join(shares))

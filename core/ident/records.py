@@ -152,6 +152,8 @@ class SegmenterState:
     provisional: int | None = None
     #: Transitions refused as physically implausible so far, by reason (shared, read only).
     refusals: dict[str, int] = field(default_factory=dict)
+    #: Refused transitions taken on a second opinion so far, by how (shared, read only).
+    second_opinions: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -175,4 +177,5 @@ class SegmenterState:
             "skip_reason": self.skip_reason,
             "provisional_subtask": self.provisional,
             "refused_transitions": dict(self.refusals),
+            "second_opinions": dict(self.second_opinions),
         }

@@ -565,4 +565,5 @@ class Segmenter:
             stamp, spec.index, spec.name, self._attempt, self._gate.on_run > 0, self._gate.force,
             accepted, tuple(tests), self._timeline.events, changed, inp.counts, inp.total,
             inp.last_reason, skipped is not None, skipped, self._seq, provisional, self.refusals,
+            self.reconsidered,
         )  # fmt: skip

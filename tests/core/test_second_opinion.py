@@ -10,6 +10,7 @@ the segmenter's anchored values (the refit with the compliance unknown) do there
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -65,6 +66,8 @@ def test_a_refused_insertion_is_taken_on_a_second_opinion(seed: int) -> None:
     assert [s for s, _ in got] == ALL
     # the chained table line is off: the refit with the window, not the line test
     assert seg.reconsidered == {"refit with the window": 1}
+    state = seg.update(replace(tr.samples[-1], stamp_ns=tr.samples[-1].stamp_ns + 20_000_000))
+    assert state.to_dict()["second_opinions"] == {"refit with the window": 1}
     # the slide's own windows taken for the insertion were refused on the second opinion
     # too (their corner is off the refit's table line): no boundary before its truth
     assert seg.refusals["hole corner off the table line"] > 0
