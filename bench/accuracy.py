@@ -296,9 +296,22 @@ def _uncal_summary(results: list[dict[str, Any]]) -> dict[str, float]:
         print(f"{k:<24} {_fmt(med):>14} {_fmt(p95):>11} {_fmt(scoring.share(cov), 2):>7} "
               f"{_fmt(n / len(results), 2):>6}")  # fmt: skip
         out[k] = med
+    _series_line(results)
+    entered = [r["uncal/entered"] for r in results]
+    shares = [f"{s}: {sum(s in e for e in entered) / len(entered):.2f}" for s in range(2, 8)]
+    print("subtask entered in share of trials: " + ", ".join(shares))
+    return out
+
+
+def _series_line(results: list[dict[str, Any]]) -> None:
+    """Print arm_compliance's error against the series compliance the pose sees (the arm's
+    and the simulated penalty contact's 1/stiffness, inseparable along the contact normal),
+    where it differs from the arm's own (the dynamic simulator, not the kinematic rig)."""
+    comp = [r["uncal/compliance"] for r in results]
+    if all(d.get("series", d["truth"][0]) == d["truth"][0] for d in comp):
+        return
     rel, cov = [], []
-    for r in results:
-        d = r["uncal/compliance"]
+    for d in comp:
         t, v, sd = d.get("series", d["truth"][0]), d["est"][0], d["std"][0]
         if v is not None and t > 0:
             rel.append(abs(v - t) / t)
@@ -307,10 +320,6 @@ def _uncal_summary(results: list[dict[str, Any]]) -> dict[str, float]:
     print(f"{'  vs arm + contact':<24} {_fmt(med):>14} {_fmt(p95):>11} "
           f"{_fmt(scoring.share(cov), 2):>7}   (arm_compliance against the series compliance "
           "the pose sees: the arm's and the simulated contact's 1/stiffness)")  # fmt: skip
-    entered = [r["uncal/entered"] for r in results]
-    shares = [f"{s}: {sum(s in e for e in entered) / len(entered):.2f}" for s in range(2, 8)]
-    print("subtask entered in share of trials: " + ", ".join(shares))
-    return out
 
 
 def _fmt(v: float, nd: int = 3) -> str:

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
-
 from propid.core.ident.anchor import MIN_FORCE_VARIATION, Anchor
 from propid.core.ident.boundary import BoundaryLocator
 from propid.core.ident.commit import CommitQueue
@@ -31,11 +29,12 @@ from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.inputs import InputCheck, Pose, Raw
 from propid.core.ident.outliers import SpikeFilter
-from propid.core.ident.plausibility import OFF_TABLE, corner_on_table_line, refused
+from propid.core.ident.plausibility import refused
 from propid.core.ident.provisional import FastPath
 from propid.core.ident.records import Event, Interval, SegmenterState, TestRecord
 from propid.core.ident.refine import RefineConfig
 from propid.core.ident.refiner import Refiner
+from propid.core.ident.second_opinion import SecondOpinion
 from propid.core.ident.store import EstimateStore
 from propid.core.ident.timeline import Timeline
 from propid.core.ident.transition import NextSubtask
@@ -138,9 +137,10 @@ class Segmenter:
         self._timeline = Timeline(self._subs)
         #: Transitions refused as physically implausible, by reason.
         self.refusals: dict[str, int] = {}
-        #: Refused transitions taken on a second opinion (``_reconsidered``), by how.
-        self.reconsidered: dict[str, int] = {}
-        self._reconsider_k = 0  # the first sample a second opinion may be sought again
+        # second opinions on refused transitions (core/ident/second_opinion.py)
+        self._second = SecondOpinion(
+            cfg, self._anchor, self.refiner, self._history, self._build, self._store
+        )
         self._fast = None
         if cfg.fast_path:
             parts = (self._history, self._queue, self._next, self._store)
@@ -178,6 +178,12 @@ class Segmenter:
             return {}
         c, ct = self._input.correction
         return {"arm_compliance": c, "arm_angular_compliance": ct}
+
+    @property
+    def reconsidered(self) -> dict[str, int]:
+        """Refused transitions taken on a second opinion, by how
+        (core/ident/second_opinion.py)."""
+        return self._second.counts
 
     @property
     def refine_start(self) -> dict[str, float]:
@@ -321,7 +327,10 @@ class Segmenter:
         # against the values its windows were fitted with
         why = refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals)
         if why is not None:
-            hyp = self._reconsidered(nxt.hyp, why)
+            hyp = self._second.consider(
+                nxt.hyp, why, self._input.correction, self._timeline.intervals,
+                self._cycle_ns, self._gate.on_run,
+            )  # fmt: skip
             if hyp is None:
                 return False
             nxt.hyp = hyp
@@ -329,65 +338,6 @@ class Segmenter:
             nxt.hyp.spec.index - 1, max(k - w + 1, self._queue.entry_k + 1), pose[5], "accepted"
         )
         return True
-
-    def _reconsidered(self, hyp: Hypothesis, why: str) -> Hypothesis | None:
-        """A second opinion on a next hypothesis refused for ``why`` (``second_opinion``;
-        the hypothesis to take, else None: the refusal stands):
-
-        - the hypothesis rebuilt at the anchoring's refit of this cycle's rows with the
-          candidate window's (compliance unknown; core/ident/anchor.py
-          ``Anchor.reconsider``) when it passes and is plausible at those values (they
-          are then kept, as a refit's); at most every half window, but always when:
-        - for a hole corner off the refit's table line, the window fits a corner on the
-          line as well (``corner_on_table_line``, in the frame of the compliance learned
-          so far): without a refit that passes, the hypothesis as it is."""
-        a, rec = self._anchor, self.refiner
-        k = self._history.latest
-        if a is None or a.refine is None or rec is None or not self.config.second_opinion:
-            return None
-        on_line = False
-        # only against a refit's table line: a chained one can be 10 mm off, and a corner
-        # on it fits a peg turning by a degree as well
-        if why == OFF_TABLE and "table_offset" in {**a.values, **a.ahead}:
-            dc = dct = 0.0
-            if a.learned is not None and self.config.learn_compliance:
-                c0, t0 = self._input.correction
-                dc, dct = a.learned[0] - c0, a.learned[1] - t0
-            points = self._history.window_points(dc, dct)
-            on_line = corner_on_table_line(points, hyp.known, self.config.residual_tol) is not None
-        if k < self._reconsider_k and not on_line:
-            return None
-        new = self._refit_with_window(hyp)
-        if new is None and on_line:
-            self._count_second("corner on the table line")
-            return hyp
-        return new
-
-    def _refit_with_window(self, hyp: Hypothesis) -> Hypothesis | None:
-        """``_reconsidered``'s refit: the rebuilt hypothesis, or None."""
-        a, rec = self._anchor, self.refiner
-        assert a is not None and rec is not None
-        k = self._history.latest
-        self._reconsider_k = k + max(self._w // 2, 1)
-        since, spec = self._cycle_ns, hyp.spec
-        runs = [iv for iv in self._timeline.intervals if since is None or iv.start_ns >= since]
-        data = dict(rec.rows(runs, since))
-        for c, d in rec.recent_rows(self._w - 1, spec.index).items():  # this sample not yet
-            data[c] = np.concatenate((data[c], d)) if c in data else d
-        fit = a.reconsider(data, {**hyp.known, **hyp.window_estimates()}, spec.index - 1)
-        if fit is None:
-            return None
-        known = {key: fit.get(key, v) for key, v in hyp.known.items()}
-        new = self._build.following(spec, known, None, hyp.ready_n, self._gate.on_run)
-        if not new.accepted or refused(new, known, self.config, {}) is not None:
-            return None
-        a.adopt(fit, spec.index - 1)
-        self._store.anchor(a.values)
-        self._count_second("refit with the window")
-        return new
-
-    def _count_second(self, how: str) -> None:
-        self.reconsidered[how] = self.reconsidered.get(how, 0) + 1
 
     def _invalidate(self) -> None:
         self._est = None
@@ -565,5 +515,5 @@ class Segmenter:
             stamp, spec.index, spec.name, self._attempt, self._gate.on_run > 0, self._gate.force,
             accepted, tuple(tests), self._timeline.events, changed, inp.counts, inp.total,
             inp.last_reason, skipped is not None, skipped, self._seq, provisional, self.refusals,
-            self.reconsidered,
+            self._second.counts,
         )  # fmt: skip

@@ -1,0 +1,143 @@
+"""A second opinion on a transition the plausibility gate refused (``second_opinion``).
+
+The gate (core/ident/plausibility.py) refuses a next hypothesis whose window estimates
+contradict what is known. On an uncalibrated arm what is known can itself be off: a slow
+push drifts along the slide like a slope and puts the chained table line 10–17 mm off, so
+every insertion window is refused until the trial ends. And a peg that turns by only a
+degree in the insertion leaves the window's free fit of the hole corner wandering 20–100 mm
+along its side, off a right table line. docs/segmenter.md has the figures. Two opinions:
+
+- the refit with the window: the anchoring's refit (core/ident/anchor.py
+  ``Anchor.reconsider``) of the cycle's rows together with the candidate window's, the
+  compliance unknown; the hypothesis rebuilt at its values and taken when it passes and is
+  plausible there (the values are then kept, as a refit's); at most every half window;
+- the corner on the line: for a hole corner off a refit's table line, the window fits a
+  corner on that line as well (``plausibility.corner_on_table_line``, in the frame of the
+  compliance learned so far): the hypothesis as it is, unless a refit with the window
+  passes (tried then, whatever the rate limit). Not against a chained table line: a corner
+  on a line 10 mm off fits a peg turning by a degree as well.
+
+A slide window taken for the insertion puts the corner 20–40 mm off the refit's line too:
+it stays refused.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from propid.core.ident.anchor import Anchor
+from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.history import SampleHistory
+from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
+from propid.core.ident.plausibility import OFF_TABLE, corner_on_table_line, refused
+from propid.core.ident.records import Interval
+from propid.core.ident.refiner import Refiner
+from propid.core.ident.store import EstimateStore
+
+#: How each opinion is counted (``SecondOpinion.counts``, the state's ``second_opinions``).
+REFIT = "refit with the window"
+ON_LINE = "corner on the table line"
+
+
+class SecondOpinion:
+    """Second opinions on refused transitions (module docstring).
+
+    Parameters
+    ----------
+    config
+        The segmenter's (``second_opinion``, ``window``, ``residual_tol``,
+        ``learn_compliance``).
+    anchor, refiner
+        The segmenter's anchoring and recorder; without a refit (None, or an anchor that
+        does not refit) there is no second opinion.
+    history, builder, store
+        The segmenter's held samples, hypothesis builder and estimators.
+    """
+
+    def __init__(
+        self,
+        config: SegmenterConfig,
+        anchor: Anchor | None,
+        refiner: Refiner | None,
+        history: SampleHistory,
+        builder: HypothesisBuilder,
+        store: EstimateStore,
+    ) -> None:
+        self.config = config
+        self._anchor = anchor if anchor is not None and anchor.refine is not None else None
+        self._refiner = refiner
+        self._history = history
+        self._build = builder
+        self._store = store
+        #: Refused transitions taken, by how (:data:`REFIT`, :data:`ON_LINE`).
+        self.counts: dict[str, int] = {}
+        self._next_k = 0  # the first sample a refit may be tried again
+
+    def consider(
+        self,
+        hyp: Hypothesis,
+        why: str,
+        correction: tuple[float, float],
+        intervals: Sequence[Interval],
+        since_ns: int | None,
+        on_run: int,
+    ) -> Hypothesis | None:
+        """The hypothesis to take for ``hyp``, refused for ``why``, or None (the refusal
+        stands). ``correction``: the compliances the live poses are corrected by now;
+        ``intervals`` from ``since_ns`` on: this cycle's; ``on_run``: the contact gate's
+        run (samples)."""
+        a = self._anchor
+        if a is None or self._refiner is None or not self.config.second_opinion:
+            return None
+        k = self._history.latest
+        on_line = False
+        if why == OFF_TABLE and "table_offset" in {**a.values, **a.ahead}:
+            dc = dct = 0.0
+            if a.learned is not None and self.config.learn_compliance:
+                dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
+            points = self._history.window_points(dc, dct)
+            on_line = corner_on_table_line(points, hyp.known, self.config.residual_tol) is not None
+        if k < self._next_k and not on_line:
+            return None
+        new = self._refit(hyp, intervals, since_ns, on_run)
+        if new is not None:
+            self._count(REFIT)
+            return new
+        if on_line:
+            self._count(ON_LINE)
+            return hyp
+        return None
+
+    def _refit(
+        self,
+        hyp: Hypothesis,
+        intervals: Sequence[Interval],
+        since_ns: int | None,
+        on_run: int,
+    ) -> Hypothesis | None:
+        """The hypothesis rebuilt at the refit with the candidate window's rows, or None."""
+        a, rec = self._anchor, self._refiner
+        assert a is not None and rec is not None
+        w = self.config.window
+        self._next_k = self._history.latest + max(w // 2, 1)
+        spec = hyp.spec
+        runs = [iv for iv in intervals if since_ns is None or iv.start_ns >= since_ns]
+        data = dict(rec.rows(runs, since_ns))
+        # the window's samples recorded so far (the current one is recorded after its step)
+        for c, d in rec.recent_rows(w - 1, spec.index).items():
+            data[c] = np.concatenate((data[c], d)) if c in data else d
+        fit = a.reconsider(data, {**hyp.known, **hyp.window_estimates()}, spec.index - 1)
+        if fit is None:
+            return None
+        known = {key: fit.get(key, v) for key, v in hyp.known.items()}
+        new = self._build.following(spec, known, None, hyp.ready_n, on_run)
+        if not new.accepted or refused(new, known, self.config, {}) is not None:
+            return None
+        a.adopt(fit, spec.index - 1)
+        self._store.anchor(a.values)
+        return new
+
+    def _count(self, how: str) -> None:
+        self.counts[how] = self.counts.get(how, 0) + 1
