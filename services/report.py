@@ -42,7 +42,7 @@ from propid.core.errors import ConfigError
 from propid.core.eval import scoring
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.identify import IdentifyResult, identify
-from propid.core.ident.refine import RefineConfig, refine
+from propid.core.ident.refine import RefineConfig
 from propid.core.model.properties import PROPERTY_KEYS, Geometry
 from propid.core.model.task import load_task
 from propid.core.stream.trials import split_trials
@@ -169,8 +169,10 @@ def analyse(config: Config) -> list[ReportData]:
     out = []
     gap_ns = int(round(config.trial_gap_s * 1e9))
     for k, chunk in enumerate(split_trials(samples, gap_ns)):
-        result = identify(chunk, config=seg, keep_states=True)
-        refined = refine(chunk, result, config=rc).estimates if config.refine else {}
+        # the segmenter's own recorder (the samples it consumed: an outlier it dropped is
+        # not among them) and its anchored start, as identify and the live service refine
+        result = identify(chunk, config=seg, keep_states=True, refine=rc if config.refine else None)
+        refined = result.refined.estimates if result.refined is not None else {}
         t0, t1 = chunk[0].stamp_ns, chunk[-1].stamp_ns
         inside = (stamps >= t0) & (stamps <= t1)
         runs = scoring.label_runs(stamps[inside], labels[inside])

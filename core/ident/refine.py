@@ -742,7 +742,10 @@ def refine(
     config: RefineConfig | None = None,
 ) -> RefineResult:
     """Refine an ``identify(samples, keep_states=True)`` result over the same samples (the
-    samples core/ident/accepted.py selects, as the stepped Refiner does)."""
+    samples core/ident/accepted.py selects, as the stepped Refiner does). A sample the
+    outlier check dropped (core/ident/outliers.py) has a state — it was held a sample — so
+    it can be selected here, where the segmenter's own recorder (``identify(...,
+    refine=...)``, the live service) never holds it; the fit's trim removes a gross one."""
     cfg = config or RefineConfig()
     states = result.states
     if states is None or len(states) != len(samples):
