@@ -202,6 +202,10 @@ class BadInput:
             return dict(self.counts)
 
 
+#: Seconds after an oversized payload's trim to trim again (``InboxService.run``).
+_RETRIM_S = 0.5
+
+
 def trim_memory() -> bool:
     """Give free heap memory back to the OS (glibc ``malloc_trim``): after a refused oversized
     payload, the buffers the transport grew to receive it are free but would stay mapped.
@@ -653,12 +657,19 @@ class InboxService:
         """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
         still queued, so nothing received is lost."""
         seen_oversized = 0
+        # the transport frees a refused payload's buffer only after its callback returns,
+        # which can be after the trim below: trim once more a little later
+        retrim_at: float | None = None
         while not stop.is_set():
             item = self.inbox.get(timeout=0.1)
             if item is not None:
                 self.guarded(item.payload)
+            if retrim_at is not None and time.monotonic() >= retrim_at:
+                retrim_at = None
+                trim_memory()
             if self.inbox.trim_due:  # refused unread; give the transport's buffers back
                 self.inbox.trim_due = False
+                retrim_at = time.monotonic() + _RETRIM_S
                 n, seen_oversized = self.inbox.oversized - seen_oversized, self.inbox.oversized
                 bad: BadInput = self.bad  # type: ignore[attr-defined]
                 for _ in range(n):
