@@ -225,22 +225,34 @@ class Anchor:
         assert self.refine is not None
         if force_variation((d[:, 5], d[:, 6]) for d in data.values()) < MIN_FORCE_VARIATION:
             return None
-        data = {c: d[-MAX_REFIT_ROWS:] for c, d in data.items()}  # a bounded stall
-        try:
-            fit = fit_values(data, self.refine, start)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            self.refit_failures += 1  # numerics: the joint solve's values stand
-            return None
+        fit = self._bounded_fit(data, start)
         if fit is None:
             return None
         if not _physical({k: v for k, v in fit.items() if k in named}, self.table_tol):
             self.refit_failures += 1  # a local minimum no rig has: the joint solve's stand
             return None
         self.refits += 1
+        self._learn_from(fit)
+        return fit
+
+    def _bounded_fit(
+        self, data: Mapping[Contact, np.ndarray], start: Mapping[str, float]
+    ) -> dict[str, float] | None:
+        """``fit_values`` over the latest ``MAX_REFIT_ROWS`` rows per contact (a bounded
+        stall); None without a fit or on numerics (counted in :attr:`refit_failures`)."""
+        assert self.refine is not None
+        data = {c: d[-MAX_REFIT_ROWS:] for c, d in data.items()}
+        try:
+            return fit_values(data, self.refine, start)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            self.refit_failures += 1  # numerics: the values before stand
+            return None
+
+    def _learn_from(self, fit: Mapping[str, float]) -> None:
+        """A refit's compliances become :attr:`learned` where plausible."""
         learned = self._plausible_compliance(fit)
         if learned is not None:
             self.learned = learned
-        return fit
 
     def reconsider(
         self,
@@ -257,11 +269,7 @@ class Anchor:
         biased; fitted jointly with the window's rows they need not contradict it."""
         if self.refine is None:
             return None
-        data = {c: d[-MAX_REFIT_ROWS:] for c, d in data.items()}
-        try:
-            fit = fit_values(data, self.refine, start)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            return None
+        fit = self._bounded_fit(data, start)
         if fit is None:
             return None
         named = {k for s in self.task.subtasks[: upto + 1] for k in s.estimates}
@@ -279,9 +287,7 @@ class Anchor:
         )
         self.ahead = {}
         self.refits += 1
-        learned = self._plausible_compliance(fit)
-        if learned is not None:
-            self.learned = learned
+        self._learn_from(fit)
 
     def _plausible_compliance(self, fit: Mapping[str, float]) -> tuple[float, float] | None:
         """The refit's (c, c_θ) to correct the live tests by, each estimated one at least 0

@@ -63,23 +63,23 @@ class SampleHistory:
         (core/ident/inputs.py): X − dc·fx, Y − dc·fy, θ − dc_θ·τ (m/N, rad/(N·m))."""
         for k in range(self.oldest(self.size), self.latest + 1):
             i = k % self.size
-            x, y, _c, _s, th, stamp = self._poses[i]
-            fx, tq = self._side[i]
-            th -= dc_theta * tq
-            self._poses[i] = (x - dc * fx, y - dc * self._forces[i], math.cos(th),
-                              math.sin(th), th, stamp)  # fmt: skip
+            x, y, th = self._moved(i, dc, dc_theta)
+            self._poses[i] = (x, y, math.cos(th), math.sin(th), th, self._poses[i][5])
         self._sums_at = -1  # the spread's sums are recomputed when next asked for
 
-    def window_points(self, dc: float = 0.0, dc_theta: float = 0.0) -> list[tuple[float, ...]]:
+    def window_points(
+        self, dc: float = 0.0, dc_theta: float = 0.0
+    ) -> list[tuple[float, float, float]]:
         """The current window's (x, y, θ), oldest first, moved as :meth:`recorrect` would by
         a further change of the correction (the held poses are not changed)."""
-        out: list[tuple[float, ...]] = []
-        for k in range(self.oldest(self.window_size), self.latest + 1):
-            i = k % self.size
-            x, y, _c, _s, th, _stamp = self._poses[i]
-            fx, tq = self._side[i]
-            out.append((x - dc * fx, y - dc * self._forces[i], th - dc_theta * tq))
-        return out
+        first = self.oldest(self.window_size)
+        return [self._moved(k % self.size, dc, dc_theta) for k in range(first, self.latest + 1)]
+
+    def _moved(self, i: int, dc: float, dc_theta: float) -> tuple[float, float, float]:
+        """Slot ``i``'s (x, y, θ) moved by a change (dc, dc_θ) of the correction."""
+        x, y, _c, _s, th, _stamp = self._poses[i]
+        fx, tq = self._side[i]
+        return x - dc * fx, y - dc * self._forces[i], th - dc_theta * tq
 
     def pose(self, k: int) -> Pose:
         """Held sample ``k`` (one of the last ``size``)."""

@@ -56,7 +56,6 @@ class SpikeFilter(Generic[Item]):
         self.threshold = threshold
         self.angle_threshold = angle_threshold
         self.force_threshold = force_threshold
-        self._t2 = threshold * threshold
         self.reset()
 
     def reset(self) -> None:
@@ -78,18 +77,11 @@ class SpikeFilter(Generic[Item]):
         caller processes it (the common case, kept cheap); False: call :meth:`update`."""
         if self._held is not None:
             return False
+        point = (x, y, theta, stamp)
         contact = fy < self.force_threshold
-        a, b = self._a, self._b
-        if contact and self._track_contact and a is not None and b is not None:
-            span = b[3] - a[3]
-            u = (stamp - b[3]) / span if span > 0 else 0.0
-            dx = x - b[0] - u * (b[0] - a[0])
-            dy = y - b[1] - u * (b[1] - a[1])
-            if dx * dx + dy * dy > self._t2 or (
-                abs(theta - b[2] - u * (b[2] - a[2])) > self.angle_threshold
-            ):
-                return False
-        self._a, self._b = b, (x, y, theta, stamp)
+        if self._suspect(point, contact):
+            return False
+        self._a, self._b = self._b, point
         self._track_contact = contact
         return True
 
@@ -111,7 +103,7 @@ class SpikeFilter(Generic[Item]):
                 dropped = True
             else:
                 self._release(held.item, held.point, held.contact, out)
-        if contact and self._track_contact and self._off_track(point):
+        if self._suspect(point, contact):
             if dropped:  # the sample after an outlier is back on the track by construction
                 self._release(item, point, contact, out)
             else:
@@ -133,6 +125,11 @@ class SpikeFilter(Generic[Item]):
         out.append(item)
         self._a, self._b = self._b, point
         self._track_contact = contact
+
+    def _suspect(self, p: _Point, contact: bool) -> bool:
+        """``p`` is to be held: in contact after a released sample in contact, and off
+        the track."""
+        return contact and self._track_contact and self._off_track(p)
 
     def _off_track(self, p: _Point) -> bool:
         """``p`` is beyond a threshold from the track extrapolated to its stamp."""
