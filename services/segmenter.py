@@ -360,8 +360,19 @@ class SegmenterService(InboxService):
         self.refine.publishing = False
         self.loop.add(time.perf_counter() - t)
 
+    def _flush_held(self) -> None:
+        """A trial's end: the sample the outlier check still holds is decided now
+        (``Segmenter.flush``), its events published, rather than lost with the reset."""
+        if not self.segmenter.holding:
+            return
+        for ev in self.segmenter.flush():
+            self.out.event(ev.to_dict(), self.trial)
+        self._chained = self.segmenter.estimates().to_dict()
+        self.refine.mark_stale()
+
     def _new_trial(self, stamp_ns: int, reason: str = "", from_start: bool = True) -> None:
         if self.trial >= 0:
+            self._flush_held()
             self.refresh_refined()  # the previous trial's last estimates are its final ones
             self.segmenter.reset()
             self.refine.reset_refiner()
@@ -419,6 +430,7 @@ class SegmenterService(InboxService):
         self.save_checkpoint()
 
     def finish(self) -> None:
+        self._flush_held()
         self.refresh_refined()
         self.save_checkpoint(force=True)
 

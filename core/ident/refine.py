@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.signal import savgol_filter
 
 from propid.core.errors import ConfigError
 from propid.core.ident.accepted import (
@@ -139,11 +140,15 @@ class RefineConfig:
     jackknife_blocks : contiguous blocks per contact of the delete-a-block jackknife that
         widens the covariance where the trial's own variability exceeds the model's
         (core/ident/jackknife.py; < 2 off).
-    force_smoothing : centred moving average (samples, odd; ≤ 1 off) of the force channel
-        where an estimated compliance deflects the pose and in the friction fit, over runs
-        of consecutive samples (rows with t): the deflection follows the contact force,
+    force_smoothing : window (samples, odd; ≤ 2 off) of the Savitzky–Golay smoother
+        (quadratic, ``scipy.signal.savgol_filter``) of the force channel where an
+        estimated compliance deflects the pose and in the friction fit, over runs of
+        consecutive samples (rows with t): the deflection follows the contact force,
         smooth at the push's 0.2–0.8 Hz, while the force estimate's broadband noise would
-        bias c and μ low (errors in the regressor).
+        bias c and μ low (errors in the regressor). A moving average of the same noise
+        reduction (7 samples) attenuated the push itself by 2 % at 0.8 Hz and biased c
+        high by as much; 15 samples of the quadratic smoother pass it to 0.1 %, with the
+        noise variance 0.15 of the raw channel's.
     """
 
     trim_sigma: float = 3.0
@@ -160,7 +165,7 @@ class RefineConfig:
     angular_compliance_prior: tuple[float, float] = ANGULAR_COMPLIANCE_PRIOR
     std_floor: float = 1.0e-5
     max_samples: int = 360_000  # 2 h at 50 Hz (≈ 68 B/sample)
-    force_smoothing: int = 7
+    force_smoothing: int = 15
     jackknife_blocks: int = 8
 
     def __post_init__(self) -> None:
@@ -407,11 +412,18 @@ def _deflect(d: np.ndarray, cx: float, ct: float) -> np.ndarray:
     return out
 
 
+#: The force smoother's polynomial order, and the shortest run it smooths (samples).
+_SMOOTH_ORDER = 2
+_SMOOTH_MIN = 5
+
+
 def smooth_forces(d: np.ndarray, width: int) -> np.ndarray:
-    """Rows with fx, fy, τ (columns 5–7) averaged over ``width`` centred samples within
-    each run of consecutive samples (column 8, t in s; rows without t are returned as
-    they are)."""
-    if width <= 1 or d.shape[1] < 9 or len(d) < 3:
+    """Rows with fx, fy, τ (columns 5–7) smoothed by a quadratic Savitzky–Golay filter of
+    ``width`` samples within each run of consecutive samples (column 8, t in s), its
+    ends by the fitted polynomial; a run shorter than the window by its own longest odd
+    window, one of fewer than 5 samples left as it is (rows without t are returned as
+    they are). Exact for forces quadratic in time."""
+    if width <= 2 or d.shape[1] < 9 or len(d) < 3:
         return d
     t = d[:, 8]
     dt = np.diff(t)
@@ -419,13 +431,10 @@ def smooth_forces(d: np.ndarray, width: int) -> np.ndarray:
     cuts = np.flatnonzero(~((dt > 0) & (dt < 1.5 * step))) + 1
     out = d.copy()
     for run in np.split(np.arange(len(d)), cuts):
-        h = min(width // 2, (run.size - 1) // 2)  # a run shorter than the kernel: its own
-        if h < 1:
+        n = min(width | 1, run.size if run.size % 2 else run.size - 1)
+        if n < _SMOOTH_MIN:
             continue
-        kernel = np.ones(2 * h + 1)
-        count = np.convolve(np.ones(run.size), kernel, mode="same")
-        for j in (5, 6, 7):
-            out[run, j] = np.convolve(d[run, j], kernel, mode="same") / count
+        out[run, 5:8] = savgol_filter(d[run, 5:8], n, _SMOOTH_ORDER, axis=0, mode="interp")
     return out
 
 

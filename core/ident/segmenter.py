@@ -238,11 +238,17 @@ class Segmenter:
             self._input.reject(OUTLIER_REASON)
         return self._consume_all(ready, stamp)
 
+    @property
+    def holding(self) -> bool:
+        """The outlier check holds a sample for the next one to decide (see :meth:`flush`)."""
+        return self._spikes is not None and self._spikes.holding
+
     def flush(self) -> list[Event]:
         """The end of the stream: the sample the outlier check holds, if any, is processed
         (nothing comes to decide it by); its events."""
         self._timeline.events = []
-        if self._spikes is not None and self._spikes.holding:
+        if self.holding:
+            assert self._spikes is not None
             stamp = self._input.last_stamp
             assert stamp is not None
             self._consume_all(self._spikes.flush(), stamp)

@@ -173,18 +173,32 @@ def test_table_friction_needs_sliding_samples() -> None:
 
 
 def test_force_smoothing_stays_within_runs_of_any_length() -> None:
-    """Runs of consecutive samples shorter than the kernel (accepted runs clipped by the
-    guard) are smoothed by a kernel of their own length; runs never mix."""
+    """Runs of consecutive samples shorter than the window (accepted runs clipped by the
+    guard) are smoothed by a window of their own length, or left as they are under 5
+    samples; runs never mix; a force quadratic in time passes unchanged, ends included
+    (no attenuation of the push, which a moving average has: it biased c high)."""
     from propid.core.ident.refine import smooth_forces
 
-    t = np.concatenate([np.arange(n) * 0.02 + 10.0 * k for k, n in enumerate((1, 2, 5, 20))])
+    lengths = (1, 2, 5, 8, 40)
+    t = np.concatenate([np.arange(n) * 0.02 + 10.0 * k for k, n in enumerate(lengths)])
     d = np.zeros((len(t), 9))
     d[:, 8] = t
     d[:, 5] = 3.0  # constant: unchanged
-    d[:, 6] = np.concatenate([np.full(n, float(k)) for k, n in enumerate((1, 2, 5, 20))])
-    d[:, 7] = t  # linear within each run: a centred mean keeps the interior
-    out = smooth_forces(d, 7)
+    d[:, 6] = np.concatenate([np.full(n, float(k)) for k, n in enumerate(lengths)])
+    d[:, 7] = (t % 10.0) ** 2 - 0.3 * t  # quadratic within each run
+    out = smooth_forces(d, 15)
     assert out.shape == d.shape
     assert np.allclose(out[:, 5], 3.0) and np.allclose(out[:, 6], d[:, 6])  # no mixing
-    inner = np.r_[5:6, 11:25]  # a half kernel (the run's own: 2 of 5) from each end
-    assert np.allclose(out[inner, 7], d[inner, 7], atol=1e-12)
+    assert np.allclose(out[:, 7], d[:, 7], atol=1e-12)
+    # noise is reduced (quadratic Savitzky–Golay over 15: variance × 0.15 inside a run)
+    rng = np.random.default_rng(3)
+    noisy = d.copy()
+    noisy[:, 5] += rng.normal(0.0, 1.0, len(d))
+    inner = np.arange(len(d) - 33, len(d) - 7)
+    assert np.std(smooth_forces(noisy, 15)[inner, 5] - 3.0) < 0.6 * np.std(noisy[inner, 5] - 3.0)
+    # a sinusoid at the push's 0.8 Hz keeps its amplitude (a 7-sample mean lost 2 %)
+    s = d.copy()
+    s[:, 5] = np.sin(2.0 * np.pi * 0.8 * t)
+    inner = np.arange(len(d) - 33, len(d) - 7)
+    ratio = np.ptp(smooth_forces(s, 15)[inner, 5]) / np.ptp(s[inner, 5])
+    assert abs(ratio - 1.0) < 2e-3

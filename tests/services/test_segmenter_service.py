@@ -362,3 +362,26 @@ def test_a_resumed_trial_starts_from_the_compliance_learned_before_the_restart(
     assert prior == learned[0]
     assert core.arm_stiffness_n_per_m == learned[1].arm_stiffness_n_per_m is not None
     assert core.arm_stiffness_nm_per_rad == learned[1].arm_stiffness_nm_per_rad
+
+
+def test_a_sample_held_by_the_outlier_check_at_the_end_is_decided_not_lost(
+    samples: list[Any], common_config, zsession
+) -> None:
+    """A stream that stops on a suspect sample in contact (a 2 mm jump the outlier check
+    holds for the next one): ``finish`` decides it, as offline ``identify`` does with
+    ``Segmenter.flush``, and its row reaches the refinement."""
+    cut = 260  # in the slide, 5.2 s
+    assert samples[cut - 1].fy < -0.5
+    stream = samples[: cut - 1] + [replace(samples[cut - 1], x=samples[cut - 1].x + 2e-3)]
+    svc = SegmenterService(Config(common=common_config), zsession)
+    try:
+        _feed(svc, _payloads(stream))
+        assert svc.segmenter.holding  # the case is real: the last sample waits
+        rows = len(svc.segmenter.refiner)
+        svc.finish()
+        assert not svc.segmenter.holding
+        assert len(svc.segmenter.refiner) == rows + 1
+        offline = identify(stream)
+        assert_same_estimates(svc.segmenter.estimates().to_dict(), offline.estimates)
+    finally:
+        svc.close()
