@@ -31,17 +31,29 @@ def _alive(status: dict[str, Any], names: tuple[str, ...]) -> bool:
     return set(names) <= set(status.get("alive", []))
 
 
+def _heard(status: dict[str, Any], names: tuple[str, ...]) -> bool:
+    """Alive (liveliness tokens) and their health heard: a token is declared at start,
+    the first health report follows it (services/status.py reads both)."""
+    return _alive(status, names) and set(names) <= set(status.get("health", {}))
+
+
+def _clients(status: dict[str, Any]) -> int:
+    return int(status.get("health", {}).get("router", {}).get("counts", {}).get("clients", 0))
+
+
 def test_router_and_hosts_start(lab: Any) -> None:
     lab.start("lab", "router", name="router")
     lab.start("store", "record", "--exclude", "health/*", name="recorder")
     lab.start("ws", "segmenter")
     lab.start("robot", "decimator")
     status = lab.wait_status(
-        lambda s: _alive(s, ("router", *SERVICES)), 60, "router, recorder, segmenter, decimator"
+        lambda s: _heard(s, ("router", *SERVICES)) and _clients(s) >= 4,
+        60,
+        "router, recorder, segmenter, decimator, and the router's report of 4 clients",
     )
     hosts = {lab.addr(h) for h in lab.hosts}
     assert len(hosts) == 5
-    assert status["health"]["router"]["counts"]["clients"] >= 4
+    assert _clients(status) >= 4
     SUMMARY["hosts"] = len(lab.hosts)
 
 
