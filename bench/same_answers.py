@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         "--paper",
         action="store_true",
         help="the paper's decisions: fast path, anchoring and outlier check off (fast_path = "
-        "false, anchor_after = 0, min_spread_sigmas = none, outlier_threshold = none)",
+        "false, anchor_after = 0, min_spread_sigmas = none, outlier_threshold = none, "
+        "known_overlap = 0)",
     )
     a = p.parse_args(argv)
     if a.paper:
@@ -141,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         SEGMENTER["anchor_after"] = 0
         SEGMENTER["min_spread_sigmas"] = None
         SEGMENTER["outlier_threshold"] = None
+        SEGMENTER["known_overlap"] = 0
     now = json.loads(json.dumps(dump(a.trials, a.minutes)))
     if a.save:
         a.save.write_text(json.dumps(now))

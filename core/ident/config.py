@@ -96,6 +96,14 @@ class SegmenterConfig:
     commit_lag: int | None = None
     #: Samples left out of both subtasks at a boundary (None: half a window).
     boundary_guard: int | None = None
+    #: Samples by which the window of a next subtask whose contacts are all known
+    #: (residual tests only: the insertion complete, held still) may overlap the current
+    #: subtask's last accepted window once the current fails (None: the boundary guard;
+    #: 0: no overlap, as for a subtask with parameters to fit). The seat's single test
+    #: passes windows that still hold some of its motion, up to a window into the still
+    #: phase; without the overlap a 1 s complete after a 1.2 s seat was missed
+    #: (docs/segmenter.md).
+    known_overlap: int | None = None
     #: Attempts are pooled when consistent at this probability (Mahalanobis test).
     consistency_prob: float = 1.0e-3
     #: Sample period of the stream (s).
@@ -218,6 +226,10 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "boundary_guard": (
         _optional(_count(0)),
         "None (= window // 2) or an integer ≥ 0 (samples)",
+    ),
+    "known_overlap": (
+        _optional(_count(0)),
+        "None (= the boundary guard) or an integer ≥ 0 (samples)",
     ),
     "arm_stiffness_n_per_m": _STIFFNESS,
     "arm_stiffness_nm_per_rad": _STIFFNESS,

@@ -124,6 +124,7 @@ class Segmenter:
         lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
         self._queue = CommitQueue(self._history, lag, guard)
+        self._known_overlap = guard if cfg.known_overlap is None else cfg.known_overlap
         self._store = EstimateStore(self.task, cfg)
         self._build = HypothesisBuilder(cfg, self._history, self.details)
         self._next = NextSubtask(self._build, self._queue, cfg.min_accepted)
@@ -322,11 +323,17 @@ class Segmenter:
         if not nxt.ready(self._earlier_n):
             return False
         k, w = self._history.latest, self._w
-        if not (self._adds[self._index] or k - w + 1 > self._queue.last_accepted):
-            nxt.stale = True
-            return False
         i = self._index + 1
         spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
+        # the next window must not overlap the current's last accepted one (both explain
+        # the data there: the current is kept), save a next whose contacts are all known,
+        # by ``known_overlap`` once the current fails (config.py)
+        last = self._queue.last_accepted
+        if spec is not None and not spec.fitted and last < k:
+            last -= self._known_overlap
+        if not (self._adds[self._index] or k - w + 1 > last):
+            nxt.stale = True
+            return False
         if not nxt.test(spec, self._next_known, pose, self._gate.on_run):
             return False
         assert nxt.hyp is not None  # test() passed

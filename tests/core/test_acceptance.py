@@ -41,6 +41,7 @@ def test_defaults_are_the_papers() -> None:
         ({"liftoff_samples": 0}, "segmenter.liftoff_samples"),
         ({"commit_lag": -1}, "segmenter.commit_lag"),
         ({"boundary_guard": 1.5}, "segmenter.boundary_guard"),
+        ({"known_overlap": -1}, "segmenter.known_overlap"),
         ({"attempt_max_cond": 0.5}, "segmenter.attempt_max_cond"),
         ({"liftoff_clearance": -0.001}, "segmenter.liftoff_clearance"),
         ({"liftoff_clearance": math.inf}, "segmenter.liftoff_clearance"),

@@ -95,14 +95,23 @@ def _entered(cfg: SegmenterConfig) -> tuple[list[int], Segmenter]:
 
 
 def test_learned_compliance_carries_an_uncalibrated_trial_to_release() -> None:
-    """Uncorrected, the 2-contact insertion's residual test sees the deflection's
-    variation (~0.5 mm RMS against a 0.5 mm tolerance) and the segmenter never leaves
-    it; corrected by what the refit learned on the slide, every subtask is entered and
-    the learned compliances are within 10 % of the rig's."""
-    plain, _ = _entered(SegmenterConfig(learn_compliance=False))
+    """Uncorrected, the seat's and complete's residual tests see the deflection's variation
+    (~0.5 mm RMS against a 0.5 mm tolerance): the seat is entered 0.36 s late and, without
+    the known-contacts overlap (``known_overlap = 0``), complete is missed; corrected by
+    what the refit learned on the slide, every subtask is entered, the seat within 2
+    samples of the truth, and the learned compliances are within 10 % of the rig's."""
+    plain, seg_plain = _entered(SegmenterConfig(learn_compliance=False))
     learned, seg = _entered(SegmenterConfig())
-    assert 6 not in plain
+    strict, _ = _entered(SegmenterConfig(learn_compliance=False, known_overlap=0))
+    truth = kinematic_trial(_RIG).intervals()[5][0][0]
+
+    def seat(s: Segmenter) -> int:
+        return next(iv.start_ns for iv in s.intervals() if iv.subtask == 5)
+
+    assert 6 not in strict
+    assert seat(seg_plain) - truth >= 15 * 20_000_000
     assert learned == ALL
+    assert abs(seat(seg) - truth) <= 2 * 20_000_000
     c, ct = seg._input.correction
     assert seg.live_correction == {"arm_compliance": c, "arm_angular_compliance": ct}
     assert c == pytest.approx(_RIG.compliance, rel=0.1)

@@ -400,3 +400,20 @@ def test_spread_sums_brought_up_to_date_lazily_are_the_per_sample_sums() -> None
         v = every.spread2()
         if k % 37 == 0 or k % 101 == 0 or k < 3:
             assert sparse.spread2() == v
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_short_hold_after_a_short_seat_is_complete_not_release(seed: int) -> None:
+    """A 1 s complete after a 1.2 s seat (the hold issue 9's evaluation describes): the
+    seat's windows pass up to a window into the still phase, so complete is tested on a
+    window overlapping them by ``known_overlap`` (its contacts are all known); located
+    within 2 samples of the truth. Without the overlap it is missed (seat → release)."""
+    from propid.core.ident.identify import identify
+
+    tr = kinematic_trial(KinematicConfig(seed=seed, seat_s=1.2, complete_s=1.0))
+    r = identify(tr.samples)
+    assert [iv.subtask for iv in r.intervals] == [1, 2, 3, 4, 5, 6, 7]
+    ((start, _end),) = r.interval_of(6)
+    assert abs(start - tr.intervals()[6][0][0]) <= 2 * 20_000_000
+    off = identify(tr.samples, config=SegmenterConfig(known_overlap=0))
+    assert [iv.subtask for iv in off.intervals] == [1, 2, 3, 4, 5, 7]  # the case is real
