@@ -214,7 +214,8 @@ def kinematic_rig_config(seed: int) -> tuple[KinematicConfig, float, float, floa
     each subtask's constraints exact, the pose displaced along the force estimate by the
     arm's compliance): wide geometry, tilt 25–40°, rocking 3–8°, a push varying 20–50 % at
     0.2–0.8 Hz, μ 0.1–0.3 on the slide, 10–30 µm position noise, 30 µm and 0.02–0.08°
-    counts, 0.3 % outliers, 0–0.3 mm/N."""
+    counts, 0.3 % outliers, 0–0.3 mm/N; the insertion complete held still for 1 s, as that
+    evaluation describes its trials' (the kinematic default is 1.5 s)."""
     rng = np.random.default_rng([seed, 31])
     c = max(float(rng.uniform(*UNCAL_COMPLIANCE)), 1e-7)
     mu = float(rng.uniform(0.1, 0.3))
@@ -225,7 +226,7 @@ def kinematic_rig_config(seed: int) -> tuple[KinematicConfig, float, float, floa
         push_variation=float(rng.uniform(*UNCAL_PUSH_VARIATION)),
         push_hz=float(rng.uniform(*UNCAL_PUSH_FREQUENCY_HZ)), friction=mu, compliance=c,
         angular_compliance=c * UNCAL_ANGULAR_RATIO, pos_noise=float(rng.uniform(1e-5, 3e-5)),
-        angle_quant=math.radians(rng.uniform(0.02, 0.08)), outliers=0.003,
+        angle_quant=math.radians(rng.uniform(0.02, 0.08)), outliers=0.003, complete_s=1.0,
     )  # fmt: skip
     return kcfg, c, c * UNCAL_ANGULAR_RATIO, mu
 

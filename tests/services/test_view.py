@@ -85,7 +85,13 @@ def test_view_serves_the_foxglove_protocol(
     rig, zsession, start_service, wait_alive, collect, free_port_factory, tmp_path
 ) -> None:
     ws_port = free_port_factory()
-    rec = start_service("record", "--out", str(tmp_path / "arch"), name="recorder")
+    # the recorder archives what this test checks, the scenes: the trial below is published
+    # at full speed, and on a busy machine the segmenter's per-sample state may DROP at the
+    # recorder by design (services/session.py STREAM_QOS), which its exit code reports (CI
+    # once: seq_gaps 13, exit 1)
+    rec = start_service(
+        "record", "--out", str(tmp_path / "arch"), "--include", "view/*", name="recorder"
+    )
     start_service("segmenter", name="segmenter")
     view = start_service("view", "--ws-port", str(ws_port), name="view")
     wait_alive(zsession, rig, "segmenter")
