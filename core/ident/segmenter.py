@@ -124,7 +124,14 @@ class Segmenter:
         lag = cfg.commit_lag if cfg.commit_lag is not None else 2 * w
         guard = cfg.boundary_guard if cfg.boundary_guard is not None else w // 2
         self._queue = CommitQueue(self._history, lag, guard)
-        self._known_overlap = guard if cfg.known_overlap is None else cfg.known_overlap
+        # how far the next subtask's window may overlap the current's last accepted one once
+        # the current fails: a next whose contacts are all known only (config.py)
+        ov = guard if cfg.known_overlap is None else cfg.known_overlap
+        subs, contactful = self._subs, self.task.contactful
+        self._overlap = [
+            ov if i + 1 < len(subs) and contactful[i + 1] and not subs[i + 1].fitted else 0
+            for i in range(len(subs))
+        ]
         self._store = EstimateStore(self.task, cfg)
         self._build = HypothesisBuilder(cfg, self._history, self.details)
         self._next = NextSubtask(self._build, self._queue, cfg.min_accepted)
@@ -323,17 +330,16 @@ class Segmenter:
         if not nxt.ready(self._earlier_n):
             return False
         k, w = self._history.latest, self._w
-        i = self._index + 1
-        spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
         # the next window must not overlap the current's last accepted one (both explain
-        # the data there: the current is kept), save a next whose contacts are all known,
-        # by ``known_overlap`` once the current fails (config.py)
+        # the data there: the current is kept), save by ``_overlap`` once the current fails
         last = self._queue.last_accepted
-        if spec is not None and not spec.fitted and last < k:
-            last -= self._known_overlap
+        if last < k:
+            last -= self._overlap[self._index]
         if not (self._adds[self._index] or k - w + 1 > last):
             nxt.stale = True
             return False
+        i = self._index + 1
+        spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
         if not nxt.test(spec, self._next_known, pose, self._gate.on_run):
             return False
         assert nxt.hyp is not None  # test() passed
