@@ -199,6 +199,5 @@ def test_force_smoothing_stays_within_runs_of_any_length() -> None:
     # a sinusoid at the push's 0.8 Hz keeps its amplitude (a 7-sample mean lost 2 %)
     s = d.copy()
     s[:, 5] = np.sin(2.0 * np.pi * 0.8 * t)
-    inner = np.arange(len(d) - 33, len(d) - 7)
     ratio = np.ptp(smooth_forces(s, 15)[inner, 5]) / np.ptp(s[inner, 5])
     assert abs(ratio - 1.0) < 2e-3
