@@ -7,7 +7,8 @@ A window that passes its test marks its new samples; they are committed — each
 subtask's windows stop passing, the newest ``guard`` samples of its last accepted window are
 dropped: a window straddling a contact change can pass with a few samples of the other state
 (the tests bound the window's sum, not each sample), and a transition may be decided later
-than the lag.
+than the lag. If they stop with the contact force on, the rest is committed at once
+(:meth:`CommitQueue.settle`): a transition decided later would keep it.
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ class CommitQueue:
         self.entry_k = entry_k
         self.last_marked = entry_k - 1
         self.last_accepted = -1  # index of the latest sample whose window passed
+        #: The windows stopped passing with the force on and what a transition decided
+        #: from here keeps is committed (:meth:`settle`); cleared by the next accepted one.
+        self.settled = False
 
     @property
     def committed(self) -> int:
@@ -64,6 +68,7 @@ class CommitQueue:
         """The window ending at sample ``k`` passed: mark its samples not yet marked."""
         self.mark(k - self._history.window_size + 1, k)
         self.last_accepted = k
+        self.settled = False
 
     def mark(self, first: int, k: int) -> None:
         """Queue samples ``first`` … ``k`` (none before the entry or already queued)."""
@@ -83,6 +88,20 @@ class CommitQueue:
     def commit_due(self, k: int) -> bool:
         """Commit the samples at least ``lag`` older than sample ``k``; whether any were."""
         upto = k - self.lag
+        if not (self._pending and self._pending[0][0] <= upto):
+            return False
+        self.commit(upto)
+        return True
+
+    def settle(self, upto: int) -> bool:
+        """The windows stopped passing with the contact force on: commit the queued samples
+        up to ``upto`` now rather than after the lag; whether any were.
+
+        ``upto`` is the last accepted sample less the guard (and less the overlap the next
+        subtask's window may take): any transition decided from here commits those samples
+        anyway (:meth:`flush` at its first window's start less the guard), so waiting only
+        delays the next subtask's test (core/ident/transition.py)."""
+        self.settled = True
         if not (self._pending and self._pending[0][0] <= upto):
             return False
         self.commit(upto)

@@ -90,7 +90,8 @@ class SegmenterConfig:
     liftoff_samples: int = 25
     #: A retry needs the peg's lowest corner this far above the table (m).
     liftoff_clearance: float = 0.002
-    #: Committed samples before a subtask's estimate is substituted and the next is tested.
+    #: Committed samples before a subtask's estimate is substituted and the next is tested
+    #: (waived once its windows stop passing with the force on: it has all it will get).
     min_accepted: int = 30
     #: Samples an accepted sample waits before it is committed (None: 2 windows).
     commit_lag: int | None = None

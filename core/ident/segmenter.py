@@ -305,7 +305,7 @@ class Segmenter:
     def _contact_step(self, pose: Pose) -> bool:
         """Feed the current hypothesis, commit what is due, then test the next one."""
         k, w = self._history.latest, self._w
-        changed = False
+        changed = settled = False
         hc, queue = self._current, self._queue
         if hc is not None:
             ok = hc.update(*pose[:5]) and self._gate.on_run >= w
@@ -314,7 +314,11 @@ class Segmenter:
                 queue.accept(k)
             elif queue.last_accepted == k - 1 and queue.waiting:
                 queue.trim_run_end()
-            if queue.commit_due(k):
+                if self._gate.on_run >= w and not self._adds[self._index]:
+                    # the test failed, not the force: commit what a transition would keep
+                    upto = queue.last_accepted - queue.guard - self._overlap[self._index]
+                    settled = queue.settle(upto)
+            if queue.commit_due(k) or settled:
                 self._invalidate()
                 changed = True
                 n = queue.committed
@@ -326,10 +330,17 @@ class Segmenter:
 
     def _step_next(self, pose: Pose) -> bool:
         """Test the next subtask (core/ident/transition.py); True when it is entered."""
-        nxt = self._next
-        if not nxt.ready(self._earlier_n):
-            return False
+        nxt, queue, hc = self._next, self._queue, self._current
         k, w = self._history.latest, self._w
+        # the current stopped passing with the force on and has committed all it will
+        settled = (
+            hc is not None
+            and not hc.accepted
+            and self._gate.on_run >= w
+            and (queue.settled or not queue.waiting)
+        )
+        if not nxt.ready(self._earlier_n, settled):
+            return False
         # the next window must not overlap the current's last accepted one (both explain
         # the data there: the current is kept), save by ``_overlap`` once the current fails
         last = self._queue.last_accepted

@@ -2,11 +2,12 @@
 
 Only two hypotheses are tested: the current subtask's and the next one's. The next one is
 built once the current subtask has ``min_accepted`` committed samples (this attempt and
-earlier ones), with the current estimates substituted (step 6), and rebuilt when that count
-doubles. It is fed only while it could trigger — while its window cannot overlap the last
-accepted window of the current subtask, where both explain the data and the current one is
-kept, unless the next subtask merely adds contacts to the current one — and otherwise rebuilt
-from the buffered window when it matters again. Its first accepted window is the transition.
+earlier ones), or has stopped passing with all it accepted committed, with the current
+estimates substituted (step 6), and rebuilt when that count doubles. It is fed only while
+it could trigger — while its window cannot overlap the last accepted window of the current
+subtask, where both explain the data and the current one is kept, unless the next subtask
+merely adds contacts to the current one — and otherwise rebuilt from the buffered window
+when it matters again. Its first accepted window is the transition.
 """
 
 from __future__ import annotations
@@ -46,14 +47,17 @@ class NextSubtask:
         #: Committed count at which it could not be built (some value still unknown).
         self.fail_n = 0
 
-    def ready(self, earlier: int) -> bool:
+    def ready(self, earlier: int, settled: bool = False) -> bool:
         """The current subtask has enough committed samples, with ``earlier`` attempts'
-        ones, to substitute its estimates."""
+        ones, to substitute its estimates. ``settled``: its windows have stopped passing
+        with the force on and what it accepted is committed, so it will have no more: then
+        any count will do (a phase shorter than ``min_accepted`` plus the lag would
+        otherwise leave the next subtask untested for good)."""
         q = self._queue
         if not q.accumulators:
             return True
         n = earlier + q.committed
-        return n >= self._min_accepted and n >= 2 * self.fail_n
+        return (settled or n >= self._min_accepted) and n >= max(1, 2 * self.fail_n)
 
     def needs_refresh(self) -> bool:
         """The committed count doubled since the hypothesis was built."""

@@ -3,7 +3,9 @@
 ``slide_seat`` (the lowest corner slides along the bottom while the peg straightens,
 docs/model.md's seat), ``pivot_seat`` (turning about the bottom corner), ``slow_seat``,
 ``paused_seat``, ``varying_push`` (20–50 % at 0.2–0.8 Hz), ``weak_rocking`` (1–2° on the
-slide), ``retry`` (a slip and a second slide), ``coulomb_slide`` (μ 0.35 on the slide).
+slide), ``retry`` (a slip and a second slide), ``coulomb_slide`` (μ 0.35 on the slide),
+``fast_operator`` (insertions and seat in 1.0–1.2 s, complete held 1 s: each phase under the
+two windows a subtask's estimate used to need before the next was tested).
 """
 
 from __future__ import annotations
@@ -15,6 +17,13 @@ from propid.core.sim.operator import OperatorConfig
 from propid.core.sim.trial import TrialConfig
 
 _NO_SLIP = OperatorConfig(slip_probability=0.0)
+_FAST = replace(
+    _NO_SLIP,
+    insert_one_s=(1.0, 1.2),
+    insert_two_s=(1.0, 1.2),
+    seat_s=(1.0, 1.2),
+    complete_s=(1.0, 1.0),
+)
 
 #: Style name → (seed, operator, contact).
 _STYLES: dict[str, tuple[int, OperatorConfig, ContactConfig]] = {
@@ -26,6 +35,7 @@ _STYLES: dict[str, tuple[int, OperatorConfig, ContactConfig]] = {
     "weak_rocking": (8, replace(_NO_SLIP, rock_amplitude_deg=(1.0, 2.0)), ContactConfig()),
     "retry": (9, replace(_NO_SLIP, slip_probability=1.0), ContactConfig()),
     "coulomb_slide": (10, _NO_SLIP, ContactConfig(friction=0.35)),
+    "fast_operator": (15, _FAST, ContactConfig()),
 }
 
 STYLE_NAMES: tuple[str, ...] = tuple(_STYLES)

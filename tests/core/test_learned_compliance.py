@@ -4,6 +4,7 @@ item 3: the live segmenter uses what it has learned), from the next subtask on."
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -87,41 +88,50 @@ _RIG = KinematicConfig(
 )  # fmt: skip
 
 
-def _entered(cfg: SegmenterConfig) -> tuple[list[int], Segmenter]:
+def _entered(cfg: SegmenterConfig, seed: int) -> tuple[list[int], Segmenter]:
     seg = Segmenter(config=cfg, details=False)
-    entered = [e.subtask for s in kinematic_trial(_RIG).samples for e in seg.step(s)
+    trial = replace(_RIG, seed=seed)
+    entered = [e.subtask for s in kinematic_trial(trial).samples for e in seg.step(s)
                if e.kind == "enter"]  # fmt: skip
     return entered, seg
 
 
+_SEEDS = range(12)
+
+
 def test_learned_compliance_carries_an_uncalibrated_trial_to_release() -> None:
     """Uncorrected, the seat's and complete's residual tests see the deflection's variation
-    (~0.5 mm RMS against a 0.5 mm tolerance): the seat is entered 0.36 s late and, without
-    the known-contacts overlap (``known_overlap = 0``), complete is missed; corrected by
-    what the refit learned on the slide, every subtask is entered, the seat within 2
-    samples of the truth, and the learned compliances are within 10 % of the rig's."""
-    plain, seg_plain = _entered(SegmenterConfig(learn_compliance=False))
-    learned, seg = _entered(SegmenterConfig())
-    strict, _ = _entered(SegmenterConfig(learn_compliance=False, known_overlap=0))
-    truth = kinematic_trial(_RIG).intervals()[5][0][0]
+    (~0.5 mm RMS against a 0.5 mm tolerance): the seat is entered late (≥ 10 samples in 10
+    of these 12 trials) and, without the known-contacts overlap (``known_overlap = 0``),
+    complete is missed in every one; corrected by what the refit learned on the slide,
+    every subtask is entered, the seat within 2 samples of the truth in 11 of 12 (seed 6:
+    12 samples late, its live anchored peg width 1.7 mm off), and the learned compliances
+    are within 10 % of the rig's in all 12."""
+    late = near = 0
+    for seed in _SEEDS:
+        plain, seg_plain = _entered(SegmenterConfig(learn_compliance=False), seed)
+        learned, seg = _entered(SegmenterConfig(), seed)
+        strict, _ = _entered(SegmenterConfig(learn_compliance=False, known_overlap=0), seed)
+        truth = kinematic_trial(replace(_RIG, seed=seed)).intervals()[5][0][0]
 
-    def seat(s: Segmenter) -> int:
-        return next(iv.start_ns for iv in s.intervals() if iv.subtask == 5)
+        def seat(s: Segmenter) -> int:
+            return next(iv.start_ns for iv in s.intervals() if iv.subtask == 5)
 
-    assert 6 not in strict
-    assert seat(seg_plain) - truth >= 15 * 20_000_000
-    assert learned == ALL
-    assert abs(seat(seg) - truth) <= 2 * 20_000_000
-    c, ct = seg._input.correction
-    assert seg.live_correction == {"arm_compliance": c, "arm_angular_compliance": ct}
-    assert c == pytest.approx(_RIG.compliance, rel=0.1)
-    assert ct == pytest.approx(_RIG.angular_compliance, rel=0.1)
+        assert 6 not in strict, seed
+        assert learned == ALL, seed
+        late += seat(seg_plain) - truth >= 10 * 20_000_000
+        near += abs(seat(seg) - truth) <= 2 * 20_000_000
+        c, ct = seg._input.correction
+        assert seg.live_correction == {"arm_compliance": c, "arm_angular_compliance": ct}
+        assert c == pytest.approx(_RIG.compliance, rel=0.1), seed
+        assert ct == pytest.approx(_RIG.angular_compliance, rel=0.1), seed
+    assert late >= 9 and near >= 11, (late, near)
 
 
 def test_nothing_learned_under_a_constant_push_or_with_a_calibration() -> None:
     """No refit, nothing learned: a constant push (the kinematic default), and a given
     arm stiffness (the correction stays the configured one)."""
-    _, seg = _entered(SegmenterConfig())
+    _, seg = _entered(SegmenterConfig(), _RIG.seed)
     assert seg._anchor is not None and seg._anchor.learned is not None
     const = Segmenter(details=False)
     for s in kinematic_trial(KinematicConfig(seed=0)).samples:

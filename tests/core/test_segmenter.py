@@ -417,3 +417,38 @@ def test_a_short_hold_after_a_short_seat_is_complete_not_release(seed: int) -> N
     assert abs(start - tr.intervals()[6][0][0]) <= 2 * 20_000_000
     off = identify(tr.samples, config=SegmenterConfig(known_overlap=0))
     assert [iv.subtask for iv in off.intervals] == [1, 2, 3, 4, 5, 7]  # the case is real
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_a_fast_operator_reaches_every_subtask(seed: int) -> None:
+    """Insertions and seat of 1.2 s each on an uncalibrated arm with a varying push: the
+    2-contact insertion's windows stop passing before it has ``min_accepted`` committed
+    samples (the lag alone is 1.2 s), and the seat used to be tested never (the segmenter
+    stayed in the insertion: [1, 2, 3, 4] on both seeds). A current subtask that stops
+    passing with the force on commits what it accepted at once and the next is built from
+    that; seat and complete are located within 5 samples of the truth."""
+    from propid.core.ident.identify import identify
+
+    tr = kinematic_trial(
+        KinematicConfig(
+            seed=seed,
+            compliance=2e-4,
+            angular_compliance=0.05,
+            push_variation=0.35,
+            push_hz=0.5,
+            friction=0.2,
+            pos_noise=2e-5,
+            rock_amplitude=math.radians(5.0),
+            slide_s=2.5,
+            insert_one_s=1.2,
+            insert_two_s=1.2,
+            seat_s=1.2,
+            complete_s=1.0,
+        )  # fmt: skip
+    )
+    r = identify(tr.samples)
+    assert [iv.subtask for iv in r.intervals] == [1, 2, 3, 4, 5, 6, 7]
+    truth = tr.intervals()
+    for sub in (5, 6):
+        ((start, _end),) = r.interval_of(sub)
+        assert abs(start - truth[sub][0][0]) <= 5 * PERIOD_NS
