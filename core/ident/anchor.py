@@ -37,7 +37,10 @@ seconds. The current subtask's refitted values serve only the next subtask's tes
 (``ahead``): its own windows, not corrected for the compliance, are still tested against
 its chained estimate; they are kept once a later subtask is entered. The refit's
 compliances are :attr:`Anchor.learned`: the segmenter corrects its live tests by them from
-the next subtask on (docs/segmenter.md, ``learn_compliance``).
+the next subtask on (docs/segmenter.md, ``learn_compliance``). A solve whose values describe
+no peg and hole (:func:`_physical`: the refit's or, where that was refused, the joint
+solve's — a peg width of −1.5 mm before complete's test on one rig trial, which then never
+found complete) anchors nothing: the values before stand.
 """
 
 from __future__ import annotations
@@ -192,8 +195,10 @@ class Anchor:
             derive(got, named, replace=True)  # from the refitted inputs
             self.ahead = {k: got[k] for s in subs[keep:upto] for k in s.estimates if k in got}
             self._ahead_of = keep
-        if not got:
+        if not got or not _physical(got, self.table_tol):
+            # nothing solved, or values no peg and hole have: the ones before stand
             self.failures += 1
+            self.ahead = {}
             return {}
         kept = {k: got[k] for s in subs[:keep] for k in s.estimates if k in got}
         self.values.update(kept)

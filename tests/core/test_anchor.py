@@ -101,6 +101,24 @@ def test_nothing_to_solve_is_counted_and_anchors_nothing() -> None:
     assert (a.runs, a.failures, a.values) == (1, 1, {})
 
 
+def test_a_joint_solve_that_describes_no_peg_leaves_the_values_before(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Rig seed 220 of bench/accuracy.py: the solve before complete's test gave a peg
+    width of −1.5 mm (its refit refused as unphysical, the joint solve taken instead), and
+    complete was never found. A solve no peg and hole have anchors nothing now."""
+    import propid.core.ident.anchor as anchor_mod
+
+    good = GEOMETRY.as_properties()
+    a = Anchor(load_task(None), after=3)
+    monkeypatch.setattr(anchor_mod, "joint_values", lambda *_args, **_kw: dict(good))
+    assert a.solve(5, 4, {}) != {} and a.values["peg_width"] == good["peg_width"]
+    bad = {**good, "peg_width": -1.5e-3}
+    monkeypatch.setattr(anchor_mod, "joint_values", lambda *_args, **_kw: dict(bad))
+    assert a.solve(5, 4, {}) == {}
+    assert a.values["peg_width"] == good["peg_width"] and a.failures == 1 and a.ahead == {}
+
+
 def test_a_recorder_only_for_a_refinement_or_the_refit() -> None:
     assert Segmenter().refiner is not None  # the refit reads the recorded rows
     for cfg in (
