@@ -19,10 +19,15 @@ along its side, off a right table line. docs/segmenter.md has the figures. Two o
 
 A slide window taken for the insertion puts the corner 20–40 mm off the refit's line too:
 it stays refused.
+
+One more case is not a refusal: a peg that turns by well under a degree over the window
+fails the insertion's R² outright (:meth:`SecondOpinion.unexcited`); the corner on the
+refit's table line is then the test, and its α the anchored corner.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -35,10 +40,18 @@ from propid.core.ident.plausibility import OFF_TABLE, corner_on_table_line, refu
 from propid.core.ident.records import Interval
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.store import EstimateStore
+from propid.core.model.properties import Contact
+from propid.core.model.regressors import clearance
 
 #: How each opinion is counted (``SecondOpinion.counts``, the state's ``second_opinions``).
 REFIT = "refit with the window"
 ON_LINE = "corner on the table line"
+UNEXCITED = "corner on the table line, the peg turning too little to fit it"
+#: A window turning by less than this (rad) leaves the free fit of the hole corner
+#: unexcited: its corner wanders tens of millimetres along the peg's side (rig seed 109 of
+#: bench/accuracy.py turns by 0.35° over a window; seed 84, whose free fit passes later,
+#: by 2.4°).
+UNEXCITED_TURN = math.radians(1.0)
 
 
 class SecondOpinion:
@@ -109,6 +122,46 @@ class SecondOpinion:
             self._count(ON_LINE)
             return hyp
         return None
+
+    def unexcited(self, hyp: Hypothesis, correction: tuple[float, float]) -> Hypothesis | None:
+        """A 1-contact insertion ``hyp`` (``correction``: as in :meth:`consider`) whose window
+        test failed because the peg barely turns: τ = X cos θ + Y sin θ − w/2 is then
+        constant along the motion (the peg slides along its side over the corner), R² has
+        nothing to explain and the free fit of (α, β) wanders along the side. Taken when the
+        window turns by less than :data:`UNEXCITED_TURN`, fits a corner on the refit's table
+        line (``corner_on_table_line``), moves by at least ``min_spread``, and ends with the
+        peg's lowest corner ``liftoff_clearance`` below the table (in the hole: in a slide
+        it is on the line, and a pause or a rocking in place there fits the line too): the
+        hypothesis, its corner (α, Mα + B) anchored; None otherwise."""
+        a, cfg = self._anchor, self.config
+        if a is None or not cfg.second_opinion:
+            return None
+        if Contact.HOLE_CORNER_ON_PEG_SIDE not in hyp.spec.fitted:
+            return None
+        values = {**hyp.known, **a.values, **a.ahead}
+        if "table_offset" not in {**a.values, **a.ahead}:
+            return None  # not against a chained table line (module docstring)
+        if self._history.spread2() < cfg.min_spread**2:
+            return None
+        dc = dct = 0.0
+        if a.learned is not None and cfg.learn_compliance:
+            dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
+        points = self._history.window_points(dc, dct)
+        turn = max(p[2] for p in points) - min(p[2] for p in points)
+        if turn >= UNEXCITED_TURN:
+            return None  # the free fit is excited: its test's verdict stands
+        x, y, th = points[-1]
+        h = clearance(x, y, math.cos(th), math.sin(th), values)
+        if h is None or h > -cfg.liftoff_clearance:
+            return None
+        alpha = corner_on_table_line(points, values, cfg.residual_tol)
+        if alpha is None:
+            return None
+        a.values["hole_corner_x"] = alpha
+        a.values["hole_corner_y"] = values["table_slope"] * alpha + values["table_offset"]
+        self._store.anchor(a.values)
+        self._count(UNEXCITED)
+        return hyp
 
     def _refit(
         self,

@@ -352,10 +352,19 @@ class Segmenter:
         i = self._index + 1
         spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
         if not nxt.test(spec, self._next_known, pose, self._gate.on_run):
-            return False
-        assert nxt.hyp is not None  # test() passed
-        # against the values its windows were fitted with
-        why = refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals)
+            hn = nxt.hyp
+            # a peg turning too little for the insertion's fit (second_opinion.py)
+            if not (settled and hn is not None and self._gate.on_run >= w):
+                return False
+            hn = self._second.unexcited(hn, self._input.correction)
+            if hn is None:
+                return False
+            nxt.hyp, why = hn, None
+        else:
+            assert nxt.hyp is not None  # test() passed
+            # against the values its windows were fitted with
+            why = refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals)
+        assert nxt.hyp is not None
         if why is not None:
             hyp = self._second.consider(
                 nxt.hyp, why, self._input.correction, self._timeline.intervals,

@@ -57,7 +57,7 @@ class NextSubtask:
         if not q.accumulators:
             return True
         n = earlier + q.committed
-        return (settled or n >= self._min_accepted) and n >= max(1, 2 * self.fail_n)
+        return (settled or n >= self._min_accepted) and n >= 2 * self.fail_n
 
     def needs_refresh(self) -> bool:
         """The committed count doubled since the hypothesis was built."""

@@ -155,3 +155,39 @@ def test_a_start_at_the_same_minimum_changes_nothing() -> None:
     again = refine_data(rows, start=start)
     assert again.estimates == plain.estimates
     assert np.isfinite(plain.cost)
+
+
+#: A peg that turns by 0.35° over the 1-contact insertion's window (rig seed 109 of
+#: bench/accuracy.py, its values rounded): the window's R² fails outright.
+_STILL_PEG = _geometry(0.01912, 0.05868, 0.0019, -0.07644, 0.05182, 0.09289, 0.02864)
+
+
+def _still_peg(seed: int) -> KinematicConfig:
+    return KinematicConfig(
+        geometry=_STILL_PEG, seed=seed, pos_noise=2.07e-5, angle_quant=math.radians(0.054),
+        contact_force=2.25, slide_tilt=math.radians(39.9), rock_amplitude=math.radians(7.45),
+        push_variation=0.434, push_hz=0.609, friction=0.289, compliance=0.213e-3,
+        angular_compliance=0.0532, outliers=0.003, complete_s=1.0,
+    )  # fmt: skip
+
+
+def test_an_insertion_the_peg_barely_turns_in_is_the_corner_on_the_table_line() -> None:
+    """Without a second opinion the segmenter stays in the slide (the insertion's windows
+    never pass); with it the corner on the refit's table line
+    is the test (once), every subtask is entered, and the anchored corner is within 0.5 mm
+    of the truth."""
+    from propid.core.ident.second_opinion import UNEXCITED
+
+    tr = kinematic_trial(_still_peg(109))
+    true_start = {s: runs[0][0] for s, runs in tr.intervals().items()}
+    off = Segmenter(config=SegmenterConfig(second_opinion=False), details=False)
+    stuck = _entered(off, tr)
+    assert [s for s, _ in stuck] == [2]
+    seg = Segmenter(details=False)
+    got = _entered(seg, tr)
+    assert [s for s, _ in got] == ALL
+    assert seg.reconsidered.get(UNEXCITED) == 1
+    assert abs(got[1][1] - true_start[3]) <= 3 * 20_000_000
+    assert seg._anchor is not None
+    for key in ("hole_corner_x", "hole_corner_y"):
+        assert abs(seg._anchor.values[key] - _STILL_PEG.as_properties()[key]) < 5e-4, key
