@@ -87,11 +87,7 @@ class CommitQueue:
 
     def commit_due(self, k: int) -> bool:
         """Commit the samples at least ``lag`` older than sample ``k``; whether any were."""
-        upto = k - self.lag
-        if not (self._pending and self._pending[0][0] <= upto):
-            return False
-        self.commit(upto)
-        return True
+        return self._commit_any(k - self.lag)
 
     def settle(self, upto: int) -> bool:
         """The windows stopped passing with the contact force on: commit the queued samples
@@ -102,6 +98,10 @@ class CommitQueue:
         anyway (:meth:`flush` at its first window's start less the guard), so waiting only
         delays the next subtask's test (core/ident/transition.py)."""
         self.settled = True
+        return self._commit_any(upto)
+
+    def _commit_any(self, upto: int) -> bool:
+        """:meth:`commit` up to ``upto``; whether any sample was."""
         if not (self._pending and self._pending[0][0] <= upto):
             return False
         self.commit(upto)

@@ -107,10 +107,7 @@ class SecondOpinion:
         k = self._history.latest
         on_line = False
         if why == OFF_TABLE and "table_offset" in {**a.values, **a.ahead}:
-            dc = dct = 0.0
-            if a.learned is not None and self.config.learn_compliance:
-                dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
-            points = self._history.window_points(dc, dct)
+            points = self._window_points(correction)
             on_line = corner_on_table_line(points, hyp.known, self.config.residual_tol) is not None
         if k < self._next_k and not on_line:
             return None
@@ -138,15 +135,13 @@ class SecondOpinion:
             return None
         if Contact.HOLE_CORNER_ON_PEG_SIDE not in hyp.spec.fitted:
             return None
-        values = {**hyp.known, **a.values, **a.ahead}
-        if "table_offset" not in {**a.values, **a.ahead}:
+        anchored = {**a.values, **a.ahead}
+        if "table_offset" not in anchored:
             return None  # not against a chained table line (module docstring)
         if self._history.spread2() < cfg.min_spread**2:
             return None
-        dc = dct = 0.0
-        if a.learned is not None and cfg.learn_compliance:
-            dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
-        points = self._history.window_points(dc, dct)
+        values = {**hyp.known, **anchored}
+        points = self._window_points(correction)
         turn = max(p[2] for p in points) - min(p[2] for p in points)
         if turn >= UNEXCITED_TURN:
             return None  # the free fit is excited: its test's verdict stands
@@ -162,6 +157,16 @@ class SecondOpinion:
         self._store.anchor(a.values)
         self._count(UNEXCITED)
         return hyp
+
+    def _window_points(self, correction: tuple[float, float]) -> list[tuple[float, float, float]]:
+        """The window's (x, y, θ) in the frame of the compliance learned so far (the live
+        poses are corrected by ``correction``)."""
+        a = self._anchor
+        assert a is not None
+        dc = dct = 0.0
+        if a.learned is not None and self.config.learn_compliance:
+            dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
+        return self._history.window_points(dc, dct)
 
     def _refit(
         self,

@@ -343,7 +343,7 @@ class Segmenter:
             return False
         # the next window must not overlap the current's last accepted one (both explain
         # the data there: the current is kept), save by ``_overlap`` once the current fails
-        last = self._queue.last_accepted
+        last = queue.last_accepted
         if last < k:
             last -= self._overlap[self._index]
         if not (self._adds[self._index] or k - w + 1 > last):
@@ -352,19 +352,16 @@ class Segmenter:
         i = self._index + 1
         spec = self._subs[i] if i < len(self._subs) and self.task.contactful[i] else None
         if not nxt.test(spec, self._next_known, pose, self._gate.on_run):
-            hn = nxt.hyp
             # a peg turning too little for the insertion's fit (second_opinion.py)
-            if not (settled and hn is not None and self._gate.on_run >= w):
+            if not settled or nxt.hyp is None:
                 return False
-            hn = self._second.unexcited(hn, self._input.correction)
-            if hn is None:
+            if self._second.unexcited(nxt.hyp, self._input.correction) is None:
                 return False
-            nxt.hyp, why = hn, None
+            why = None
         else:
             assert nxt.hyp is not None  # test() passed
             # against the values its windows were fitted with
             why = refused(nxt.hyp, nxt.hyp.known, self.config, self.refusals)
-        assert nxt.hyp is not None
         if why is not None:
             hyp = self._second.consider(
                 nxt.hyp, why, self._input.correction, self._timeline.intervals,
