@@ -202,8 +202,11 @@ class BadInput:
             return dict(self.counts)
 
 
-#: Seconds after an oversized payload's trim to trim again (``InboxService.run``).
+#: Seconds between the trims after an oversized payload's (``InboxService.run``), and how
+#: many: the transport frees the payload's buffers when it is done with them, which on a
+#: busy machine can be seconds after its callback refused it.
 _RETRIM_S = 0.5
+_RETRIMS = 10
 
 
 def trim_memory() -> bool:
@@ -658,18 +661,20 @@ class InboxService:
         still queued, so nothing received is lost."""
         seen_oversized = 0
         # the transport frees a refused payload's buffer only after its callback returns,
-        # which can be after the trim below: trim once more a little later
+        # which can be after the trim below: trim again every _RETRIM_S, _RETRIMS times
         retrim_at: float | None = None
+        retrims = 0
         while not stop.is_set():
             item = self.inbox.get(timeout=0.1)
             if item is not None:
                 self.guarded(item.payload)
             if retrim_at is not None and time.monotonic() >= retrim_at:
-                retrim_at = None
+                retrims -= 1
+                retrim_at = time.monotonic() + _RETRIM_S if retrims > 0 else None
                 trim_memory()
             if self.inbox.trim_due:  # refused unread; give the transport's buffers back
                 self.inbox.trim_due = False
-                retrim_at = time.monotonic() + _RETRIM_S
+                retrim_at, retrims = time.monotonic() + _RETRIM_S, _RETRIMS
                 n, seen_oversized = self.inbox.oversized - seen_oversized, self.inbox.oversized
                 bad: BadInput = self.bad  # type: ignore[attr-defined]
                 for _ in range(n):
