@@ -38,7 +38,7 @@ seconds. The current subtask's refitted values serve only the next subtask's tes
 its chained estimate; they are kept once a later subtask is entered. The refit's
 compliances are :attr:`Anchor.learned`: the segmenter corrects its live tests by them from
 the next subtask on (docs/segmenter.md, ``learn_compliance``). A solve whose values describe
-no peg and hole (:func:`_physical`: the refit's or, where that was refused, the joint
+no peg and hole (:func:`physical`: the refit's or, where that was refused, the joint
 solve's — a peg width of −1.5 mm before complete's test on one rig trial, which then never
 found complete) anchors nothing: the values before stand.
 """
@@ -195,7 +195,7 @@ class Anchor:
             derive(got, named, replace=True)  # from the refitted inputs
             self.ahead = {k: got[k] for s in subs[keep:upto] for k in s.estimates if k in got}
             self._ahead_of = keep
-        if not got or not _physical(got, self.table_tol):
+        if not got or not physical(got, self.table_tol):
             # nothing solved, or values no peg and hole have: the ones before stand
             self.failures += 1
             self.ahead = {}
@@ -225,7 +225,7 @@ class Anchor:
         self, data: Mapping[Contact, np.ndarray], start: Mapping[str, float], named: set[str]
     ) -> dict[str, float] | None:
         """The refinement's values where the force varies enough to determine the
-        compliance and they describe a peg and a hole (:func:`_physical`), else None; its
+        compliance and they describe a peg and a hole (:func:`physical`), else None; its
         compliances become :attr:`learned`."""
         assert self.refine is not None
         if force_variation((d[:, 5], d[:, 6]) for d in data.values()) < MIN_FORCE_VARIATION:
@@ -233,7 +233,7 @@ class Anchor:
         fit = self._bounded_fit(data, start)
         if fit is None:
             return None
-        if not _physical({k: v for k, v in fit.items() if k in named}, self.table_tol):
+        if not physical({k: v for k, v in fit.items() if k in named}, self.table_tol):
             self.refit_failures += 1  # a local minimum no rig has: the joint solve's stand
             return None
         self.refits += 1
@@ -268,7 +268,7 @@ class Anchor:
         """A second opinion on a refused transition into the 0-based subtask ``upto``:
         the refinement's values from the cycle's rows and the candidate window's, in
         ``data`` (the compliance unknown), when those of the subtasks up to ``upto``
-        describe a peg and a hole (:func:`_physical`); None otherwise — numerics, or
+        describe a peg and a hole (:func:`physical`); None otherwise — numerics, or
         values that contradict each other as the window did (a slide taken for the
         insertion). The refusal came from earlier estimates the arm's deflection had
         biased; fitted jointly with the window's rows they need not contradict it."""
@@ -280,7 +280,7 @@ class Anchor:
         named = {k for s in self.task.subtasks[: upto + 1] for k in s.estimates}
         got = {k: v for k, v in fit.items() if k in named}
         derive(got, named, replace=True)
-        if not _physical(got, self.table_tol):
+        if not physical(got, self.table_tol):
             return None
         return {**fit, **got}
 
@@ -314,7 +314,7 @@ class Anchor:
         return out[0], out[1]
 
 
-def _physical(values: Mapping[str, float], table_tol: float) -> bool:
+def physical(values: Mapping[str, float], table_tol: float) -> bool:
     """A positive peg width and length, and none of the plausibility gate's contradictions
     (core/ident/plausibility.py) among ``values`` themselves."""
     if any(values.get(k, 1.0) <= 0.0 for k in ("peg_width", "peg_length")):

@@ -20,9 +20,16 @@ along its side, off a right table line. docs/segmenter.md has the figures. Two o
 A slide window taken for the insertion puts the corner 20–40 mm off the refit's line too:
 it stays refused.
 
-One more case is not a refusal: a peg that turns by well under a degree over the window
-fails the insertion's R² outright (:meth:`SecondOpinion.unexcited`); the corner on the
-refit's table line is then the test, and its α the anchored corner.
+Two more cases are not refusals:
+
+- a peg that turns by well under a degree over the window fails the insertion's R²
+  outright (:meth:`SecondOpinion.unexcited`); the corner on the refit's table line is then
+  the test, and its α the anchored corner;
+- a slide rocked by only a degree or two determines three of its four parameters, so there
+  is no peg to build the insertion's test with (:meth:`SecondOpinion.undetermined`): the
+  insertion's window is fitted on the slide's valley of equally good fits with the corner
+  on the table line (core/ident/valley.py), which the peg's turn determines; its values
+  are substituted, refitted over the insertion's accepted samples as they come.
 """
 
 from __future__ import annotations
@@ -32,7 +39,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from propid.core.ident.anchor import Anchor
+from propid.core.ident.acceptance import accept_fit, thresholds
+from propid.core.ident.anchor import Anchor, physical
 from propid.core.ident.config import SegmenterConfig
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
@@ -40,18 +48,23 @@ from propid.core.ident.plausibility import OFF_TABLE, corner_on_table_line, refu
 from propid.core.ident.records import Interval
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.store import EstimateStore
+from propid.core.ident.valley import Valley, fit_insertion, valley
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import clearance
+from propid.core.model.task import SubtaskSpec
 
 #: How each opinion is counted (``SecondOpinion.counts``, the state's ``second_opinions``).
 REFIT = "refit with the window"
 ON_LINE = "corner on the table line"
 UNEXCITED = "corner on the table line, the peg turning too little to fit it"
+VALLEY = "the peg from the insertion, the slide's rocking too weak to determine it"
 #: A window turning by less than this (rad) leaves the free fit of the hole corner
 #: unexcited: its corner wanders tens of millimetres along the peg's side (rig seed 109 of
 #: bench/accuracy.py turns by 0.35° over a window; seed 84, whose free fit passes later,
 #: by 2.4°).
 UNEXCITED_TURN = math.radians(1.0)
+#: The insertion's accepted samples a valley's values are refitted over (the newest).
+VALLEY_POINTS = 500
 
 
 class SecondOpinion:
@@ -87,6 +100,10 @@ class SecondOpinion:
         #: Refused transitions taken, by how (:data:`REFIT`, :data:`ON_LINE`).
         self.counts: dict[str, int] = {}
         self._next_k = 0  # the first sample a refit may be tried again
+        self._valley: tuple[int, int, Valley | None] | None = None  # (id, n, valley) cache
+        #: After a transition on a valley: the insertion's subtask (0-based), the valley,
+        #: the entry window's points and the insertion's accepted ones since.
+        self._on_valley: tuple[int, Valley, list, list] | None = None
 
     def consider(
         self,
@@ -157,6 +174,105 @@ class SecondOpinion:
         self._store.anchor(a.values)
         self._count(UNEXCITED)
         return hyp
+
+    def undetermined(
+        self,
+        spec: SubtaskSpec,
+        nxt: SubtaskSpec,
+        known: dict[str, float],
+        correction: tuple[float, float],
+        on_run: int,
+    ) -> Hypothesis | None:
+        """The 1-contact insertion ``nxt`` after a slide ``spec`` that has settled with no
+        estimate, its rocking too weak to determine the peg (core/ident/valley.py):
+        taken when the window fits it on the slide's valley with the corner on the table
+        line (R² as a window fit's, the excitation bound, RMS ≤ ``residual_tol``), moves
+        by ``min_spread``, ends with the peg's lowest corner ``liftoff_clearance`` below
+        the table, and its values describe a peg and a hole. The values are anchored and
+        the hypothesis built at them; None otherwise. ``known``, ``correction``,
+        ``on_run``: the substituted values so far, as :meth:`consider`."""
+        a, cfg = self._anchor, self.config
+        if a is None or not cfg.second_opinion:
+            return None
+        if Contact.HOLE_CORNER_ON_PEG_SIDE not in nxt.fitted:
+            return None
+        vl = self.valley_of(spec)
+        if vl is None or self._history.spread2() < cfg.min_spread**2:
+            return None
+        points = self._window_points(correction)
+        fit = fit_insertion(vl, points)
+        if fit is None or not fit.cond <= cfg.max_cond:
+            return None
+        if not accept_fit(fit.r2, fit.ss_res, thresholds(cfg, 2, False)):
+            return None
+        if fit.ss_res > len(points) * cfg.residual_tol**2:
+            return None
+        values = {**known, **fit.values}
+        if not physical(values, cfg.plausible_table_tol):
+            return None
+        x, y, th = points[-1]
+        h = clearance(x, y, math.cos(th), math.sin(th), values)
+        if h is None or h > -cfg.liftoff_clearance:
+            return None  # the peg's corner still on the table: a slide
+        a.values.update(fit.values)
+        self._store.anchor(a.values, a.ahead)
+        self._on_valley = (nxt.index - 1, vl, points, [])
+        self._count(VALLEY)
+        return self._build.following(nxt, values, None, 0, on_run)
+
+    def valley_of(self, spec: SubtaskSpec) -> Valley | None:
+        """The valley of a slide ``spec`` (its latest attempt) whose rows determine all but
+        one direction of its parameters (core/ident/valley.py); None otherwise, or while
+        nothing is committed."""
+        if tuple(spec.fitted) != (Contact.CORNER_ON_TABLE,):
+            return None
+        accs = self._store.accumulators.get((spec.index, Contact.CORNER_ON_TABLE))
+        max_cond = self.config.attempt_max_cond
+        if not accs or accs[-1].excited(max_cond):
+            return None  # nothing committed, or its estimate stands
+        acc = accs[-1]
+        if self._valley is None or self._valley[:2] != (id(acc), acc.n):
+            self._valley = (id(acc), acc.n, valley(acc, max_cond))
+        return self._valley[2]
+
+    def feed_valley(self, index: int, correction: tuple[float, float]) -> None:
+        """The current subtask (0-based ``index``) accepted its window: after a transition
+        on a valley, its newest sample joins the valley's refit (:meth:`refresh_valley`);
+        leaving that subtask ends it."""
+        ov = self._on_valley
+        if ov is None:
+            return
+        if index != ov[0]:
+            self._on_valley = None
+            return
+        a = self._anchor
+        assert a is not None
+        dc = dct = 0.0
+        if a.learned is not None and self.config.learn_compliance:
+            dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
+        ov[3].append(self._history.latest_point(dc, dct))
+        if len(ov[3]) > VALLEY_POINTS:
+            del ov[3][0]
+
+    def refresh_valley(self, index: int) -> None:
+        """Building the next hypothesis from the subtask ``index`` (0-based) entered on a
+        valley: refit it over the insertion's accepted samples (the entry window's until
+        there are a window of them: it may straddle the boundary) and anchor the values
+        where they describe a peg and a hole."""
+        ov, a = self._on_valley, self._anchor
+        if ov is None or a is None or index != ov[0]:
+            return
+        points = ov[3] if len(ov[3]) >= self.config.window else ov[2]
+        fit = fit_insertion(ov[1], points)
+        if fit is None or not physical({**a.values, **fit.values}, self.config.plausible_table_tol):
+            return
+        a.values.update(fit.values)
+        self._store.anchor(a.values, a.ahead)
+
+    def reset(self) -> None:
+        """A new cycle or retry: no valley carried over."""
+        self._on_valley = None
+        self._valley = None
 
     def _window_points(self, correction: tuple[float, float]) -> list[tuple[float, float, float]]:
         """The window's (x, y, θ) in the frame of the compliance learned so far (the live

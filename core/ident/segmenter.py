@@ -312,6 +312,7 @@ class Segmenter:
             hc.accepted = ok
             if ok:
                 queue.accept(k)
+                self._second.feed_valley(self._index, self._input.correction)
             elif queue.last_accepted == k - 1 and queue.waiting:
                 queue.trim_run_end()
                 if self._gate.on_run >= w and not self._adds[self._index]:
@@ -323,9 +324,12 @@ class Segmenter:
                 changed = True
                 n = queue.committed
                 if queue.accumulators and n >= self.config.min_accepted and n >= 2 * hc.ready_n:
-                    self._current = self._build.with_consistency(
-                        hc, self._known(), n, self._gate.on_run
-                    )
+                    known = self._known()
+                    # a slide rocked too weakly to determine the peg: against its valley
+                    vl = self._second.valley_of(self._subs[self._index])
+                    if vl is not None:
+                        known = {**vl.values(0.0), **known}
+                    self._current = self._build.with_consistency(hc, known, n, self._gate.on_run)
         return self._step_next(pose) or changed
 
     def _step_next(self, pose: Pose) -> bool:
@@ -339,6 +343,8 @@ class Segmenter:
             and self._gate.on_run >= w
             and (queue.settled or not queue.waiting)
         )
+        if settled and nxt.hyp is None and self._take_valley(pose):
+            return True
         if not nxt.ready(self._earlier_n, settled):
             return False
         # the next window must not overlap the current's last accepted one (both explain
@@ -375,6 +381,24 @@ class Segmenter:
         )
         return True
 
+    def _take_valley(self, pose: Pose) -> bool:
+        """A slide settled with no peg determined (its rocking too weak): the insertion
+        on the slide's valley (``SecondOpinion.undetermined``); True when it is entered."""
+        i, k, w = self._index + 1, self._history.latest, self._w
+        if i >= len(self._subs) or not self.task.contactful[i]:
+            return False
+        if self._adds[self._index] or k - w + 1 <= self._queue.last_accepted:
+            return False  # the window overlaps the slide's last accepted one
+        hyp = self._second.undetermined(
+            self._subs[self._index], self._subs[i], self._known(), self._input.correction,
+            self._gate.on_run,
+        )  # fmt: skip
+        if hyp is None:
+            return False
+        self._next.hyp = hyp
+        self._enter(i, max(k - w + 1, self._queue.entry_k + 1), pose[5], "accepted")
+        return True
+
     def _invalidate(self) -> None:
         self._est = None
         self._store.invalidate()
@@ -393,6 +417,7 @@ class Segmenter:
         a = self._anchor
         if a is None:
             return self._known()
+        self._second.refresh_valley(self._index)
         rec = self.refiner if a.refine is not None else None
         nxt = self._index + 1
         refit = (
@@ -508,6 +533,7 @@ class Segmenter:
             if self._anchor is not None:  # a new cycle's geometry may differ
                 self._anchor.reset()
                 self._store.anchor({})
+            self._second.reset()
             self._cycle_ns = self._history.stamp(start)
         self._enter(nxt, start, stamp, "force_gate")
 
@@ -532,6 +558,7 @@ class Segmenter:
         self._enter(0, start, stamp, "lift_off")
         self._attempt += 1
         self._retrying = True
+        self._second.reset()
         self._timeline.set_attempt(self._attempt)
         return True
 

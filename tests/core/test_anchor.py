@@ -247,15 +247,15 @@ def test_no_refit_where_the_force_does_not_vary() -> None:
 def test_a_refit_that_describes_no_peg_is_not_used() -> None:
     """A local minimum of the refit (seen with the seat's lowest-corner rows: a peg width of
     −0.3 mm) is refused, as the plausibility gate refuses such a window."""
-    from propid.core.ident.anchor import _physical
+    from propid.core.ident.anchor import physical
 
     good = GEOMETRY.as_properties()
-    assert _physical(good, 3e-3)
-    assert not _physical({**good, "peg_width": -3e-4}, 3e-3)
-    assert not _physical({**good, "peg_length": 0.0}, 3e-3)
-    assert not _physical({**good, "hole_corner_y": good["hole_corner_y"] + 5e-3}, 3e-3)
-    assert not _physical({**good, "hole_depth": good["peg_length"] * 1.1}, 3e-3)
-    assert _physical({}, 3e-3)  # nothing to contradict
+    assert physical(good, 3e-3)
+    assert not physical({**good, "peg_width": -3e-4}, 3e-3)
+    assert not physical({**good, "peg_length": 0.0}, 3e-3)
+    assert not physical({**good, "hole_corner_y": good["hole_corner_y"] + 5e-3}, 3e-3)
+    assert not physical({**good, "hole_depth": good["peg_length"] * 1.1}, 3e-3)
+    assert physical({}, 3e-3)  # nothing to contradict
 
 
 @pytest.mark.slow

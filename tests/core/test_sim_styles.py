@@ -23,12 +23,7 @@ EXPECTED = {name: ALL for name in STYLE_NAMES} | {"retry": [1, 2, 3, 2, 3, 4, 5,
 #: generator's label holds 3, the operator's intent) and slides again.
 RESOLVABLE = {"retry": [1, 2, 1, 2, 3, 4, 5, 6, 7]}
 #: What today's segmenter does where it misses.
-TODAY = {
-    # 1–2° of rocking leaves w and L undetermined by the slide alone (−b cos θ is nearly the
-    # intercept): the slide's estimate (w < 0) is never a peg to substitute, the segmenter
-    # stays in the slide until the peg is lifted away (a lift-off, back to carry).
-    "weak_rocking": [1, 2, 1],
-}
+TODAY: dict[str, list[int]] = {}
 
 
 #: Control steps per 50 Hz sample, and the segmenter's resolution: a subtask shorter than
