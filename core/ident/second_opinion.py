@@ -42,13 +42,14 @@ import numpy as np
 from propid.core.ident.acceptance import accept_fit, thresholds
 from propid.core.ident.anchor import Anchor, physical
 from propid.core.ident.config import SegmenterConfig
+from propid.core.ident.estimator import LSAccumulator
 from propid.core.ident.history import SampleHistory
 from propid.core.ident.hypothesis import Hypothesis, HypothesisBuilder
 from propid.core.ident.plausibility import OFF_TABLE, corner_on_table_line, refused
 from propid.core.ident.records import Interval
 from propid.core.ident.refiner import Refiner
 from propid.core.ident.store import EstimateStore
-from propid.core.ident.valley import Valley, fit_insertion, valley
+from propid.core.ident.valley import Valley, fit_insertion, fit_valley, valley
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import clearance
 from propid.core.model.task import SubtaskSpec
@@ -63,6 +64,8 @@ VALLEY = "the peg from the insertion, the slide's rocking too weak to determine 
 #: bench/accuracy.py turns by 0.35° over a window; seed 84, whose free fit passes later,
 #: by 2.4°).
 UNEXCITED_TURN = math.radians(1.0)
+#: The valley cache's row count of an accumulator that is excited (it stays so).
+_EXCITED = -1
 #: The insertion's accepted samples a valley's values are refitted over (the newest).
 VALLEY_POINTS = 500
 
@@ -100,7 +103,8 @@ class SecondOpinion:
         #: Refused transitions taken, by how (:data:`REFIT`, :data:`ON_LINE`).
         self.counts: dict[str, int] = {}
         self._next_k = 0  # the first sample a refit may be tried again
-        self._valley: tuple[int, int, Valley | None] | None = None  # (id, n, valley) cache
+        #: (slide accumulator, its row count or _EXCITED, its valley): a cache.
+        self._valley: tuple[LSAccumulator, int, Valley | None] | None = None
         #: After a transition on a valley: the insertion's subtask (0-based), the valley,
         #: the entry window's points and the insertion's accepted ones since.
         self._on_valley: tuple[int, Valley, list, list] | None = None
@@ -216,6 +220,7 @@ class SecondOpinion:
             return None  # the peg's corner still on the table: a slide
         a.values.update(fit.values)
         self._store.anchor(a.values, a.ahead)
+        self._store.complete((spec.index, Contact.CORNER_ON_TABLE), vl, fit.s, fit.s_std)
         self._on_valley = (nxt.index - 1, vl, points, [])
         self._count(VALLEY)
         return self._build.following(nxt, values, None, 0, on_run)
@@ -224,16 +229,44 @@ class SecondOpinion:
         """The valley of a slide ``spec`` (its latest attempt) whose rows determine all but
         one direction of its parameters (core/ident/valley.py); None otherwise, or while
         nothing is committed."""
+        if self._anchor is None or not self.config.second_opinion:
+            return None
         if tuple(spec.fitted) != (Contact.CORNER_ON_TABLE,):
             return None
         accs = self._store.accumulators.get((spec.index, Contact.CORNER_ON_TABLE))
-        max_cond = self.config.attempt_max_cond
-        if not accs or accs[-1].excited(max_cond):
-            return None  # nothing committed, or its estimate stands
+        if not accs:
+            return None
         acc = accs[-1]
-        if self._valley is None or self._valley[:2] != (id(acc), acc.n):
-            self._valley = (id(acc), acc.n, valley(acc, max_cond))
+        cached = self._valley
+        if cached is not None and cached[0] is acc and cached[1] in (acc.n, _EXCITED):
+            return cached[2]
+        # on a copy: reading folds the queued rows, which would move the block boundaries
+        # of the live factorisation (the same least squares, other rounding)
+        held, max_cond = acc.copy(), self.config.attempt_max_cond
+        if held.excited(max_cond):
+            self._valley = (acc, _EXCITED, None)  # rows only add: excited for good
+            return None
+        self._valley = (acc, acc.n, valley(held, max_cond))
         return self._valley[2]
+
+    def fits_valley(self, spec: SubtaskSpec) -> bool:
+        """The current slide ``spec``'s window, which passed its own test after the slide
+        had settled once (stopped passing with the force on), also fits its valley (if it
+        has one: :meth:`valley_of`) at some s within ``residual_tol`` RMS: its windows are
+        then tested against what the slide has determined, as a consistency test would
+        against an estimate, whatever the undetermined direction. Unexcited, the
+        4-parameter fit passes the insertion's windows as well. Not before: a valley of
+        30 samples on an uncalibrated arm missed the slide's own later windows by
+        0.5–2 mm (kinematic rig seeds 4, 22, 39, 44, 46, 48 of bench/accuracy.py). Nor
+        on a valley of fewer than ``min_accepted`` rows (5 rows missed by 1–4.5 mm, seeds
+        2057–2066), and the tolerance widened by three times the valley's own prediction
+        std over the window, as a test against an estimate with its uncertainty."""
+        vl = self.valley_of(spec)
+        if vl is None or vl.n < self.config.min_accepted:
+            return True
+        points = self._history.window_points()
+        tol = self.config.residual_tol + 3.0 * vl.prediction_std(points)
+        return fit_valley(vl, points) <= tol
 
     def feed_valley(self, index: int, correction: tuple[float, float]) -> None:
         """The current subtask (0-based ``index``) accepted its window: after a transition
@@ -268,6 +301,7 @@ class SecondOpinion:
             return
         a.values.update(fit.values)
         self._store.anchor(a.values, a.ahead)
+        self._store.complete((ov[0], Contact.CORNER_ON_TABLE), ov[1], fit.s, fit.s_std)
 
     def reset(self) -> None:
         """A new cycle or retry: no valley carried over."""

@@ -141,6 +141,8 @@ class Segmenter:
         self._current: Hypothesis | None = None
         self._earlier_n = 0  # samples earlier attempts committed to the current subtask
         self._start_k = 0  # index of the current subtask's first sample
+        #: The current subtask's windows have stopped passing with the force on once.
+        self._settled_once = False
         self._est: Estimates | None = None
         self._timeline = Timeline(self._subs)
         #: Transitions refused as physically implausible, by reason.
@@ -309,6 +311,9 @@ class Segmenter:
         hc, queue = self._current, self._queue
         if hc is not None:
             ok = hc.update(*pose[:5]) and self._gate.on_run >= w
+            if ok and self._settled_once:
+                # a slide rocked too weakly to determine the peg: on its valley
+                ok = self._second.fits_valley(self._subs[self._index])
             hc.accepted = ok
             if ok:
                 queue.accept(k)
@@ -324,12 +329,9 @@ class Segmenter:
                 changed = True
                 n = queue.committed
                 if queue.accumulators and n >= self.config.min_accepted and n >= 2 * hc.ready_n:
-                    known = self._known()
-                    # a slide rocked too weakly to determine the peg: against its valley
-                    vl = self._second.valley_of(self._subs[self._index])
-                    if vl is not None:
-                        known = {**vl.values(0.0), **known}
-                    self._current = self._build.with_consistency(hc, known, n, self._gate.on_run)
+                    self._current = self._build.with_consistency(
+                        hc, self._known(), n, self._gate.on_run
+                    )
         return self._step_next(pose) or changed
 
     def _step_next(self, pose: Pose) -> bool:
@@ -343,8 +345,10 @@ class Segmenter:
             and self._gate.on_run >= w
             and (queue.settled or not queue.waiting)
         )
-        if settled and nxt.hyp is None and self._take_valley(pose):
-            return True
+        if settled:
+            self._settled_once = True
+            if nxt.hyp is None and self._take_valley(pose):
+                return True
         if not nxt.ready(self._earlier_n, settled):
             return False
         # the next window must not overlap the current's last accepted one (both explain
@@ -495,6 +499,7 @@ class Segmenter:
         self._emit("enter", new, boundary, detected, reason)
         self._timeline.open(new, boundary, self._attempt)
         self._next.clear()
+        self._settled_once = False
         entry_k = start_k + (self._queue.guard if reason == "accepted" else 0)
         if not spec.has_contact:
             self._queue.begin([], entry_k)

@@ -10,6 +10,7 @@ estimates with uncertainty.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -22,6 +23,7 @@ from propid.core.ident.estimator import (
     combined_values,
     pool,
 )
+from propid.core.ident.valley import Valley
 from propid.core.model.properties import Contact
 from propid.core.model.regressors import MODELS
 from propid.core.model.task import SubtaskSpec, TaskDecomposition
@@ -43,6 +45,10 @@ class EstimateStore:
         self.anchored: dict[str, float] = {}
         #: The current subtask's refitted values, for the next subtask's tests only.
         self.ahead: dict[str, float] = {}
+        #: Slide attempts completed by the insertion (core/ident/valley.py): the
+        #: accumulator and the (s, σ_s) its reported estimate is pinned at.
+        self.completions: dict[tuple[int, Contact], tuple[LSAccumulator, Valley, float, float]]
+        self.completions = {}
 
     def open_attempt(self, spec: SubtaskSpec, known: dict[str, float]) -> Accumulators:
         """New accumulators for an attempt at ``spec``, at the substituted values ``known``."""
@@ -124,13 +130,32 @@ class EstimateStore:
                 self.accumulators[key] = [pooled]
                 self.invalidate()
 
+    def complete(self, key: tuple[int, Contact], vl: Valley, s: float, s_std: float) -> None:
+        """The latest attempt of the slide ``key``, whose rows leave the valley ``vl``
+        undetermined, is reported at its point s ± σ_s (the insertion's fit)."""
+        accs = self.accumulators.get(key)
+        if accs:
+            self.completions[key] = (accs[-1], vl, s, s_std)
+
     def estimates(self) -> Estimates:
-        """The combined estimates (SI) with std over every accepted sample."""
+        """The combined estimates (SI) with std over every accepted sample; a completed
+        slide's (:meth:`complete`) with the pseudo-row that pins its valley at s, weighted
+        by its residual std over σ_s, so σ_s enters every estimate substituted from it."""
         cfg = self.config
         # on copies: reading an accumulator folds its pending rows, and a fold schedule
         # that depended on when the estimates were asked for (a service publishing them,
         # an offline run not) would change the later bits of every decision
         accs = {k: [a.copy() for a in v] for k, v in self.accumulators.items()}
+        for key, (acc, vl, s, s_std) in self.completions.items():
+            held = self.accumulators.get(key, [])
+            if not held or held[-1] is not acc or not 0.0 < s_std < math.inf:
+                continue  # pooled since, or no std to weigh it by
+            last = accs[key][-1]
+            if last.n <= last.p:
+                continue
+            noise = math.sqrt(last.rss / (last.n - last.p))
+            phi, tau = vl.pseudo_row(s, max(noise, 1e-12) / s_std)
+            last.add(phi, tau)
         est = combine(self.task, accs, cfg.consistency_prob, cfg.attempt_max_cond)
         est.dropped_attempts += self.dropped
         return est

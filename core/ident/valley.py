@@ -40,12 +40,34 @@ SLIDE_KEYS = ("table_slope", "table_offset", "peg_width", "peg_length")
 
 @dataclass(frozen=True)
 class Valley:
-    """The slide's equally good fits θ0 + s·v (SI: [M, B, a, b]) and the spread of its
-    singular values (``cond3``: of the three determined directions)."""
+    """The slide's equally good fits θ0 + s·v (SI: [M, B, a, b]), the spread of its
+    singular values (``cond3``: of the three determined directions), the covariance of
+    θ0 along those three (4×4, m², from the rows' residual scatter) and the rows' count."""
 
     theta0: tuple[float, ...]
     v: tuple[float, ...]
     cond3: float
+    cov3: tuple[tuple[float, ...], ...]
+    n: int
+
+    def prediction_std(self, points: Sequence[tuple[float, float, float]]) -> float:
+        """The RMS over ``points`` of the std (m) of the valley's Y = Φ·θ0 from what its
+        rows determine (the undetermined direction is fitted per window)."""
+        if not points:
+            return math.inf
+        p = np.array(points, float)
+        phi = np.column_stack((p[:, 0], np.ones(len(p)), -np.sin(p[:, 2]), -np.cos(p[:, 2])))
+        var = np.einsum("ij,jk,ik->i", phi, np.array(self.cov3), phi)
+        return math.sqrt(max(float(var.mean()), 0.0))
+
+    def pseudo_row(self, s: float, weight: float) -> tuple[tuple[float, ...], float]:
+        """A row (φ, τ) that, added to the slide's, pins its valley at s with the weight
+        ``weight`` (1/σ_s in units of the slide's residual std): φ = weight · v/|v|², so
+        φ·(θ0 + s v) = τ."""
+        vv = sum(b * b for b in self.v)
+        phi = tuple(weight * b / vv for b in self.v)
+        tau = sum(p * (a + s * b) for p, a, b in zip(phi, self.theta0, self.v, strict=True))
+        return phi, tau
 
     def values(self, s: float) -> dict[str, float]:
         """The slide's properties at s (SI)."""
@@ -75,16 +97,37 @@ def valley(acc: LSAccumulator, max_cond: float) -> Valley | None:
     scaled = sum(c[i] / sv[i] * vt[i] for i in range(3))
     theta0 = tuple(float(t) for t in scaled / norms)
     v = tuple(float(t) for t in vt[3] / norms)
-    return Valley(theta0, v, float(sv[0] / sv[-2]))
+    s2 = acc.rss / max(acc.n - 3, 1)
+    basis = vt[:3].T / norms[:, None]  # θ = basis · (scaled coordinates along them)
+    cov = s2 * (basis / sv[:3] ** 2) @ basis.T
+    cov3 = tuple(tuple(float(x) for x in row) for row in cov)
+    return Valley(theta0, v, float(sv[0] / sv[-2]), cov3, acc.n)
+
+
+def fit_valley(vl: Valley, points: Sequence[tuple[float, float, float]]) -> float:
+    """The RMS residual (m) of the slide's rows over ``points`` ((x, y, θ), SI) at the
+    valley's best s for them: Y − Φ(θ0 + s v) is linear in s (inf for no points)."""
+    if not points:
+        return math.inf
+    p = np.array(points, float)
+    phi = np.column_stack((p[:, 0], np.ones(len(p)), -np.sin(p[:, 2]), -np.cos(p[:, 2])))
+    r0 = p[:, 1] - phi @ np.array(vl.theta0)
+    a = phi @ np.array(vl.v)
+    aa = float(a @ a)
+    s = float(a @ r0) / aa if aa > 0.0 else 0.0
+    r = r0 - s * a
+    return math.sqrt(float(r @ r) / len(p))
 
 
 @dataclass(frozen=True)
 class ValleyFit:
-    """The insertion's window fitted on a valley: s, the hole corner's x (m), the R²
-    (SS_tot centred), SS_res (m²), the column-scaled condition of [cos θ + M sin θ,
-    ∂(w/2 + B sin θ)/∂s], and the values (SI: the slide's at s and the hole corner)."""
+    """The insertion's window fitted on a valley: s and its std (from the fit's residual
+    scatter), the hole corner's x (m), the R² (SS_tot centred), SS_res (m²), the
+    column-scaled condition of [cos θ + M sin θ, ∂(w/2 + B sin θ)/∂s], and the values (SI:
+    the slide's at s and the hole corner)."""
 
     s: float
+    s_std: float
     alpha: float
     r2: float
     ss_res: float
@@ -127,7 +170,13 @@ def fit_insertion(vl: Valley, points: Sequence[tuple[float, float, float]]) -> V
     ss_tot = float(tau_c @ tau_c)
     r2 = 1.0 - ss_res / ss_tot if ss_tot > 0.0 else math.nan
     norms = np.sqrt((a * a).sum(axis=0))
-    cond = float(np.linalg.cond(a / norms)) if float(norms.min()) > 0.0 else math.inf
+    if not float(norms.min()) > 0.0:
+        return None
+    cond = float(np.linalg.cond(a / norms))
+    s_std = math.inf
+    if len(points) > 2 and math.isfinite(cond):
+        cov = np.linalg.pinv(a.T @ a) * (ss_res / (len(points) - 2))
+        s_std = math.sqrt(max(float(cov[1, 1]), 0.0))
     vals["hole_corner_x"] = alpha
     vals["hole_corner_y"] = m * alpha + b0
-    return ValleyFit(s, alpha, r2, ss_res, cond, vals)
+    return ValleyFit(s, s_std, alpha, r2, ss_res, cond, vals)

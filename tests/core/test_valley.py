@@ -12,8 +12,9 @@ import pytest
 from propid.core.ident.estimator import LSAccumulator
 from propid.core.ident.second_opinion import VALLEY
 from propid.core.ident.segmenter import Segmenter
-from propid.core.ident.valley import fit_insertion, valley
+from propid.core.ident.valley import fit_insertion, fit_valley, valley
 from propid.core.model.properties import Contact
+from propid.core.model.regressors import MODELS
 from propid.core.sim.styles import style_trial
 from propid.core.sim.trial import run_trial
 from propid.core.stream.decimate import Decimator
@@ -118,3 +119,89 @@ def test_the_segmenter_takes_the_insertion_on_the_valley_of_a_weakly_rocked_slid
     for key in ("peg_width", "peg_length", "table_offset", "hole_corner_x"):
         assert abs(anchored[key] - props[key]) < 1.0e-3, key
     assert np.isfinite(list(anchored.values())).all()
+    # the slide's estimate is reported, pinned at the insertion's point with its std
+    est = seg.estimates().properties
+    for key in ("peg_width", "peg_length", "table_offset", "hole_depth"):
+        assert key in est and 0.0 < est[key].std < 1e-3, key
+
+
+def test_the_pseudo_row_pins_the_slide_at_the_insertions_point_and_its_std_follows() -> None:
+    vl = valley(_slide(0.5), MAX_COND)
+    assert vl is not None
+    fit = fit_insertion(vl, _insertion())
+    assert fit is not None
+    acc = _slide(0.5)
+    phi, tau = vl.pseudo_row(fit.s, 1.0)
+    acc.add(phi, tau)
+    assert acc.excited(MAX_COND)
+    props = MODELS[Contact.CORNER_ON_TABLE].to_props
+    assert props is not None
+    theta = acc.theta()
+    assert theta is not None
+    for got, want in zip(props(theta, ()), (M, B, W, L), strict=True):
+        assert got == pytest.approx(want, abs=1e-9)
+    # with noise on the slide, the std along the valley is σ_s, and the peg width's std
+    # holds σ_s · |∂w/∂s| (the first-order directions add their own)
+    rng = np.random.default_rng(3)
+    rows = LSAccumulator(4)
+    for i in range(120):
+        th = math.radians(25.0 + 0.5 * math.sin(0.21 * i))
+        xc = 0.01 + 0.0003 * i
+        x = xc + 0.5 * W * math.cos(th) - L * math.sin(th)
+        y = M * xc + B + 0.5 * W * math.sin(th) + L * math.cos(th) + rng.normal(0, 2e-5)
+        rows.add((x, 1.0, -math.sin(th), -math.cos(th)), y)
+    noise = math.sqrt(rows.rss / (rows.n - 4))
+    v = np.array(vl.v)
+    g = v / (v @ v)
+    dw = (vl.values(1e-3)["peg_width"] - vl.values(-1e-3)["peg_width"]) / 2e-3
+    for s_std in (1e-3, 1e-2):
+        pinned = rows.copy()
+        phi, tau = vl.pseudo_row(fit.s, noise / s_std)
+        pinned.add(phi, tau)
+        th_hat, cov, _ = pinned.solve()
+        assert math.sqrt(float(g @ cov @ g)) == pytest.approx(s_std, rel=0.01)
+        jac = np.array(
+            [
+                (np.array(props(tuple(th_hat + h), ())) - np.array(props(tuple(th_hat - h), ())))
+                / 2e-7
+                for h in np.eye(4) * 1e-7
+            ]
+        ).T
+        assert math.sqrt(float(jac[2] @ cov @ jac[2])) >= 0.99 * abs(dw) * s_std
+
+
+def test_the_slides_windows_fit_its_valley_and_the_insertions_do_not() -> None:
+    """Whatever s: the slide's own samples, rocked further than the rows the valley came
+    from, fit it at their best s; the insertion's (the corner in the hole) do not."""
+    vl = valley(_slide(0.5), MAX_COND)
+    assert vl is not None
+    slide = []
+    for i in range(30):
+        th = math.radians(25.0 + 1.5 * math.sin(0.3 * i))
+        xc = 0.03 + 0.0003 * i
+        x = xc + 0.5 * W * math.cos(th) - L * math.sin(th)
+        y = M * xc + B + 0.5 * W * math.sin(th) + L * math.cos(th)
+        slide.append((x, y, th))
+    assert fit_valley(vl, slide) < 1e-9
+    assert fit_valley(vl, _insertion()) > 5e-4
+    assert fit_valley(vl, []) == math.inf
+
+
+def test_the_valleys_prediction_std_shrinks_with_its_rows() -> None:
+    """With noise on the slide, the std of the valley's prediction at a window (its
+    determined directions only) falls as rows are added, about as 1/√n."""
+    rng = np.random.default_rng(5)
+    rows = LSAccumulator(4)
+    stds = {}
+    for i in range(480):  # the same 120-sample pattern four times: 1/√n exactly
+        th = math.radians(25.0 + 0.5 * math.sin(2.0 * math.pi * i / 40.0))
+        xc = 0.01 + 0.0001 * (i % 120)
+        x = xc + 0.5 * W * math.cos(th) - L * math.sin(th)
+        y = M * xc + B + 0.5 * W * math.sin(th) + L * math.cos(th) + rng.normal(0, 2e-5)
+        rows.add((x, 1.0, -math.sin(th), -math.cos(th)), y)
+        if i + 1 in (120, 480):
+            vl = valley(rows.copy(), MAX_COND)
+            assert vl is not None and vl.n == i + 1
+            stds[i + 1] = vl.prediction_std(_insertion())
+    assert 0.0 < stds[480] < stds[120]
+    assert stds[120] / stds[480] == pytest.approx(2.0, rel=0.15)
