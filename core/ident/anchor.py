@@ -126,12 +126,16 @@ class Anchor:
         #: corrects its live tests by from the next subtask on (the arm's, kept across
         #: cycles; None: none yet).
         self.learned: tuple[float, float] | None = None
+        #: Slides (1-based subtask index) whose rows left the peg undetermined and that the
+        #: insertion completed on their valley (core/ident/second_opinion.py).
+        self.valley_slides: set[int] = set()
 
     def reset(self, stream: bool = False) -> None:
         """A new cycle (its geometry may differ): forget the values; a new ``stream`` (perhaps
         another arm): also what was learned."""
         self.values = {}
         self.ahead = {}
+        self.valley_slides = set()
         if stream:
             self.learned = None
 
@@ -206,20 +210,25 @@ class Anchor:
 
     def _determined(self, upto: int, accumulators: Accumulators) -> set[str]:
         """The properties of the subtasks before ``upto`` whose own rows determine them (an
-        excited attempt of each contact, as the chained values need); none without a
-        refit."""
+        excited attempt of each contact, as the chained values need), up to the first
+        that is not: the later ones' values rest on it (the refit's hole corner after a
+        slide whose rocking left the peg undetermined was fitted with the refit's own
+        peg, 3 mm off the line the valley's peg puts it on); none without a refit."""
         if self.refine is None:
             return set()
-        return {
-            k
-            for s in self.task.subtasks[:upto]
-            if s.fitted
-            and all(
-                _latest_excited(accumulators.get((s.index, c), ()), self.max_cond) is not None
-                for c in s.fitted
-            )
-            for k in s.estimates
-        }
+        out: set[str] = set()
+        for s in self.task.subtasks[:upto]:
+            if not s.fitted:
+                continue
+            accs = (accumulators.get((s.index, c), ()) for c in s.fitted)
+            # the later ones rest on an undetermined one; a slide the insertion completed on
+            # its valley (core/ident/valley.py) counts once a subtask after the insertion
+            # has rows
+            completed = s.index in self.valley_slides and upto > s.index + 1
+            if not completed and any(_latest_excited(a, self.max_cond) is None for a in accs):
+                break
+            out.update(s.estimates)
+        return out
 
     def _refit(
         self, data: Mapping[Contact, np.ndarray], start: Mapping[str, float], named: set[str]

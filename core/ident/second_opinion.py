@@ -29,7 +29,7 @@ Two more cases are not refusals:
   is no peg to build the insertion's test with (:meth:`SecondOpinion.undetermined`): the
   insertion's window is fitted on the slide's valley of equally good fits with the corner
   on the table line (core/ident/valley.py), which the peg's turn determines; its values
-  are substituted, refitted over the insertion's accepted samples as they come.
+  are substituted.
 """
 
 from __future__ import annotations
@@ -64,10 +64,11 @@ VALLEY = "the peg from the insertion, the slide's rocking too weak to determine 
 #: bench/accuracy.py turns by 0.35° over a window; seed 84, whose free fit passes later,
 #: by 2.4°).
 UNEXCITED_TURN = math.radians(1.0)
+#: A slide window fits its valley within this many times the rows' residual std plus
+#: the valley's prediction std (``SecondOpinion.fits_valley``).
+VALLEY_SIGMAS = 3.0
 #: The valley cache's row count of an accumulator that is excited (it stays so).
 _EXCITED = -1
-#: The insertion's accepted samples a valley's values are refitted over (the newest).
-VALLEY_POINTS = 500
 
 
 class SecondOpinion:
@@ -105,9 +106,6 @@ class SecondOpinion:
         self._next_k = 0  # the first sample a refit may be tried again
         #: (slide accumulator, its row count or _EXCITED, its valley): a cache.
         self._valley: tuple[LSAccumulator, int, Valley | None] | None = None
-        #: After a transition on a valley: the insertion's subtask (0-based), the valley,
-        #: the entry window's points and the insertion's accepted ones since.
-        self._on_valley: tuple[int, Valley, list, list] | None = None
 
     def consider(
         self,
@@ -221,7 +219,7 @@ class SecondOpinion:
         a.values.update(fit.values)
         self._store.anchor(a.values, a.ahead)
         self._store.complete((spec.index, Contact.CORNER_ON_TABLE), vl, fit.s, fit.s_std)
-        self._on_valley = (nxt.index - 1, vl, points, [])
+        a.valley_slides.add(spec.index)
         self._count(VALLEY)
         return self._build.following(nxt, values, None, 0, on_run)
 
@@ -259,54 +257,22 @@ class SecondOpinion:
         30 samples on an uncalibrated arm missed the slide's own later windows by
         0.5–2 mm (kinematic rig seeds 4, 22, 39, 44, 46, 48 of bench/accuracy.py). Nor
         on a valley of fewer than ``min_accepted`` rows (5 rows missed by 1–4.5 mm, seeds
-        2057–2066), and the tolerance widened by three times the valley's own prediction
-        std over the window, as a test against an estimate with its uncertainty."""
+        2057–2066). The tolerance is :data:`VALLEY_SIGMAS` times the rows' residual std
+        and the valley's own prediction std over the window (at most ``residual_tol``):
+        s fitted per window absorbs an offset far from the slide's angle, so a window of
+        the insertion 15° from it fitted at 0.35 mm RMS (the rows' scatter 0.015 mm)."""
         vl = self.valley_of(spec)
         if vl is None or vl.n < self.config.min_accepted:
             return True
         points = self._history.window_points()
-        tol = self.config.residual_tol + 3.0 * vl.prediction_std(points)
-        return fit_valley(vl, points) <= tol
-
-    def feed_valley(self, index: int, correction: tuple[float, float]) -> None:
-        """The current subtask (0-based ``index``) accepted its window: after a transition
-        on a valley, its newest sample joins the valley's refit (:meth:`refresh_valley`);
-        leaving that subtask ends it."""
-        ov = self._on_valley
-        if ov is None:
-            return
-        if index != ov[0]:
-            self._on_valley = None
-            return
-        a = self._anchor
-        assert a is not None
-        dc = dct = 0.0
-        if a.learned is not None and self.config.learn_compliance:
-            dc, dct = a.learned[0] - correction[0], a.learned[1] - correction[1]
-        ov[3].append(self._history.latest_point(dc, dct))
-        if len(ov[3]) > VALLEY_POINTS:
-            del ov[3][0]
-
-    def refresh_valley(self, index: int) -> None:
-        """Building the next hypothesis from the subtask ``index`` (0-based) entered on a
-        valley: refit it over the insertion's accepted samples (the entry window's until
-        there are a window of them: it may straddle the boundary) and anchor the values
-        where they describe a peg and a hole."""
-        ov, a = self._on_valley, self._anchor
-        if ov is None or a is None or index != ov[0]:
-            return
-        points = ov[3] if len(ov[3]) >= self.config.window else ov[2]
-        fit = fit_insertion(ov[1], points)
-        if fit is None or not physical({**a.values, **fit.values}, self.config.plausible_table_tol):
-            return
-        a.values.update(fit.values)
-        self._store.anchor(a.values, a.ahead)
-        self._store.complete((ov[0], Contact.CORNER_ON_TABLE), ov[1], fit.s, fit.s_std)
+        tol = VALLEY_SIGMAS * (vl.residual_std + vl.prediction_std(points))
+        return fit_valley(vl, points) <= min(tol, self.config.residual_tol)
 
     def reset(self) -> None:
         """A new cycle or retry: no valley carried over."""
-        self._on_valley = None
         self._valley = None
+        if self._anchor is not None:
+            self._anchor.valley_slides.clear()
 
     def _window_points(self, correction: tuple[float, float]) -> list[tuple[float, float, float]]:
         """The window's (x, y, θ) in the frame of the compliance learned so far (the live

@@ -317,7 +317,6 @@ class Segmenter:
             hc.accepted = ok
             if ok:
                 queue.accept(k)
-                self._second.feed_valley(self._index, self._input.correction)
             elif queue.last_accepted == k - 1 and queue.waiting:
                 queue.trim_run_end()
                 if self._gate.on_run >= w and not self._adds[self._index]:
@@ -421,7 +420,6 @@ class Segmenter:
         a = self._anchor
         if a is None:
             return self._known()
-        self._second.refresh_valley(self._index)
         rec = self.refiner if a.refine is not None else None
         nxt = self._index + 1
         refit = (

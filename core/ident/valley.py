@@ -42,13 +42,15 @@ SLIDE_KEYS = ("table_slope", "table_offset", "peg_width", "peg_length")
 class Valley:
     """The slide's equally good fits θ0 + s·v (SI: [M, B, a, b]), the spread of its
     singular values (``cond3``: of the three determined directions), the covariance of
-    θ0 along those three (4×4, m², from the rows' residual scatter) and the rows' count."""
+    θ0 along those three (4×4, m², from the rows' residual scatter), the rows' count and
+    their residual std (m)."""
 
     theta0: tuple[float, ...]
     v: tuple[float, ...]
     cond3: float
     cov3: tuple[tuple[float, ...], ...]
     n: int
+    residual_std: float
 
     def prediction_std(self, points: Sequence[tuple[float, float, float]]) -> float:
         """The RMS over ``points`` of the std (m) of the valley's Y = Φ·θ0 from what its
@@ -101,7 +103,7 @@ def valley(acc: LSAccumulator, max_cond: float) -> Valley | None:
     basis = vt[:3].T / norms[:, None]  # θ = basis · (scaled coordinates along them)
     cov = s2 * (basis / sv[:3] ** 2) @ basis.T
     cov3 = tuple(tuple(float(x) for x in row) for row in cov)
-    return Valley(theta0, v, float(sv[0] / sv[-2]), cov3, acc.n)
+    return Valley(theta0, v, float(sv[0] / sv[-2]), cov3, acc.n, math.sqrt(s2))
 
 
 def fit_valley(vl: Valley, points: Sequence[tuple[float, float, float]]) -> float:
