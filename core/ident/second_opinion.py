@@ -64,9 +64,10 @@ VALLEY = "the peg from the insertion, the slide's rocking too weak to determine 
 #: bench/accuracy.py turns by 0.35° over a window; seed 84, whose free fit passes later,
 #: by 2.4°).
 UNEXCITED_TURN = math.radians(1.0)
-#: A slide window fits its valley within this many times the rows' residual std plus
-#: the valley's prediction std (``SecondOpinion.fits_valley``).
-VALLEY_SIGMAS = 3.0
+#: How far (rad) a slide window's angles may leave those its accepted windows rocked
+#: over and still be tested on its valley (``SecondOpinion.fits_valley``): the valley
+#: holds where the rows are, and the weak rocking that leaves one is 1–2°.
+VALLEY_MARGIN = math.radians(1.0)
 #: The valley cache's row count of an accumulator that is excited (it stays so).
 _EXCITED = -1
 
@@ -247,26 +248,28 @@ class SecondOpinion:
         self._valley = (acc, acc.n, valley(held, max_cond))
         return self._valley[2]
 
-    def fits_valley(self, spec: SubtaskSpec) -> bool:
+    def fits_valley(self, spec: SubtaskSpec, rocked: tuple[float, float]) -> bool:
         """The current slide ``spec``'s window, which passed its own test after the slide
-        had settled once (stopped passing with the force on), also fits its valley (if it
-        has one: :meth:`valley_of`) at some s within ``residual_tol`` RMS: its windows are
-        then tested against what the slide has determined, as a consistency test would
-        against an estimate, whatever the undetermined direction. Unexcited, the
-        4-parameter fit passes the insertion's windows as well. Not before: a valley of
-        30 samples on an uncalibrated arm missed the slide's own later windows by
-        0.5–2 mm (kinematic rig seeds 4, 22, 39, 44, 46, 48 of bench/accuracy.py). Nor
-        on a valley of fewer than ``min_accepted`` rows (5 rows missed by 1–4.5 mm, seeds
-        2057–2066). The tolerance is :data:`VALLEY_SIGMAS` times the rows' residual std
-        and the valley's own prediction std over the window (at most ``residual_tol``):
-        s fitted per window absorbs an offset far from the slide's angle, so a window of
-        the insertion 15° from it fitted at 0.35 mm RMS (the rows' scatter 0.015 mm)."""
+        had settled once (stopped passing with the force on), is also its valley's (if it
+        has one: :meth:`valley_of`): it fits it at some s within ``residual_tol`` RMS, and
+        its angles stay within :data:`VALLEY_MARGIN` of those the slide's accepted windows
+        ``rocked`` over (rad, lowest and highest). Unexcited, the 4-parameter fit passes
+        the insertion's windows as well, and s fitted per window absorbs an offset away
+        from the slide's angles: an insertion window 15° from them fitted at 0.35 mm RMS
+        (the rows' scatter 0.015 mm; dynamic simulator, seed 2 of the weak-rocking
+        operator), one turning 3° beyond them at 0.2–0.33 mm (kinematic rig), so the slide
+        took them. Not before it settled: a valley of 30 samples on an uncalibrated arm
+        missed the slide's own later windows by 0.5–2 mm (kinematic rig seeds 4, 22, 39,
+        44, 46, 48 of bench/accuracy.py); nor on fewer than ``min_accepted`` rows (5 rows
+        missed by 1–4.5 mm, seeds 2057–2066)."""
         vl = self.valley_of(spec)
         if vl is None or vl.n < self.config.min_accepted:
             return True
         points = self._history.window_points()
-        tol = VALLEY_SIGMAS * (vl.residual_std + vl.prediction_std(points))
-        return fit_valley(vl, points) <= min(tol, self.config.residual_tol)
+        lo, hi = rocked
+        if any(not lo - VALLEY_MARGIN <= p[2] <= hi + VALLEY_MARGIN for p in points):
+            return False
+        return fit_valley(vl, points) <= self.config.residual_tol
 
     def reset(self) -> None:
         """A new cycle or retry: no valley carried over."""

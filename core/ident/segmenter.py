@@ -17,6 +17,7 @@ retries, cycles) and why each rule is there.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 from propid.core.ident.anchor import MIN_FORCE_VARIATION, Anchor
@@ -143,6 +144,8 @@ class Segmenter:
         self._start_k = 0  # index of the current subtask's first sample
         #: The current subtask's windows have stopped passing with the force on once.
         self._settled_once = False
+        #: The lowest and highest angle (rad) of its accepted windows' newest samples.
+        self._rocked = (math.inf, -math.inf)
         self._est: Estimates | None = None
         self._timeline = Timeline(self._subs)
         #: Transitions refused as physically implausible, by reason.
@@ -313,7 +316,12 @@ class Segmenter:
             ok = hc.update(*pose[:5]) and self._gate.on_run >= w
             if ok and self._settled_once:
                 # a slide rocked too weakly to determine the peg: on its valley
-                ok = self._second.fits_valley(self._subs[self._index])
+                ok = self._second.fits_valley(self._subs[self._index], self._rocked)
+            if ok:
+                th = pose[4]
+                lo, hi = self._rocked
+                if th < lo or th > hi:
+                    self._rocked = (min(lo, th), max(hi, th))
             hc.accepted = ok
             if ok:
                 queue.accept(k)
@@ -498,6 +506,7 @@ class Segmenter:
         self._timeline.open(new, boundary, self._attempt)
         self._next.clear()
         self._settled_once = False
+        self._rocked = (math.inf, -math.inf)
         entry_k = start_k + (self._queue.guard if reason == "accepted" else 0)
         if not spec.has_contact:
             self._queue.begin([], entry_k)

@@ -41,26 +41,12 @@ SLIDE_KEYS = ("table_slope", "table_offset", "peg_width", "peg_length")
 @dataclass(frozen=True)
 class Valley:
     """The slide's equally good fits θ0 + s·v (SI: [M, B, a, b]), the spread of its
-    singular values (``cond3``: of the three determined directions), the covariance of
-    θ0 along those three (4×4, m², from the rows' residual scatter), the rows' count and
-    their residual std (m)."""
+    singular values (``cond3``: of the three determined directions) and the rows' count."""
 
     theta0: tuple[float, ...]
     v: tuple[float, ...]
     cond3: float
-    cov3: tuple[tuple[float, ...], ...]
     n: int
-    residual_std: float
-
-    def prediction_std(self, points: Sequence[tuple[float, float, float]]) -> float:
-        """The RMS over ``points`` of the std (m) of the valley's Y = Φ·θ0 from what its
-        rows determine (the undetermined direction is fitted per window)."""
-        if not points:
-            return math.inf
-        p = np.array(points, float)
-        phi = np.column_stack((p[:, 0], np.ones(len(p)), -np.sin(p[:, 2]), -np.cos(p[:, 2])))
-        var = np.einsum("ij,jk,ik->i", phi, np.array(self.cov3), phi)
-        return math.sqrt(max(float(var.mean()), 0.0))
 
     def pseudo_row(self, s: float, weight: float) -> tuple[tuple[float, ...], float]:
         """A row (φ, τ) that, added to the slide's, pins its valley at s with the weight
@@ -99,11 +85,7 @@ def valley(acc: LSAccumulator, max_cond: float) -> Valley | None:
     scaled = sum(c[i] / sv[i] * vt[i] for i in range(3))
     theta0 = tuple(float(t) for t in scaled / norms)
     v = tuple(float(t) for t in vt[3] / norms)
-    s2 = acc.rss / max(acc.n - 3, 1)
-    basis = vt[:3].T / norms[:, None]  # θ = basis · (scaled coordinates along them)
-    cov = s2 * (basis / sv[:3] ** 2) @ basis.T
-    cov3 = tuple(tuple(float(x) for x in row) for row in cov)
-    return Valley(theta0, v, float(sv[0] / sv[-2]), cov3, acc.n, math.sqrt(s2))
+    return Valley(theta0, v, float(sv[0] / sv[-2]), acc.n)
 
 
 def fit_valley(vl: Valley, points: Sequence[tuple[float, float, float]]) -> float:

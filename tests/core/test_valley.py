@@ -5,6 +5,7 @@ no valley, and the segmenter takes the insertion on it (the ``weak_rocking`` sty
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -187,21 +188,21 @@ def test_the_slides_windows_fit_its_valley_and_the_insertions_do_not() -> None:
     assert fit_valley(vl, []) == math.inf
 
 
-def test_the_valleys_prediction_std_shrinks_with_its_rows() -> None:
-    """With noise on the slide, the std of the valley's prediction at a window (its
-    determined directions only) falls as rows are added, about as 1/√n."""
-    rng = np.random.default_rng(5)
-    rows = LSAccumulator(4)
-    stds = {}
-    for i in range(480):  # the same 120-sample pattern four times: 1/√n exactly
-        th = math.radians(25.0 + 0.5 * math.sin(2.0 * math.pi * i / 40.0))
-        xc = 0.01 + 0.0001 * (i % 120)
-        x = xc + 0.5 * W * math.cos(th) - L * math.sin(th)
-        y = M * xc + B + 0.5 * W * math.sin(th) + L * math.cos(th) + rng.normal(0, 2e-5)
-        rows.add((x, 1.0, -math.sin(th), -math.cos(th)), y)
-        if i + 1 in (120, 480):
-            vl = valley(rows.copy(), MAX_COND)
-            assert vl is not None and vl.n == i + 1
-            stds[i + 1] = vl.prediction_std(_insertion())
-    assert 0.0 < stds[480] < stds[120]
-    assert stds[120] / stds[480] == pytest.approx(2.0, rel=0.15)
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 2, 6, 12])
+def test_other_weakly_rocked_slides_reach_every_subtask(seed: int) -> None:
+    """The weak-rocking operator on other seeds. Before the valley, 0, 2 and 6 never
+    reached the 1-contact insertion; at its first commit, 2 and 6 lifted off in it (2: the
+    slide had taken an insertion window; 6: the refit's hole corner) and 0 and 12 missed
+    complete (s refitted over the 2-contact insertion's samples)."""
+    style = style_trial("weak_rocking")
+    trial = replace(style, seed=seed)
+    dec = Decimator()
+    samples = []
+    for raw, _truth in run_trial(trial):
+        samples.extend(dec.update(raw))
+    seg = Segmenter(details=False)
+    for s in samples:
+        seg.step(s)
+    assert [iv.subtask for iv in seg.intervals()] == [1, 2, 3, 4, 5, 6, 7]
+    assert seg.reconsidered.get(VALLEY) == 1
