@@ -47,7 +47,7 @@ from propid.core.model.task import TaskDecomposition, load_task
 from propid.core.stream.messages import decode_sample_with_seq, to_json
 from propid.core.stream.sample import Sample
 from propid.core.stream.seq import SeqTracker
-from propid.core.stream.trials import TrialSplitter
+from propid.core.stream.trials import Split, TrialSplitter
 
 from .config import CommonConfig, register_section
 from .health import Health, Snapshot
@@ -61,6 +61,9 @@ from .trial_record import TrialRecord
 
 PROCESS = "segmenter"
 _log = logging.getLogger(f"propid.{PROCESS}")
+#: Wall time (s) without a sample after which the trial splitter's held candidates are
+#: decided (``SegmenterService.after``): at 50 Hz, ``trial_confirm`` samples (25) take 0.5 s.
+SETTLE_IDLE_S = 1.0
 
 
 @dataclass
@@ -163,6 +166,7 @@ class SegmenterService(InboxService):
         self._last_stamp = 0
         self._last_subtask = 1
         self.splitter = TrialSplitter(config.gap_ns, config.trial_confirm)
+        self._last_sample_t = time.monotonic()  # when the latest sample was split
         self.record = TrialRecord()
         self.stray = 0  # held samples discarded by the splitter (forged, misrouted)
         self._skip_until = -1  # live samples up to this stamp were fed by the catch-up
@@ -230,7 +234,12 @@ class SegmenterService(InboxService):
 
     def _ingest(self, sample: Sample, seq: int) -> None:
         """Split trials and feed the segmenter what the splitter hands back."""
-        sp = self.splitter.step(sample, seq)
+        self._last_sample_t = time.monotonic()
+        self._apply(self.splitter.step(sample, seq), seq)
+
+    def _apply(self, sp: Split, seq: int | None) -> None:
+        """Act on the splitter's answer (to the sample of ``seq``, None: to none): count
+        strays and losses, start a trial, feed."""
         if sp.outliers:
             self.stray += sp.outliers
             self.bad.report("stray_sample", f"{sp.outliers} held sample(s) did not continue")
@@ -424,7 +433,13 @@ class SegmenterService(InboxService):
     # -- loop, health, shutdown -----------------------------------------------------------
 
     def after(self, item: Any) -> None:
-        """Refine when the stream paused (``item`` None) or the refine period passed."""
+        """Refine when the stream paused (``item`` None) or the refine period passed; once
+        it has paused for :data:`SETTLE_IDLE_S`, decide the samples the trial splitter
+        still holds (``TrialSplitter.settle``): the stream may have ended a few samples
+        after a stamp jump, and they would wait for good, neither fed nor counted."""
+        idle = time.monotonic() - self._last_sample_t >= SETTLE_IDLE_S
+        if item is None and self.splitter.held and idle:
+            self._apply(self.splitter.settle(), None)
         if self.refine.due(item is None):
             self.refresh_refined()
         self.save_checkpoint()

@@ -140,6 +140,29 @@ class TrialSplitter:
         out.outliers = outliers
         return out
 
+    def settle(self) -> Split:
+        """The stream stopped with candidates held (fewer than ``confirm``: nothing more
+        will decide them): a jump the ``seq`` agrees with is a loss inside the trial and
+        its samples are fed; anything else cannot be confirmed as a new trial by fewer
+        than ``confirm`` samples, and they are discarded as stray (``outliers``)."""
+        if not self._cand:
+            return Split()
+        assert self._last is not None
+        _, first, q = self._cand[0]
+        if self._seq_agrees(first - self._last, q):
+            return self._decide()
+        out = Split(outliers=len(self._cand), reason="held samples the stream did not confirm")
+        self._cand = []
+        return out
+
+    def _seq_agrees(self, jump: int, q: int | None) -> bool:
+        """A forward stamp jump that the first candidate's ``seq`` jump matches."""
+        lq = self._last_seq
+        if not (jump > 0 and q is not None and lq is not None):
+            return False
+        dq = q - lq
+        return dq > 0 and abs(dq * self.period_ns - jump) <= max(2 * self.period_ns, jump // 100)
+
     def _decide(self) -> Split:
         """``confirm`` candidates agree: a loss inside the trial, or a new trial."""
         assert self._last is not None
@@ -147,12 +170,12 @@ class TrialSplitter:
         jump = first - self._last
         feed = [c[0] for c in self._cand]
         lq = self._last_seq
+        agrees = self._seq_agrees(jump, q)
         self._last, self._last_seq = self._cand[-1][1], self._cand[-1][2]
         self._cand = []
         if jump > 0 and q is not None and lq is not None:
             dq = q - lq
-            slack = max(2 * self.period_ns, jump // 100)
-            if dq > 0 and abs(dq * self.period_ns - jump) <= slack:
+            if agrees:
                 return Split(
                     feed=feed, missing=dq - 1, reason=f"{dq - 1} samples lost (seq agrees)"
                 )

@@ -114,3 +114,24 @@ def test_config_checked() -> None:
             TrialSplitter(bad)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="trial_confirm"):
         TrialSplitter(1000, confirm=0)
+
+
+def test_a_stream_that_ends_after_a_jump_settles_what_it_holds() -> None:
+    """The stream stopped 10 samples after a jump (fewer than ``confirm``): a loss the seq
+    agrees with is fed as the trial's, with its missing count; anything else is stray."""
+    sp = TrialSplitter(500 * MS, confirm=25)
+    tail = _run(1000 + 10_000, 10, 50 + 500)
+    out = _steps(sp, _run(0, 50, 0) + tail)
+    assert sp.held == 10 and _fed(out[50:]) == []
+    settled = sp.settle()
+    assert settled.feed == [s for s, _ in tail] and settled.missing == 500
+    assert not settled.new_trial and sp.held == 0 and sp.trial == 0
+    assert sp.settle() == Split()  # nothing held: nothing to do
+    # a pause the seq does not follow is not confirmed by 10 samples: stray
+    sp = TrialSplitter(500 * MS, confirm=25)
+    _steps(sp, _run(0, 50, 0) + _run(3000, 10, 50))
+    settled = sp.settle()
+    assert settled.outliers == 10 and settled.feed == [] and not settled.new_trial
+    assert sp.held == 0 and sp.trial == 0
+    nxt = sp.step(S(3200 * MS), 60)  # the stream goes on: the reference is unchanged
+    assert nxt.new_trial is False and nxt.feed == [] and sp.held == 1
