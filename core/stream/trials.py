@@ -195,8 +195,10 @@ def split_trials(
     seqs: Iterable[int | None] | None = None,
 ) -> Iterator[list[Any]]:
     """The samples grouped by trial (lists, in order), split as :class:`TrialSplitter` does
-    (``seqs``: the samples' ``seq``, if known). Stray samples are left out; a sample with an
-    unusable stamp stays in the current trial (or the first)."""
+    (``seqs``: the samples' ``seq``, if known). Stray samples are left out, and so are
+    samples after a jump at the end that the seq does not agree with
+    (:meth:`TrialSplitter.settle`); a sample with an unusable stamp stays in the current
+    trial (or the first)."""
     splitter = TrialSplitter(gap_ns)
     current: list[Any] = []
     seq_iter = iter(seqs) if seqs is not None else None
@@ -207,5 +209,6 @@ def split_trials(
             yield current
             current = []
         current.extend(sp.feed)
+    current.extend(splitter.settle().feed)  # a loss near the end: its samples are the trial's
     if current:
         yield current

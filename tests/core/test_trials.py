@@ -135,3 +135,9 @@ def test_a_stream_that_ends_after_a_jump_settles_what_it_holds() -> None:
     assert sp.held == 0 and sp.trial == 0
     nxt = sp.step(S(3200 * MS), 60)  # the stream goes on: the reference is unchanged
     assert nxt.new_trial is False and nxt.feed == [] and sp.held == 1
+
+
+def test_split_trials_keeps_a_loss_at_the_streams_end() -> None:
+    stream = _run(0, 50, 0) + _run(1000 + 10_000, 10, 50 + 500)
+    samples = [s for s, _ in stream]
+    assert list(split_trials(samples, 500 * MS, [q for _, q in stream])) == [samples]
