@@ -1,6 +1,6 @@
 """A slide whose rocking determines three of its four parameters, completed by the insertion.
 
-The slide's rows Y = [X, 1, −sin θ, −cos θ]·[M, B, a, b] (MODEL.md ``corner_on_table``) see
+The slide's rows Y = [X, 1, −sin θ, −cos θ]·[M, B, a, b] (docs/model.md ``corner_on_table``) see
 a rocking of a degree or two only to first order: sin θ and cos θ are then linear in δθ,
 so 1, sin θ and cos θ span two directions, not three. The fit determines M, the line's
 height at the slide's angle θ_s and its slope in θ, but not the fourth direction: the
@@ -11,7 +11,7 @@ order the peg's bottom corner moving along the world vertical with the table (w 
 −2 s sin θ_s, L by −s cos θ_s, B by s at M = 0).
 
 The 1-contact insertion sees s. Its hole corner (α, β) lies on the peg's left side x_T = −w/2
-(MODEL.md eq. 16) and on the table line β = Mα + B (the hole is cut in the table), so
+(docs/model.md eq. 16) and on the table line β = Mα + B (the hole is cut in the table), so
 X cos θ + Y sin θ = α (cos θ + M sin θ) + B(s) sin θ + w(s)/2, linear in α and, to first
 order, in s: the peg's turn away from θ_s determines s. :func:`fit_insertion` fits it
 over a window (Gauss–Newton in s, exact at the solution); the segmenter's second opinion
@@ -34,7 +34,7 @@ from propid.core.model.regressors import MODELS
 #: weakest direction moves M by ~10⁻⁴ per unit s), so two steps leave rounding only.
 _STEPS = 3
 
-#: The keys of a valley's values, the slide's properties (MODEL.md).
+#: The keys of a valley's values, the slide's properties (docs/model.md).
 SLIDE_KEYS = ("table_slope", "table_offset", "peg_width", "peg_length")
 
 

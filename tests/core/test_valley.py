@@ -27,7 +27,7 @@ MAX_COND = 1.0e4
 
 def _slide(rock_deg: float, n: int = 120) -> LSAccumulator:
     """Exact slide rows: the left bottom corner on y = Mx + B while the peg rocks by
-    ``rock_deg`` about 25° (MODEL.md ``corner_on_table``)."""
+    ``rock_deg`` about 25° (docs/model.md ``corner_on_table``)."""
     acc = LSAccumulator(4)
     for i in range(n):
         th = math.radians(25.0 + rock_deg * math.sin(0.21 * i))

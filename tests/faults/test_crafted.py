@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,22 @@ def _rss_kib(pid: int) -> int:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1])
     raise AssertionError(f"no VmRSS for {pid}")
+
+
+def _steady_rss_kib(monitor: Any, pid: int) -> int:
+    """The process's RSS (KiB) once it has stayed within 1 % for 1 s (waited on, at most
+    20 s): a service finishing its start-up on a loaded machine still grows for a while,
+    and memory that "returns" must return to where it was at rest."""
+    seen: list[tuple[float, int]] = []
+
+    def steady() -> bool:
+        now = time.monotonic()
+        seen.append((now, _rss_kib(pid)))
+        recent = [r for t, r in seen if t >= now - 1.0]
+        return seen[0][0] <= now - 1.0 and max(recent) <= 1.01 * min(recent)
+
+    monitor.wait(steady, 20)
+    return seen[-1][1]
 
 
 def _pubs(session: zenoh.Session, rig: str) -> dict[str, Any]:
@@ -117,7 +134,7 @@ def test_oversized_payloads_are_refused_and_memory_returns(frig: Any, monitor: A
     pub = _pub(s, f"propid/{frig.rig}/teleop/sample")
     pub.put(b'{"warm": 1}')
     assert monitor.wait(lambda: monitor.counts("segmenter").get("bad_sample", 0) >= 1, 30)
-    before = _rss_kib(seg.pid)
+    before = _steady_rss_kib(monitor, seg.pid)
     for _ in range(3):
         pub.put(b'"' + b"x" * (50 * 2**20) + b'"')
     ok = monitor.wait(lambda: monitor.counts("segmenter").get("oversized", 0) >= 3, 60)
