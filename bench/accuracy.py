@@ -186,10 +186,13 @@ UNCAL_PUSH_FREQUENCY_HZ = (0.2, 0.8)
 UNCAL_FRICTION = (0.1, 0.4)
 
 
-def uncalibrated_config(seed: int, wide: bool = False) -> tuple[TrialConfig, float, float, float]:
+def uncalibrated_config(
+    seed: int, wide: bool = False, contact_stiffness: float | None = None
+) -> tuple[TrialConfig, float, float, float]:
     """(trial, compliance m/N, angular rad/(N·m), μ) of the uncalibrated variant's trial;
     ``wide``: its geometry from core/sim/trial.py ``wide_geometry`` (w 8–20 mm, L 40–70 mm,
-    hole width 1.6–2.4 w, depth 0.3–0.8 L)."""
+    hole width 1.6–2.4 w, depth 0.3–0.8 L); ``contact_stiffness``: the penalty contact's
+    (N/m; None: core/sim/contact.py's default)."""
     rng = np.random.default_rng([seed, 9])
     c = max(float(rng.uniform(*UNCAL_COMPLIANCE)), 1e-7)
     ct = c * UNCAL_ANGULAR_RATIO
@@ -201,7 +204,8 @@ def uncalibrated_config(seed: int, wide: bool = False) -> tuple[TrialConfig, flo
         geometry=geometry,
         randomise=not wide,
         arm=replace(base.arm, stiffness=1.0 / c, angular_stiffness=1.0 / ct),
-        contact=replace(base.contact, friction=mu),
+        contact=replace(base.contact, friction=mu,
+                        stiffness=contact_stiffness or base.contact.stiffness),
         operator=replace(base.operator, push_variation=UNCAL_PUSH_VARIATION,
                          push_frequency_hz=UNCAL_PUSH_FREQUENCY_HZ),
     )  # fmt: skip
@@ -241,7 +245,9 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
         geometry = kcfg.geometry
         contact_c = 0.0  # the pose is displaced by the arm's compliance alone
     else:
-        tcfg, c, ct, mu = uncalibrated_config(seed, opt.get("wide", False))
+        tcfg, c, ct, mu = uncalibrated_config(
+            seed, opt.get("wide", False), opt.get("contact_stiffness")
+        )
         # the penalty contact's own give along its normal (core/sim/contact.py), in series
         # with the arm's: the measured pose sees both, and no pose-based estimate can tell
         # them apart along the contact normal
@@ -520,13 +526,25 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         "mm, hole width 1.6-2.4 w, depth 0.3-0.8 L; core/sim/trial.py WIDE_RANGES)",
     )
     p.add_argument(
+        "--contact-stiffness",
+        type=float,
+        default=None,
+        metavar="N_PER_M",
+        help="the uncalibrated variant's simulated penalty contact stiffness (default: "
+        "core/sim/contact.py's 2e5 N/m, whose 5 um/N the pose sees in series with the "
+        "arm's compliance)",
+    )
+    p.add_argument(
         "--kinematic-rig",
         action="store_true",
         help="the uncalibrated variant on kinematic trials drawn as issue 9's evaluation "
         "describes its own (kinematic_rig_config: the pose displaced along the force "
         "estimate, wide geometry, 0.3 %% outliers)",
     )
-    return p.parse_args(argv)
+    a = p.parse_args(argv)
+    if a.contact_stiffness is not None and not a.contact_stiffness > 0:
+        p.error(f"--contact-stiffness: expected a stiffness > 0 (N/m), got {a.contact_stiffness}")
+    return a
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -543,7 +561,7 @@ def main(argv: list[str] | None = None) -> int:
     opt = {"window": a.window, "alpha_r": a.alpha_r, "decimation": a.decimation,
            "compliance": comp, "modes": modes, "seg": seg_over,
            "uncalibrated": not a.no_uncalibrated, "wide": a.wide_geometry,
-           "kinematic": a.kinematic_rig}  # fmt: skip
+           "kinematic": a.kinematic_rig, "contact_stiffness": a.contact_stiffness}  # fmt: skip
     print(f"accuracy study: {a.trials} trials, seeds {a.seed}..{a.seed + a.trials - 1}, "
           f"{a.workers} workers, window {a.window}, alpha_r {a.alpha_r}, decimator "
           f"{a.decimation}, refine compliance {comp}, segmenter overrides {seg_over}")  # fmt: skip
