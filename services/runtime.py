@@ -221,6 +221,27 @@ def trim_memory() -> bool:
         return False
 
 
+#: glibc's ``mallopt`` parameter for the mmap threshold, and the threshold set (bytes).
+_M_MMAP_THRESHOLD = -3
+_MMAP_THRESHOLD_BYTES = 1 << 20
+
+
+def map_large_allocations() -> bool:
+    """Serve every allocation of 1 MiB or more from its own mapping (glibc ``mallopt``
+    M_MMAP_THRESHOLD), so freeing it returns it to the OS at once. glibc's default raises
+    the threshold to the largest block freed (up to 32 MiB): the transport's buffers grown
+    for a refused 50 MB payload then come from the heap, and what is freed after the trims
+    stayed mapped (the segmenter's RSS +11–14 % 30 s after three such payloads in CI,
+    tests/faults/test_crafted.py). False where unavailable."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_BYTES))
+    except (OSError, AttributeError):
+        return False
+
+
 class LossMonitor:
     """Loss → "degraded": ``update(counters)`` (the cumulative loss counters by name, e.g.
     ``{"dropped": 3, "seq_gaps": 12}``, from each health snapshot) notes which grew. While
@@ -659,6 +680,7 @@ class InboxService:
     def run(self, stop: threading.Event) -> None:
         """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
         still queued, so nothing received is lost."""
+        map_large_allocations()
         seen_oversized = 0
         # the transport frees a refused payload's buffer only after its callback returns,
         # which can be after the trim below: trim again every _RETRIM_S, _RETRIMS times
