@@ -75,10 +75,6 @@ class SampleHistory:
         first = self.oldest(self.window_size)
         return [self._moved(k % self.size, dc, dc_theta) for k in range(first, self.latest + 1)]
 
-    def latest_point(self, dc: float = 0.0, dc_theta: float = 0.0) -> tuple[float, float, float]:
-        """The newest sample's (x, y, θ), moved as in :meth:`window_points`."""
-        return self._moved(self.latest % self.size, dc, dc_theta)
-
     def _moved(self, i: int, dc: float, dc_theta: float) -> tuple[float, float, float]:
         """Slot ``i``'s (x, y, θ) moved by a change (dc, dc_θ) of the correction."""
         x, y, _c, _s, th, _stamp = self._poses[i]
