@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from propid.core.eval import scoring
+from propid.core.eval.compliance import data_compliance
 from propid.core.ident.config import SegmenterConfig, TestMode
 from propid.core.ident.refine import RefineConfig, final_estimates
 from propid.core.ident.refiner import Refiner
@@ -243,20 +244,21 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
         kcfg, c, ct, mu = kinematic_rig_config(seed)
         samples = kinematic_trial(kcfg).samples
         geometry = kcfg.geometry
-        contact_c = 0.0  # the pose is displaced by the arm's compliance alone
+        data_c = (c, ct)  # the pose is displaced by the arm's compliance alone
     else:
         tcfg, c, ct, mu = uncalibrated_config(
             seed, opt.get("wide", False), opt.get("contact_stiffness")
         )
-        # the penalty contact's own give along its normal (core/sim/contact.py), in series
-        # with the arm's: the measured pose sees both, and no pose-based estimate can tell
-        # them apart along the contact normal
-        contact_c = 1.0 / tcfg.contact.stiffness
         dec = Decimator(DecimatorConfig(mode=opt["decimation"]))
         samples = []
+        labels: dict[int, int] = {}
         for raw, truth in run_trial(tcfg):
             samples.extend(dec.update(raw))
             geometry = truth.geometry
+            for i in range(truth.n):
+                labels[truth.stamp_ns + i * truth.period_ns] = int(truth.contacts[i])
+        # the penalty contacts' own give is in the poses too (core/eval/compliance.py)
+        data_c = _data_compliance(samples, labels, geometry, (c, ct))
     cfg = replace(SegmenterConfig(window=opt["window"], alpha_r=opt["alpha_r"]), **opt["seg"])
     rc = RefineConfig(window=cfg.window, boundary_guard=cfg.boundary_guard)
     sg = Segmenter(None, cfg, details=False, refine=rc)
@@ -273,7 +275,7 @@ def _uncalibrated(seed: int, opt: dict[str, Any]) -> dict[str, Any]:
     e = res.estimates if res.ok else {}
     out["uncal/compliance"] = {
         "truth": (c, ct, mu),
-        "series": c + contact_c,
+        "data": data_c,
         "est": tuple(e.get(k, {}).get("value") for k in
                      ("arm_compliance", "arm_angular_compliance", "table_friction")),
         "std": tuple(e.get(k, {}).get("std") for k in
@@ -303,30 +305,52 @@ def _uncal_summary(results: list[dict[str, Any]]) -> dict[str, float]:
         print(f"{k:<24} {_fmt(med):>14} {_fmt(p95):>11} {_fmt(scoring.share(cov), 2):>7} "
               f"{_fmt(n / len(results), 2):>6}")  # fmt: skip
         out[k] = med
-    _series_line(results)
+    _data_lines(results)
     entered = [r["uncal/entered"] for r in results]
     shares = [f"{s}: {sum(s in e for e in entered) / len(entered):.2f}" for s in range(2, 8)]
     print("subtask entered in share of trials: " + ", ".join(shares))
     return out
 
 
-def _series_line(results: list[dict[str, Any]]) -> None:
-    """Print arm_compliance's error against the series compliance the pose sees (the arm's
-    and the simulated penalty contact's 1/stiffness, inseparable along the contact normal),
-    where it differs from the arm's own (the dynamic simulator, not the kinematic rig)."""
+def _data_compliance(
+    samples: list[Any], labels: dict[int, int], geometry: Any, start: tuple[float, float]
+) -> tuple[float, float] | None:
+    """The (c, c_θ) the trial's poses contain (core/eval/compliance.py), over the samples
+    whose step the truth labels."""
+    rows, masks = [], []
+    for s in samples:
+        m = labels.get(s.stamp_ns)
+        if m is not None:
+            rows.append((s.x, s.y, math.cos(s.theta), math.sin(s.theta), s.theta,
+                         s.fx, s.fy, s.torque, s.stamp_ns * 1e-9))  # fmt: skip
+            masks.append(m)
+    if not rows:
+        return None
+    return data_compliance(np.array(rows), np.array(masks), geometry.as_properties(), start)
+
+
+def _data_lines(results: list[dict[str, Any]]) -> None:
+    """Print the compliances' errors against what the poses contain (core/eval/compliance.py:
+    the arm's deflection and the simulated contacts' give), where that differs from the
+    arm's own (the dynamic simulator, not the kinematic rig)."""
     comp = [r["uncal/compliance"] for r in results]
-    if all(d.get("series", d["truth"][0]) == d["truth"][0] for d in comp):
+    if all(d.get("data") == d["truth"][:2] for d in comp):
         return
-    rel, cov = [], []
-    for d in comp:
-        t, v, sd = d.get("series", d["truth"][0]), d["est"][0], d["std"][0]
-        if v is not None and t > 0:
-            rel.append(abs(v - t) / t)
-            cov.append(abs(v - t) <= 2 * sd)
-    med, p95 = scoring.median_p95(rel)
-    print(f"{'  vs arm + contact':<24} {_fmt(med):>14} {_fmt(p95):>11} "
-          f"{_fmt(scoring.share(cov), 2):>7}   (arm_compliance against the series compliance "
-          "the pose sees: the arm's and the simulated contact's 1/stiffness)")  # fmt: skip
+    for j, k in enumerate(("arm_compliance", "arm_angular_compliance")):
+        rel, cov = [], []
+        for d in comp:
+            t, v, sd = (d.get("data") or (math.nan, math.nan))[j], d["est"][j], d["std"][j]
+            if v is not None and t > 0:
+                rel.append(abs(v - t) / t)
+                cov.append(abs(v - t) <= 2 * sd)
+        med, p95 = scoring.median_p95(rel)
+        print(f"{'  ' + k + ' vs data':<24} {_fmt(med):>14} {_fmt(p95):>11} "
+              f"{_fmt(scoring.share(cov), 2):>7}")  # fmt: skip
+    print(
+        "  (vs data: against the compliance the simulated poses contain, the arm's deflection "
+        "and the penalty contacts' give, fitted with the true geometry and contact labels; "
+        "core/eval/compliance.py)"
+    )
 
 
 def _fmt(v: float, nd: int = 3) -> str:

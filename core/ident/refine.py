@@ -321,7 +321,7 @@ def _finite_entry(e: Mapping[str, Any]) -> bool:
 # ----------------------------------------------------------------------- residuals
 
 
-def _residuals(contact: Contact, p: Mapping[str, float], d: np.ndarray) -> np.ndarray:
+def constraint_residuals(contact: Contact, p: Mapping[str, float], d: np.ndarray) -> np.ndarray:
     """Signed residuals (m) of one contact over data rows d = [x, y, c, s, θ]."""
     x, y, c, s = d[:, 0], d[:, 1], d[:, 2], d[:, 3]
     m, b0, w, length = p["table_slope"], p["table_offset"], p["peg_width"], p["peg_length"]
@@ -377,20 +377,24 @@ def _init(data: Mapping[Contact, np.ndarray]) -> dict[str, float] | None:
         p["hole_corner_x"], p["hole_corner_y"] = float(al), float(be)
     if Contact.PEG_CORNER_ON_RIGHT_WALL in data:
         p["hole_right_wall"] = 0.0
-        r = _residuals(Contact.PEG_CORNER_ON_RIGHT_WALL, p, data[Contact.PEG_CORNER_ON_RIGHT_WALL])
+        r = constraint_residuals(
+            Contact.PEG_CORNER_ON_RIGHT_WALL, p, data[Contact.PEG_CORNER_ON_RIGHT_WALL]
+        )
         p["hole_right_wall"] = float(np.median(r))
     elif Contact.PEG_SIDE_ON_RIGHT_WALL in data:
         # the side residual is r0 + ρ (cos θ + M sin θ)/(1 + M²): median of the zero crossings
         sd = data[Contact.PEG_SIDE_ON_RIGHT_WALL]
         p["hole_right_wall"] = 0.0
-        r0 = _residuals(Contact.PEG_SIDE_ON_RIGHT_WALL, p, sd)
+        r0 = constraint_residuals(Contact.PEG_SIDE_ON_RIGHT_WALL, p, sd)
         g = (sd[:, 2] + p["table_slope"] * sd[:, 3]) / (1.0 + p["table_slope"] ** 2)
         p["hole_right_wall"] = float(np.median(-r0 / g))
     if Contact.PEG_CORNER_ON_BOTTOM in data:
         p["hole_depth"] = 0.0
         p["hole_depth"] = float(
             np.median(
-                _residuals(Contact.PEG_CORNER_ON_BOTTOM, p, data[Contact.PEG_CORNER_ON_BOTTOM])
+                constraint_residuals(
+                    Contact.PEG_CORNER_ON_BOTTOM, p, data[Contact.PEG_CORNER_ON_BOTTOM]
+                )
             )
         )
     return p
@@ -401,7 +405,7 @@ _COMPLIANCE_KEYS = ("arm_compliance", "arm_angular_compliance")
 _SIGMA_MIN = 1e-10
 
 
-def _deflect(d: np.ndarray, cx: float, ct: float) -> np.ndarray:
+def deflect(d: np.ndarray, cx: float, ct: float) -> np.ndarray:
     """Rows with the arm deflection removed: X − c·fx, Y − c·fy, θ − c_θ·τ (docs/model.md,
     sensing)."""
     out = d.copy()
@@ -443,7 +447,7 @@ def _at(p: Mapping[str, float], d: np.ndarray) -> np.ndarray:
     cx, ct = p.get("arm_compliance"), p.get("arm_angular_compliance")
     if cx is None and ct is None:
         return d
-    return _deflect(d, cx or 0.0, ct or 0.0)
+    return deflect(d, cx or 0.0, ct or 0.0)
 
 
 def _prepare(
@@ -463,7 +467,7 @@ def _prepare(
             missing = True
             d = np.column_stack((d[:, :5], np.zeros((len(d), 3))))
         cx, ct = fixed.get("arm_compliance", 0.0), fixed.get("arm_angular_compliance", 0.0)
-        d = _deflect(d, cx, ct) if (cx != 0.0 or ct != 0.0) else d
+        d = deflect(d, cx, ct) if (cx != 0.0 or ct != 0.0) else d
         out[c] = smooth_forces(d, cfg.force_smoothing) if priors else d
     if priors and out:
         f = np.concatenate([d[:, 5:8] for d in out.values()])
@@ -515,7 +519,7 @@ def _fit(
         # weights from the residuals at the current point, then trim, then fit
         p = dict(zip(keys, x0, strict=True))
         for c, d in data.items():
-            r = _residuals(c, p, _at(p, d))
+            r = constraint_residuals(c, p, _at(p, d))
             kept = r[keep[c]]
             sig = max(float(np.sqrt(np.mean(kept**2))) if kept.size else 0.0, _SIGMA_MIN)
             keep[c] = np.abs(r) <= cfg.trim_sigma * sig
@@ -530,7 +534,7 @@ def _fit(
     p = dict(zip(keys, sol.x, strict=True))
     sig_out = {}
     for c, d in data.items():
-        r = _residuals(c, p, _at(p, d[keep[c]]))
+        r = constraint_residuals(c, p, _at(p, d[keep[c]]))
         s = max(float(np.sqrt(np.mean(r**2))), _SIGMA_MIN)
         sig_out[c.value] = s
         infl[c] = autocorr_inflation(r) if cfg.autocorr else 1.0
@@ -551,7 +555,7 @@ def _weighted(
 
     def fun(xv: np.ndarray) -> np.ndarray:
         p = dict(zip(keys, xv, strict=True))
-        parts = [_residuals(c, p, _at(p, d[keep[c]])) / scale[c] for c, d in data.items()]
+        parts = [constraint_residuals(c, p, _at(p, d[keep[c]])) / scale[c] for c, d in data.items()]
         if prior_idx:
             parts.append(np.array([(xv[i] - mu) / sd for i, mu, sd in prior_idx]))
         return np.concatenate(parts)
@@ -635,7 +639,7 @@ def _robust_nll(data: Mapping[Contact, np.ndarray], keys: list[str], x: np.ndarr
     p = dict(zip(keys, x, strict=True))
     out = 0.0
     for c, d in data.items():
-        r = _residuals(c, p, _at(p, d))
+        r = constraint_residuals(c, p, _at(p, d))
         s = max(float(np.median(np.abs(r))), _SIGMA_MIN)
         out += r.size * math.log(s * s)
     return out

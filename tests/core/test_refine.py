@@ -160,7 +160,7 @@ def test_lowest_corner_depth() -> None:
 
 
 def test_side_on_wall_residual_is_zero_flush_and_pivoting_on_the_wall_top() -> None:
-    from propid.core.ident.refine import _residuals
+    from propid.core.ident.refine import constraint_residuals
 
     g = GEOMETRY
     p = g.as_properties()
@@ -174,5 +174,5 @@ def test_side_on_wall_residual_is_zero_flush_and_pivoting_on_the_wall_top() -> N
             x = hx - 0.5 * g.peg_width * c + v * s
             y = hy - 0.5 * g.peg_width * s - v * c
             rows.append((x, y, c, s, th))
-    r = _residuals(Contact.PEG_SIDE_ON_RIGHT_WALL, p, np.array(rows))
+    r = constraint_residuals(Contact.PEG_SIDE_ON_RIGHT_WALL, p, np.array(rows))
     assert np.max(np.abs(r)) < 1e-15
