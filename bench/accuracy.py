@@ -336,7 +336,7 @@ def _data_lines(results: list[dict[str, Any]]) -> None:
     comp = [r["uncal/compliance"] for r in results]
     if all(d.get("data") == d["truth"][:2] for d in comp):
         return
-    for j, k in enumerate(("arm_compliance", "arm_angular_compliance")):
+    for j, k in enumerate(("c", "c_θ")):
         rel, cov = [], []
         for d in comp:
             t, v, sd = (d.get("data") or (math.nan, math.nan))[j], d["est"][j], d["std"][j]
@@ -347,9 +347,9 @@ def _data_lines(results: list[dict[str, Any]]) -> None:
         print(f"{'  ' + k + ' vs data':<24} {_fmt(med):>14} {_fmt(p95):>11} "
               f"{_fmt(scoring.share(cov), 2):>7}")  # fmt: skip
     print(
-        "  (vs data: against the compliance the simulated poses contain, the arm's deflection "
-        "and the penalty contacts' give, fitted with the true geometry and contact labels; "
-        "core/eval/compliance.py)"
+        "  (vs data: c = arm_compliance and c_θ = arm_angular_compliance against the compliance "
+        "the simulated poses contain, the arm's deflection and the penalty contacts' give, "
+        "fitted with the true geometry and contact labels; core/eval/compliance.py)"
     )
 
 
