@@ -221,23 +221,32 @@ def trim_memory() -> bool:
         return False
 
 
-#: glibc's ``mallopt`` parameter for the mmap threshold, and the threshold set (bytes).
+#: glibc's ``mallopt`` parameters for the mmap and trim thresholds, and the value set for
+#: both (bytes).
+_M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
-_MMAP_THRESHOLD_BYTES = 1 << 20
+_THRESHOLD_BYTES = 1 << 20
 
 
 def map_large_allocations() -> bool:
-    """Serve every allocation of 1 MiB or more from its own mapping (glibc ``mallopt``
-    M_MMAP_THRESHOLD), so freeing it returns it to the OS at once. glibc's default raises
-    the threshold to the largest block freed (up to 32 MiB): the transport's buffers grown
-    for a refused 50 MB payload then come from the heap, and what is freed after the trims
-    stayed mapped (the segmenter's RSS +11–14 % 30 s after three such payloads in CI,
-    tests/faults/test_crafted.py). False where unavailable."""
+    """Fix glibc's allocation thresholds at 1 MiB (``mallopt`` M_MMAP_THRESHOLD and
+    M_TRIM_THRESHOLD): every allocation of 1 MiB or more gets its own mapping, returned to
+    the OS when freed, and a heap whose free top grows past 1 MiB is shrunk at once.
+
+    glibc's default raises both to the largest mapped block freed (the trim threshold to
+    twice that, up to 64 MiB). A thread's heap (the transport's receive threads each have
+    their own) is shrunk only by that threshold: ``malloc_trim`` releases the free chunks
+    inside the heaps but not their free tops. So the 64 KiB receive buffers of a refused
+    50 MB payload, freed into a receive thread's heap top, stayed resident: the segmenter's
+    RSS +7–18 % 30 s after three such payloads in the CI runs, where start-up had raised the
+    thresholds (tests/faults/test_crafted.py). Called at process start, before the session's
+    threads exist. False where unavailable."""
     try:
         import ctypes
 
         libc = ctypes.CDLL("libc.so.6")
-        return bool(libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_BYTES))
+        ok = libc.mallopt(_M_MMAP_THRESHOLD, _THRESHOLD_BYTES)
+        return bool(ok and libc.mallopt(_M_TRIM_THRESHOLD, _THRESHOLD_BYTES))
     except (OSError, AttributeError):
         return False
 
