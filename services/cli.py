@@ -710,10 +710,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         return rc
     import zenoh
 
-    from .runtime import map_large_allocations
     from .session import open_session
 
-    map_large_allocations()  # before the session's threads allocate
     try:
         session = open_session(common)
     except zenoh.ZError as e:

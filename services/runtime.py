@@ -32,6 +32,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from propid.services import allocator
+
 if TYPE_CHECKING:
     from .health import Snapshot
 
@@ -207,48 +209,6 @@ class BadInput:
 #: busy machine can be seconds after its callback refused it.
 _RETRIM_S = 0.5
 _RETRIMS = 10
-
-
-def trim_memory() -> bool:
-    """Give free heap memory back to the OS (glibc ``malloc_trim``): after a refused oversized
-    payload, the buffers the transport grew to receive it are free but would stay mapped.
-    False where unavailable."""
-    try:
-        import ctypes
-
-        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0))
-    except (OSError, AttributeError):
-        return False
-
-
-#: glibc's ``mallopt`` parameters for the mmap and trim thresholds, and the value set for
-#: both (bytes).
-_M_TRIM_THRESHOLD = -1
-_M_MMAP_THRESHOLD = -3
-_THRESHOLD_BYTES = 1 << 20
-
-
-def map_large_allocations() -> bool:
-    """Fix glibc's allocation thresholds at 1 MiB (``mallopt`` M_MMAP_THRESHOLD and
-    M_TRIM_THRESHOLD): every allocation of 1 MiB or more gets its own mapping, returned to
-    the OS when freed, and a heap whose free top grows past 1 MiB is shrunk at once.
-
-    glibc's default raises both to the largest mapped block freed (the trim threshold to
-    twice that, up to 64 MiB). A thread's heap (the transport's receive threads each have
-    their own) is shrunk only by that threshold: ``malloc_trim`` releases the free chunks
-    inside the heaps but not their free tops. So the 64 KiB receive buffers of a refused
-    50 MB payload, freed into a receive thread's heap top, stayed resident: the segmenter's
-    RSS +7–18 % 30 s after three such payloads in the CI runs, where start-up had raised the
-    thresholds (tests/faults/test_crafted.py). Called at process start, before the session's
-    threads exist. False where unavailable."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-        ok = libc.mallopt(_M_MMAP_THRESHOLD, _THRESHOLD_BYTES)
-        return bool(ok and libc.mallopt(_M_TRIM_THRESHOLD, _THRESHOLD_BYTES))
-    except (OSError, AttributeError):
-        return False
 
 
 class LossMonitor:
@@ -689,7 +649,6 @@ class InboxService:
     def run(self, stop: threading.Event) -> None:
         """Worker loop: drain the inbox until ``stop``; then unsubscribe and handle what is
         still queued, so nothing received is lost."""
-        map_large_allocations()
         seen_oversized = 0
         # the transport frees a refused payload's buffer only after its callback returns,
         # which can be after the trim below: trim again every _RETRIM_S, _RETRIMS times
@@ -702,7 +661,7 @@ class InboxService:
             if retrim_at is not None and time.monotonic() >= retrim_at:
                 retrims -= 1
                 retrim_at = time.monotonic() + _RETRIM_S if retrims > 0 else None
-                trim_memory()
+                allocator.trim()
             if self.inbox.trim_due:  # refused unread; give the transport's buffers back
                 self.inbox.trim_due = False
                 retrim_at, retrims = time.monotonic() + _RETRIM_S, _RETRIMS
@@ -714,7 +673,7 @@ class InboxService:
                         f"payload of {self.inbox.last_oversized} bytes exceeds the "
                         f"{self.inbox.max_bytes}-byte limit (refused unread)",
                     )
-                trim_memory()
+                allocator.trim()
             self.after(item)
         self._unsubscribe()
         while (item := self.inbox.get(timeout=0)) is not None:
