@@ -19,6 +19,8 @@ imports numpy, whose BLAS starts threads at import. Without glibc it does nothin
 
 from __future__ import annotations
 
+import ctypes
+
 #: glibc's ``mallopt`` parameters (malloc.h).
 _M_MMAP_THRESHOLD = -3
 _M_ARENA_MAX = -8
@@ -26,24 +28,27 @@ _M_ARENA_MAX = -8
 THRESHOLD_BYTES = 1 << 20
 
 
+def _libc() -> ctypes.CDLL | None:
+    """glibc, or None where it is not the C library."""
+    try:
+        return ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+
+
 def configure() -> bool:
     """One malloc arena and the mmap threshold at 1 MiB; True when glibc took both."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-        settings = ((_M_ARENA_MAX, 1), (_M_MMAP_THRESHOLD, THRESHOLD_BYTES))
-        return all(bool(libc.mallopt(p, v)) for p, v in settings)
-    except (OSError, AttributeError):
+    libc = _libc()
+    if libc is None or not hasattr(libc, "mallopt"):
         return False
+    settings = ((_M_ARENA_MAX, 1), (_M_MMAP_THRESHOLD, THRESHOLD_BYTES))
+    return all(bool(libc.mallopt(p, v)) for p, v in settings)
 
 
 def trim() -> bool:
     """Give free heap memory back to the OS (glibc ``malloc_trim``); False where
     unavailable or when nothing was released."""
-    try:
-        import ctypes
-
-        return bool(ctypes.CDLL("libc.so.6").malloc_trim(0))
-    except (OSError, AttributeError):
+    libc = _libc()
+    if libc is None or not hasattr(libc, "malloc_trim"):
         return False
+    return bool(libc.malloc_trim(0))
